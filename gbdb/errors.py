@@ -1,0 +1,29 @@
+"""The exceptions the library raises; only the CLI turns them into messages and exit codes."""
+
+
+class GbdbError(Exception):
+    """Base of every error gbdb raises on purpose. ``str(err)`` is one line for the user."""
+
+
+class InputError(GbdbError):
+    """An input file or value is malformed: broken image, wrong-sized mask, unknown joint..."""
+
+
+class NotFoundError(GbdbError):
+    """A named thing (exemplar, file, template) does not exist."""
+
+
+class DuplicateError(GbdbError):
+    """The same person (image content, box, template) is already in the database."""
+
+
+class DatabaseError(GbdbError):
+    """The database folder or catalog is missing, foreign or inconsistent."""
+
+
+class SchemaError(DatabaseError):
+    """The catalog's schema is older or newer than this gbdb's."""
+
+
+class ParameterMismatchError(GbdbError):
+    """Stored descriptors were computed with other parameters than the ones in use."""

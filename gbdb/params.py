@@ -1,0 +1,114 @@
+"""Every tunable of gbdb, as frozen dataclasses.
+
+The descriptor settings (:class:`DescriptorParams` and :class:`SamplingParams`) are hashed into a
+short stable name, :func:`descriptor_hash`, stored with every descriptor file, so that a change of
+settings is detected (``gbdb reindex``) instead of silently mixing descriptors. The matcher's
+settings (:class:`MatchParams`) are not part of that hash: they are used at match time only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+#: Version of the descriptor computation itself; bump it when the code changes what it computes
+#: for the same parameters, so stored descriptors are recomputed.
+DESCRIPTOR_CODE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DescriptorParams:
+    """Geometric blur descriptor settings (section 3.1 of Chen et al., after Berg et al. 2005)."""
+
+    #: Orientations of the gradient channels, in degrees.
+    channel_angles_deg: tuple[float, ...] = (0.0, 45.0, 90.0, 135.0)
+    #: Gain of the sigmoid that compresses the absolute channel responses.
+    sigmoid_gain: float = 8.0
+    #: Keep only oriented edges after non-maximum suppression (Berg's sparse signal) or the dense
+    #: channel.
+    sparse: bool = False
+    #: Spatially varying blur: sigma(r) = gb_alpha * r + gb_beta, r in pixels of the normalised
+    #: person (see ``reference_scale``).
+    gb_alpha: float = 0.5
+    gb_beta: float = 1.0
+    #: Orientations sampled around each point and logarithmically spaced radii.
+    n_orientations: int = 12
+    n_radii: int = 4
+    #: Inner and outer radius as fractions of the person's scale.
+    radius_min: float = 0.02
+    radius_max: float = 0.2
+    #: Person scale: the image is resized so that sqrt(silhouette area) equals this many pixels,
+    #: which makes descriptors independent of the person's size and of rotation.
+    reference_scale: float = 80.0
+    #: Margin around the person's box, as a fraction of the box's larger side.
+    crop_margin: float = 0.25
+    #: Whether scale normalisation is on (off only for controls in tests).
+    normalise_scale: bool = True
+
+
+@dataclass(frozen=True)
+class SamplingParams:
+    """Where descriptors are computed: points along the Canny edges of the foreground."""
+
+    n_exemplar_points: int = 250
+    query_density: float = 2.5
+    n_initial_points: int = 100
+    canny_low: float = 50.0
+    canny_high: float = 150.0
+    #: Dilation of the silhouette (pixels of the normalised person) so its outline's edges count.
+    mask_dilation: int = 3
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Matcher settings (sections 3.2-3.4); not part of the descriptor hash."""
+
+    alpha: float = 0.5
+    gamma: float = 0.1
+    alpha_d: float = 10.0
+    beta_d: float = 1.0
+    n_candidates: int = 15
+    seed_radius: float = 0.1
+    rotation_step_deg: float = 15.0
+    rotation_window_deg: float = 90.0
+    ransac_start_inliers: float = 0.8
+    ransac_min_inliers: float = 0.3
+    ransac_step: float = 0.1
+    ransac_trials: int = 50
+    prefilter_top_k: int = 20
+    mirror: bool = True
+
+
+@dataclass(frozen=True)
+class Params:
+    """All settings together."""
+
+    descriptor: DescriptorParams = field(default_factory=DescriptorParams)
+    sampling: SamplingParams = field(default_factory=SamplingParams)
+    match: MatchParams = field(default_factory=MatchParams)
+
+
+def descriptor_hash(descriptor: DescriptorParams, sampling: SamplingParams) -> str:
+    """A short stable name for a descriptor configuration.
+
+    Parameters
+    ----------
+    descriptor, sampling : the settings that decide what is stored in a descriptor file.
+
+    Returns
+    -------
+    str
+        16 hexadecimal characters; equal settings give equal names across runs and machines.
+    """
+    payload = {
+        "code": DESCRIPTOR_CODE_VERSION,
+        "descriptor": dataclasses.asdict(descriptor),
+        "sampling": dataclasses.asdict(sampling),
+    }
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+DEFAULT = Params()
