@@ -79,6 +79,18 @@ class MatchParams:
     ransac_trials: int = 50
     prefilter_top_k: int = 20
     mirror: bool = True
+    #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
+    #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px
+    #: tall, roughly the paper's MoBo frames. See gbdb.matching.costs.
+    distortion_unit: float = 0.01
+    #: Pairwise graph of the IQP: each exemplar point joined to its nearest n_neighbours within
+    #: neighbour_radius (a fraction of the person's scale).
+    n_neighbours: int = 8
+    neighbour_radius: float = 0.65
+    #: IQP solver: "greedy", "icm" or "ipfp" (gbdb.matching.iqp).
+    iqp_method: str = "ipfp"
+    #: RANSAC inlier tolerance for the per-part transforms, as a fraction of the person's scale.
+    ransac_tol: float = 0.1
 
 
 @dataclass(frozen=True)
