@@ -20,32 +20,46 @@ DESCRIPTOR_CODE_VERSION = 1
 
 @dataclass(frozen=True)
 class DescriptorParams:
-    """Geometric blur descriptor settings (section 3.1 of Chen et al., after Berg et al. 2005)."""
+    """Geometric blur descriptor settings (section 3.1 of Chen et al., after Berg et al. 2005).
+
+    Lengths are in pixels of the *normalised* person, whose scale (square root of the silhouette's
+    area) is ``reference_scale`` pixels; see ``gbdb.features.channels``.
+    """
 
     #: Orientations of the gradient channels, in degrees.
     channel_angles_deg: tuple[float, ...] = (0.0, 45.0, 90.0, 135.0)
-    #: Gain of the sigmoid that compresses the absolute channel responses.
+    #: Gain of the sigmoid tanh(gain * v) that compresses the absolute channel responses v
+    #: (v: directional derivative of the [0, 1] grey level per normalised pixel).
     sigmoid_gain: float = 8.0
     #: Keep only oriented edges after non-maximum suppression (Berg's sparse signal) or the dense
     #: channel.
     sparse: bool = False
-    #: Spatially varying blur: sigma(r) = gb_alpha * r + gb_beta, r in pixels of the normalised
-    #: person (see ``reference_scale``).
+    #: Take the absolute value of the oriented response (off only for the contrast control in the
+    #: tests: signed channels cannot be steered over a half turn).
+    absolute: bool = True
+    #: Spatially varying blur: sigma(r) = gb_alpha * r + gb_beta, r in normalised pixels.
     gb_alpha: float = 0.5
     gb_beta: float = 1.0
     #: Orientations sampled around each point and logarithmically spaced radii.
     n_orientations: int = 12
     n_radii: int = 4
-    #: Inner and outer radius as fractions of the person's scale.
-    radius_min: float = 0.02
-    radius_max: float = 0.2
+    #: Inner and outer radius as fractions of the person's scale (sqrt of silhouette area, about
+    #: 0.38 of the height of a standing person: 0.5 is about a fifth of the height).
+    radius_min: float = 0.05
+    radius_max: float = 0.5
     #: Person scale: the image is resized so that sqrt(silhouette area) equals this many pixels,
     #: which makes descriptors independent of the person's size and of rotation.
-    reference_scale: float = 80.0
-    #: Margin around the person's box, as a fraction of the box's larger side.
-    crop_margin: float = 0.25
-    #: Whether scale normalisation is on (off only for controls in tests).
+    reference_scale: float = 64.0
+    #: Margin around the foreground's box, as a fraction of the person's scale. Channels are zero
+    #: outside the (dilated) foreground, so cropping is exact once the margin covers the outer
+    #: radius plus the blur there.
+    crop_margin: float = 0.9
+    #: Whether scale normalisation is on (off only for controls in tests: radii are then
+    #: ``radius * reference_scale`` pixels of the original image whatever the person's size).
     normalise_scale: bool = True
+    #: Without a foreground mask or an explicit scale, the person is taken to fill the height of
+    #: the image (or of the given box), with scale = height_to_scale * height.
+    height_to_scale: float = 0.38
 
 
 @dataclass(frozen=True)
@@ -53,12 +67,19 @@ class SamplingParams:
     """Where descriptors are computed: points along the Canny edges of the foreground."""
 
     n_exemplar_points: int = 250
+    #: Queries get query_density times as many points as exemplars.
     query_density: float = 2.5
+    #: Size of the initialiser subset P0 (section 3.3.1).
     n_initial_points: int = 100
+    #: Canny hysteresis thresholds on the normalised 8-bit grey image.
     canny_low: float = 50.0
     canny_high: float = 150.0
-    #: Dilation of the silhouette (pixels of the normalised person) so its outline's edges count.
+    #: Dilation of the silhouette (pixels of the normalised person) so its outline's edges count,
+    #: both for sampling and for the channels' support.
     mask_dilation: int = 3
+    #: Sample points are at least this far apart (pixels of the normalised person); fewer points
+    #: than asked for come back when the edges are too short.
+    min_distance: float = 2.0
 
 
 @dataclass(frozen=True)

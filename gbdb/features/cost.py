@@ -1,0 +1,88 @@
+"""Geometric blur matching costs ``GBC_theta(p, q)`` for many angles and candidate pairs at once.
+
+Chen et al. (section 3.1) use the L2 distance between descriptors, with the exemplar's descriptor
+pre-rotated by theta. Here the costs of every angle and every candidate pair come from one batched
+matrix product, ``|a - b|^2 = |a|^2 + |b|^2 - 2 a.b``, so nothing loops over points or angles.
+
+References
+----------
+.. [1] B. Chen, N. Nguyen, G. Mori. Human Pose Estimation with Rotated Geometric Blur.
+.. [2] A. C. Berg, T. L. Berg, J. Malik. Shape matching and object recognition using low
+       distortion correspondences. CVPR 2005.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gbdb.errors import InputError
+
+_EPS = np.float32(1e-6)
+
+
+def gb_costs(
+    rotated: np.ndarray,
+    query_desc: np.ndarray,
+    candidates: np.ndarray,
+    *,
+    normalised: bool = True,
+) -> np.ndarray:
+    """Costs of exemplar points, rotated by each angle, against their candidate query points.
+
+    Parameters
+    ----------
+    rotated : (T, N, D) float ndarray
+        Exemplar descriptors at T angles (:func:`gbdb.features.rotated_descriptors`).
+    query_desc : (M, D) float ndarray
+        Query descriptors.
+    candidates : (N, k) int ndarray
+        For each exemplar point, indices into ``query_desc``; a negative index is padding and
+        costs ``inf``.
+    normalised : bool
+        Compare descriptors scaled to unit length (costs in [0, 2], independent of how much edge
+        a region holds) rather than raw L2.
+
+    Returns
+    -------
+    costs : (T, N, k) float32 ndarray
+        ``costs[t, i, j]`` = L2 distance between exemplar point i's descriptor rotated by theta_t
+        and the descriptor of query point ``candidates[i, j]``.
+    """
+    rotated = np.asarray(rotated, dtype=np.float32)
+    query_desc = np.asarray(query_desc, dtype=np.float32)
+    candidates = np.asarray(candidates)
+    if rotated.ndim != 3:
+        raise InputError(f"rotated: expected shape (T, N, D), got {rotated.shape}")
+    t, n, d = rotated.shape
+    if query_desc.ndim != 2 or query_desc.shape[1] != d:
+        raise InputError(f"query_desc: expected shape (M, {d}), got {query_desc.shape}")
+    if candidates.ndim != 2 or candidates.shape[0] != n:
+        raise InputError(f"candidates: expected shape ({n}, k), got {candidates.shape}")
+    if not np.issubdtype(candidates.dtype, np.integer):
+        raise InputError(f"candidates: expected integer indices, got {candidates.dtype}")
+    m = len(query_desc)
+    if candidates.size and candidates.max() >= m:
+        raise InputError(f"candidates: index {candidates.max()} out of range for {m} query points")
+    k = candidates.shape[1]
+    if t == 0 or n == 0 or k == 0:
+        return np.zeros((t, n, k), np.float32)
+    pad = candidates < 0
+    safe = np.where(pad, 0, candidates) if pad.any() else candidates
+    qb = query_desc[safe]  # (N, k, D)
+    # One batched product over points: (N, k, D) @ (N, D, T) -> (N, k, T).
+    ab = np.matmul(qb, np.ascontiguousarray(rotated.transpose(1, 2, 0)))
+    na = np.sqrt(np.einsum("tnd,tnd->nt", rotated, rotated))  # (N, T)
+    nq = np.sqrt(np.einsum("md,md->m", query_desc, query_desc))
+    nb = nq[safe]  # (N, k)
+    if normalised:
+        # |a/|a| - b/|b||^2 without normalised copies; a zero descriptor stays zero (no edges).
+        da, db = np.maximum(na, _EPS), np.maximum(nb, _EPS)
+        ea, eb = (na / da) ** 2, (nb / db) ** 2
+        sq = ea[:, None, :] + eb[:, :, None] - 2.0 * ab / (da[:, None, :] * db[:, :, None])
+    else:
+        sq = na[:, None, :] ** 2 + nb[:, :, None] ** 2 - 2.0 * ab
+    np.maximum(sq, 0.0, out=sq)  # rounding can dip below zero for identical descriptors
+    cost = np.sqrt(sq, out=sq).transpose(2, 0, 1)  # (T, N, k)
+    if pad.any():
+        cost = np.where(pad[None], np.float32(np.inf), cost)
+    return np.ascontiguousarray(cost, dtype=np.float32)
