@@ -1,0 +1,218 @@
+"""Descriptor files: one HDF5 file per exemplar, written once (the only module that imports h5py).
+
+A file holds what :func:`gbdb.features.extract_features` computed for one exemplar: the sample
+points, their unrotated descriptors and the initialiser subset, with the parameter hash that names
+the settings and a format version (the layout is documented field by field in
+``docs/descriptors.md``). Labels (each point's body part) change when a user edits joints or part
+masks, so they are not in this file.
+
+Writes are atomic: the file is written under a temporary name in the same folder, flushed to disk and
+renamed into place, so a reader (or a crash) sees either the old file or the new one, never a half
+written one. The layout follows hloc's one dataset per field, with anndata's habit of versioning
+attributes on every file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from gbdb import __version__
+from gbdb.errors import DatabaseError, InputError, NotFoundError, ParameterMismatchError
+from gbdb.features.extract import Features
+
+#: Version of the file layout; readers refuse other versions.
+FORMAT_VERSION = 1
+
+_REINDEX = "run `gbdb reindex` to recompute them"
+
+
+def _fsync_dir(folder: Path) -> None:
+    # The rename is durable only once the folder's entry is; not possible on every platform.
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _check_features(features: Features) -> None:
+    xy, desc, init = features.xy, features.descriptors, features.initial
+    n = len(xy)
+    if np.ndim(xy) != 2 or np.shape(xy)[1] != 2:
+        raise InputError(f"features.xy: expected shape (N, 2), got {np.shape(xy)}")
+    if np.ndim(desc) != 2 or len(desc) != n:
+        raise InputError(f"features.descriptors: expected shape ({n}, D), got {np.shape(desc)}")
+    if np.ndim(init) != 1 or (len(init) and (np.min(init) < 0 or np.max(init) >= n)):
+        raise InputError(f"features.initial: expected indices into {n} points")
+    if not isinstance(features.param_hash, str) or not features.param_hash:
+        raise InputError("features.param_hash: expected a non-empty string")
+
+
+def write_features(
+    path: str | Path,
+    features: Features,
+    *,
+    rotated: np.ndarray | None = None,
+    thetas: np.ndarray | None = None,
+) -> Path:
+    """Write one exemplar's features atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination; its folder is created if needed, an existing file is replaced.
+    features : gbdb.features.Features
+    rotated, thetas : (T, N, D) float32 and (T,) float ndarray, optional
+        Precomputed rotated descriptors and their angles (radians). gbdb does not store them by
+        default (``benchmarks/README.md``: computing them at match time is cheaper than reading
+        them); the option exists to measure that.
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    InputError
+        If the features' arrays are inconsistent.
+    """
+    _check_features(features)
+    path = Path(path)
+    n, d = features.descriptors.shape
+    if rotated is not None:
+        rotated = np.asarray(rotated, np.float32)
+        thetas = np.asarray(thetas, np.float64)
+        if rotated.shape[1:] != (n, d) or thetas.shape != rotated.shape[:1]:
+            raise InputError(f"rotated: expected shape (T, {n}, {d}) with (T,) thetas")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format_version"] = np.int64(FORMAT_VERSION)
+            f.attrs["param_hash"] = features.param_hash
+            f.attrs["scale"] = np.float64(features.scale)
+            f.attrs["gbdb_version"] = __version__
+            f.create_dataset("points", data=np.asarray(features.xy, np.float32))
+            f.create_dataset("descriptors", data=np.asarray(features.descriptors, np.float32))
+            f.create_dataset("initial", data=np.asarray(features.initial, np.int32))
+            if rotated is not None:
+                ds = f.create_dataset("rotated", data=rotated)
+                ds.attrs["thetas"] = thetas
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.is_file():
+        raise NotFoundError(f"{path}: no such descriptor file")
+    try:
+        # Files are written once and renamed into place: readers need no HDF5 file lock.
+        return h5py.File(path, "r", locking=False)
+    except OSError as exc:
+        raise DatabaseError(f"{path}: not a readable descriptor file ({exc})") from None
+
+
+def _check_attrs(f: h5py.File, path: Path, expected_hash: str | None) -> str:
+    version = f.attrs.get("format_version")
+    if version is None:
+        raise DatabaseError(f"{path}: not a gbdb descriptor file (no format_version)")
+    if int(version) != FORMAT_VERSION:
+        raise ParameterMismatchError(
+            f"{path}: descriptor file format {int(version)}, this gbdb reads format "
+            f"{FORMAT_VERSION}; {_REINDEX}"
+        )
+    phash = f.attrs.get("param_hash")
+    if isinstance(phash, bytes):
+        phash = phash.decode()
+    if not isinstance(phash, str):
+        raise DatabaseError(f"{path}: descriptor file without a parameter hash")
+    if expected_hash is not None and phash != expected_hash:
+        raise ParameterMismatchError(
+            f"{path}: descriptors were computed with parameters {phash}, but {expected_hash} are "
+            f"in use; {_REINDEX}"
+        )
+    return phash
+
+
+def read_features(path: str | Path, *, expected_hash: str | None = None) -> Features:
+    """Read one exemplar's features.
+
+    Parameters
+    ----------
+    path : str or Path
+    expected_hash : str, optional
+        The parameter hash in use; a file of other parameters is refused.
+
+    Returns
+    -------
+    gbdb.features.Features
+
+    Raises
+    ------
+    NotFoundError
+        If there is no such file.
+    ParameterMismatchError
+        If the file has another format version or parameter hash (the message says to run
+        ``gbdb reindex``).
+    DatabaseError
+        If the file is damaged or not a descriptor file.
+    """
+    path = Path(path)
+    with _open(path) as f:
+        try:
+            phash = _check_attrs(f, path, expected_hash)
+            scale = float(f.attrs["scale"])
+            xy = np.asarray(f["points"][()], np.float32)
+            desc = np.asarray(f["descriptors"][()], np.float32)
+            init = np.asarray(f["initial"][()], np.int64)
+        except (KeyError, OSError, ValueError, TypeError) as exc:
+            raise DatabaseError(f"{path}: damaged descriptor file ({exc})") from None
+    n = len(xy)
+    if xy.shape != (n, 2) or desc.ndim != 2 or len(desc) != n or init.ndim != 1:
+        raise DatabaseError(f"{path}: damaged descriptor file (inconsistent shapes)")
+    if len(init) and (init.min() < 0 or init.max() >= n):
+        raise DatabaseError(f"{path}: damaged descriptor file (initial indices out of range)")
+    return Features(xy, desc, init, scale, phash)
+
+
+def read_rotated(
+    path: str | Path, *, expected_hash: str | None = None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Stored rotated descriptors, if the file has them.
+
+    Returns
+    -------
+    (thetas, rotated) : (T,) float64 and (T, N, D) float32 ndarray, or None
+    """
+    path = Path(path)
+    with _open(path) as f:
+        _check_attrs(f, path, expected_hash)
+        if "rotated" not in f:
+            return None
+        try:
+            ds = f["rotated"]
+            return np.asarray(ds.attrs["thetas"], np.float64), np.asarray(ds[()], np.float32)
+        except (KeyError, OSError, ValueError) as exc:
+            raise DatabaseError(f"{path}: damaged descriptor file ({exc})") from None
