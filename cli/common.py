@@ -1,0 +1,69 @@
+"""Options and helpers shared by the command modules."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from gbdb.store.database import Database, open_database, resolve_db_path
+from gbdb.store.library import Library
+
+DbOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--db",
+        help="Database folder (default: $GBDB_DB, else ./gbdb-data).",
+        envvar="GBDB_DB",
+        show_envvar=True,
+    ),
+]
+
+
+def open_library(db: Path | None) -> Library:
+    return Library(open_database(db))
+
+
+def open_db(db: Path | None) -> Database:
+    return open_database(db)
+
+
+def db_path(db: Path | None) -> Path:
+    return resolve_db_path(db)
+
+
+def parse_bbox(text: str | None) -> tuple[float, float, float, float] | None:
+    """``x,y,w,h`` to a tuple; a usage error if malformed."""
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 4 or vals[2] <= 0 or vals[3] <= 0:
+        raise typer.BadParameter(
+            f"{text!r} is not x,y,w,h with positive w and h", param_hint="--bbox"
+        )
+    return vals  # type: ignore[return-value]
+
+
+class Progress:
+    """A progress bar on stderr for long loops, quiet for short ones or when not a terminal."""
+
+    def __init__(self, label: str, total: int, min_items: int = 5):
+        self.bar = None
+        if total >= min_items:
+            self.bar = typer.progressbar(length=total, label=label, file=None)
+            self.bar.__enter__()
+        self.done = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is not None:
+            self.bar.update(done - self.done)
+        self.done = done
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None

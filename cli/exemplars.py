@@ -1,0 +1,240 @@
+"""``gbdb add-exemplar``, ``gbdb list``, ``gbdb show`` and ``gbdb rm``."""
+
+from __future__ import annotations
+
+import glob
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+
+from gbdb.errors import GbdbError, InputError
+from gbdb.formats.labels import joints_array, read_labels
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+def register(app: typer.Typer) -> None:
+    app.command("add-exemplar")(add_exemplar)
+    app.command("list")(list_exemplars)
+    app.command("show")(show)
+    app.command("rm")(rm)
+
+
+def expand_images(items: list[str]) -> list[Path]:
+    """Files, folders (their images, sorted) and globs, in the order given."""
+    out: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            out += sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        elif any(c in item for c in "*?["):
+            matches = sorted(Path(m) for m in glob.glob(item))
+            if not matches:
+                raise InputError(f"{item}: no file matches")
+            out += matches
+        else:
+            out.append(p)
+    return out
+
+
+def fill_pattern(pattern: str, image: Path) -> Path:
+    """``{dir}``, ``{stem}``, ``{name}`` and ``{ext}`` of an image in a path pattern."""
+    try:
+        return Path(
+            pattern.format(
+                dir=str(image.parent), stem=image.stem, name=image.name, ext=image.suffix
+            )
+        )
+    except (KeyError, IndexError, ValueError) as exc:
+        raise InputError(f"pattern {pattern!r}: {exc}") from None
+
+
+def add_exemplar(
+    images: Annotated[list[str], typer.Argument(help="Image files, folders or globs.")],
+    db: DbOption = None,
+    mask: Annotated[Path | None, typer.Option(help="Silhouette mask (one image).")] = None,
+    masks_like: Annotated[
+        str | None,
+        typer.Option(
+            "--masks-like",
+            help="Mask path pattern per image, e.g. '{dir}/../masks/{stem}-map.png'.",
+        ),
+    ] = None,
+    background: Annotated[
+        Path | None, typer.Option(help="Empty background plate for background subtraction.")
+    ] = None,
+    bbox: Annotated[
+        str | None, typer.Option(help="Person box x,y,w,h (GrabCut estimates the silhouette).")
+    ] = None,
+    labels: Annotated[
+        str | None,
+        typer.Option(help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."),
+    ] = None,
+    sequence: Annotated[str | None, typer.Option(help="Sequence (recording) name.")] = None,
+    template: Annotated[str, typer.Option(help="Skeleton template.")] = "default14",
+    verbose: Annotated[
+        bool, typer.Option("--verbose", "-v", help="Print every added exemplar.")
+    ] = False,
+) -> None:
+    """Add exemplars: people in images, with a silhouette (mask, background plate or GrabCut).
+
+    Each image is committed on its own; refused ones are listed with their reason and the exit
+    code is 1 if any was refused.
+
+    Example: gbdb add-exemplar frames/ --masks-like '{dir}/../masks/{stem}-map.png'
+    """
+    given = sum(x is not None for x in (mask, masks_like, background))
+    if given > 1:
+        raise typer.BadParameter("give at most one of --mask, --masks-like, --background")
+    lib = open_library(db)
+    paths = expand_images(images)
+    if not paths:
+        raise InputError("no images given")
+    if mask is not None and len(paths) > 1:
+        raise typer.BadParameter("--mask is for one image; use --masks-like for many")
+    if labels and "{" not in labels and len(paths) > 1:
+        raise typer.BadParameter("--labels FILE is for one image; use a pattern with {stem}")
+    box = parse_bbox(bbox)
+    refused: list[tuple[Path, str]] = []
+    added = 0
+    bar = Progress("adding", len(paths))
+    try:
+        for k, path in enumerate(paths):
+            try:
+                m = (
+                    mask
+                    if mask is not None
+                    else (fill_pattern(masks_like, path) if masks_like else None)
+                )
+                lab = None
+                if labels:
+                    lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
+                info = lib.add_exemplar(
+                    path,
+                    mask=m,
+                    background=background,
+                    bbox=box,
+                    joints=lab.joints if lab else None,
+                    part_masks={k2: v for k2, v in lab.part_masks.items() if v is not None}
+                    if lab
+                    else None,
+                    template=(lab.template if lab and lab.template else template),
+                    sequence=sequence,
+                )
+                added += 1
+                if len(paths) <= 5 or verbose:
+                    est = " (silhouette estimated by GrabCut)" if info.mask_estimated else ""
+                    typer.echo(f"added exemplar {info.id}: {path} {info.n_points} points{est}")
+            except GbdbError as exc:
+                refused.append((path, str(exc)))
+            bar(k + 1, len(paths))
+    finally:
+        bar.close()
+    for path, reason in refused:
+        typer.echo(f"refused: {path}: {reason}", err=True)
+    if len(paths) > 5 or refused:
+        typer.echo(f"added {added} of {len(paths)} images, refused {len(refused)}")
+    if refused:
+        raise typer.Exit(1)
+
+
+def list_exemplars(
+    db: DbOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="JSON instead of a table.")] = False,
+    sequence: Annotated[str | None, typer.Option(help="Only this sequence.")] = None,
+    unlabeled: Annotated[bool, typer.Option("--unlabeled", help="Only unlabelled.")] = False,
+) -> None:
+    """List the exemplars.
+
+    Example: gbdb list --json
+    """
+    lib = open_library(db)
+    infos = lib.list(sequence=sequence, unlabeled=unlabeled)
+    if as_json:
+        typer.echo(json.dumps([i.to_dict() for i in infos], indent=1))
+        return
+    if not infos:
+        typer.echo("no exemplars")
+        return
+    header = f"{'id':>5}  {'template':<10} {'size':>9}  {'joints':>6}  {'points':>6}  {'mask':<9} sequence / source"
+    typer.echo(header)
+    for i in infos:
+        placed = sum(1 for j in i.joints if j.visibility != "absent")
+        typer.echo(
+            f"{i.id:>5}  {i.template:<10} {f'{i.width}x{i.height}':>9}  {placed:>6}  "
+            f"{i.n_points if i.n_points is not None else '-':>6}  "
+            f"{'estimated' if i.mask_estimated else 'given':<9} {i.sequence or i.source or ''}"
+        )
+    typer.echo(f"{len(infos)} exemplars")
+
+
+def show(
+    exemplar_id: Annotated[int, typer.Argument(help="Exemplar id.")],
+    db: DbOption = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Write a picture: joints, limbs and part masks.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="JSON output.")] = False,
+) -> None:
+    """Show one exemplar's details, and draw it with --out.
+
+    Example: gbdb show 3 --out exemplar3.png
+    """
+    from gbdb import draw
+
+    lib = open_library(db)
+    info = lib.get(exemplar_id)
+    if as_json:
+        typer.echo(json.dumps(info.to_dict(), indent=1))
+    else:
+        typer.echo(f"exemplar {info.id} ({info.uid})")
+        typer.echo(f"  image     {info.image_file} ({info.width} x {info.height})")
+        typer.echo(f"  source    {info.source}")
+        typer.echo(f"  sequence  {info.sequence or '-'}")
+        typer.echo(f"  template  {info.template}")
+        typer.echo("  box       " + ", ".join(f"{v:g}" for v in info.bbox))
+        typer.echo(f"  mask      {'estimated by GrabCut' if info.mask_estimated else 'given'}")
+        typer.echo(f"  points    {info.n_points}")
+        typer.echo(f"  version   {info.version}")
+        typer.echo(f"  edited    {', '.join(info.edited_parts) or 'no part masks edited'}")
+        for j in info.joints:
+            pos = "" if j.visibility == "absent" else f"{j.x:8.2f} {j.y:8.2f}"
+            typer.echo(f"    {j.name:<16} {j.visibility:<9} {pos}")
+        if not info.joints:
+            typer.echo("  joints    none yet (label them with `gbdb label`)")
+    if out is not None:
+        skel = lib.skeleton(info.template)
+        img = lib.load_image(info)
+        picture = draw.draw_parts(img, lib.part_masks(info), skel)
+        xy, _ = joints_array(info.joints, skel)
+        picture = draw.draw_skeleton(picture, xy, skel, sides=True)
+        draw.save_png(out, picture)
+        typer.echo(f"wrote {out}")
+
+
+def rm(
+    exemplar_ids: Annotated[list[int], typer.Argument(help="Exemplar ids.")],
+    db: DbOption = None,
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask.")] = False,
+) -> None:
+    """Remove exemplars (asks first unless --yes).
+
+    Example: gbdb rm 4 5 --yes
+    """
+    lib = open_library(db)
+    infos = lib.list(ids=exemplar_ids)
+    if not yes:
+        names = ", ".join(f"{i.id} ({Path(i.source or '').name})" for i in infos)
+        if not typer.confirm(f"remove exemplar(s) {names}?", default=False):
+            typer.echo("nothing removed")
+            raise typer.Exit(1)
+    for i in infos:
+        lib.remove_exemplar(i.id)
+        typer.echo(f"removed exemplar {i.id}")
+
+
+_ = np  # numpy is used through the library's arrays

@@ -1,0 +1,64 @@
+"""``gbdb import coco`` and ``gbdb export coco``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from gbdb.cli.common import DbOption, Progress, open_library
+
+from gbdb.formats.coco import export_coco, import_coco
+
+
+def register(app: typer.Typer) -> None:
+    imp = typer.Typer(help="Import exemplars.\n\nExample: gbdb import coco people.json")
+    imp.command("coco")(import_coco_cmd)
+    exp = typer.Typer(help="Export exemplars.\n\nExample: gbdb export coco out/people.json")
+    exp.command("coco")(export_coco_cmd)
+    app.add_typer(imp, name="import")
+    app.add_typer(exp, name="export")
+
+
+def import_coco_cmd(
+    file: Annotated[Path, typer.Argument(help="COCO keypoint JSON; images relative to it.")],
+    db: DbOption = None,
+    template: Annotated[
+        str | None, typer.Option(help="Skeleton template (default: matched or derived).")
+    ] = None,
+) -> None:
+    """Import a COCO keypoint file: one exemplar per person annotation.
+
+    Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
+    """
+    lib = open_library(db)
+    bar = Progress("importing", 10)
+    try:
+        report = import_coco(lib, file, template=template, progress=bar)
+    finally:
+        bar.close()
+    for note in report.notes:
+        typer.echo(note)
+    for what, reason in report.refused:
+        typer.echo(f"refused: {what}: {reason}", err=True)
+    estimated = sum(1 for i in report.added if i.mask_estimated)
+    typer.echo(
+        f"imported {len(report.added)} exemplars ({estimated} with silhouettes estimated by "
+        f"GrabCut), refused {len(report.refused)}"
+    )
+    if report.refused:
+        raise typer.Exit(1)
+
+
+def export_coco_cmd(
+    out: Annotated[Path, typer.Argument(help="Output JSON; images and masks go beside it.")],
+    db: DbOption = None,
+) -> None:
+    """Export the database as a COCO keypoint file (lossless: joints, visibility, silhouettes,
+    edited part masks).
+
+    Example: gbdb export coco export/people.json
+    """
+    lib = open_library(db)
+    doc = export_coco(lib, out)
+    typer.echo(f"wrote {out}: {len(doc['images'])} images, {len(doc['annotations'])} people")

@@ -1,0 +1,91 @@
+"""``gbdb init``, ``gbdb check``, ``gbdb reindex`` and ``gbdb db upgrade``."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from gbdb.cli.common import DbOption, Progress, db_path, open_library
+
+from gbdb.store.database import Database, init_database
+
+
+def register(app: typer.Typer) -> None:
+    app.command("init")(init)
+    app.command("check")(check)
+    app.command("reindex")(reindex)
+    dbapp = typer.Typer(help="Catalog schema maintenance.\n\nExample: gbdb db upgrade --db team-db")
+    dbapp.command("upgrade")(upgrade)
+    app.add_typer(dbapp, name="db")
+
+
+def init(db: DbOption = None) -> None:
+    """Create a database folder (or bring an existing one's schema up to date).
+
+    Example: gbdb init --db my-exemplars
+    """
+    path = db_path(db)
+    database = init_database(path)
+    typer.echo(f"database ready at {path} (schema {database.current_revision()})")
+
+
+def check(
+    db: DbOption = None,
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="Move half-written files to quarantine/ and recompute missing descriptors.",
+        ),
+    ] = False,
+) -> None:
+    """Verify that every exemplar has its files and no file is left over.
+
+    Example: gbdb check --repair
+    """
+    lib = open_library(db)
+    report = lib.check(repair=repair)
+    for line in report.damaged:
+        typer.echo(f"damaged: {line}")
+    for path in report.orphans:
+        typer.echo(f"orphan: {path}")
+    for ex in report.missing_descriptors:
+        typer.echo(f"missing descriptors: exemplar {ex}")
+    for line in report.repaired:
+        typer.echo(f"repaired: {line}")
+    if report.ok:
+        typer.echo(f"ok: {report.exemplars} exemplars, consistent")
+    else:
+        typer.echo("problems found" + ("" if repair else "; `gbdb check --repair` fixes orphans"))
+        raise typer.Exit(1)
+
+
+def reindex(
+    db: DbOption = None,
+    force: Annotated[bool, typer.Option("--force", help="Recompute even up-to-date ones.")] = False,
+) -> None:
+    """Recompute descriptors of exemplars whose descriptors use other parameters (resumable).
+
+    Example: gbdb reindex
+    """
+    lib = open_library(db)
+    todo = sum(1 for e in lib.list() if force or lib.param_hash not in e.descriptor_hashes)
+    bar = Progress("reindexing", todo)
+    try:
+        n = lib.reindex(progress=bar, force=force)
+    finally:
+        bar.close()
+    typer.echo(f"reindexed {n} exemplars (descriptor parameters {lib.param_hash})")
+
+
+def upgrade(db: DbOption = None) -> None:
+    """Apply schema migrations to the catalog; your data is kept.
+
+    Example: gbdb db upgrade --db my-exemplars
+    """
+    database = Database(db_path(db), check_schema=False)
+    before, after = database.upgrade()
+    if before == after:
+        typer.echo(f"already at the current schema ({after})")
+    else:
+        typer.echo(f"upgraded the catalog from {before or 'empty'} to {after}")

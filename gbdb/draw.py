@@ -1,0 +1,156 @@
+"""Pictures: joints and limbs over an image (as in the paper's figures), part masks, and
+correspondences side by side (as in the paper's Figure 3)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from gbdb.skeleton import Skeleton
+
+RED = (220, 30, 30)
+GREEN = (40, 200, 60)
+SIDE_A = (255, 140, 0)
+SIDE_B = (30, 140, 255)
+
+# One colour per part (RGB), cycled for templates with more parts.
+PART_COLOURS = [
+    (230, 25, 75),
+    (60, 180, 75),
+    (255, 225, 25),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+    (240, 50, 230),
+    (210, 245, 60),
+    (250, 190, 212),
+    (0, 128, 128),
+    (170, 110, 40),
+]
+
+
+def _pt(xy) -> tuple[int, int]:
+    # Library coordinates have the origin at the top-left pixel's corner; OpenCV draws at
+    # integer pixel centres.
+    return int(round(xy[0] - 0.5)), int(round(xy[1] - 0.5))
+
+
+def draw_parts(image: np.ndarray, part_masks: dict[str, np.ndarray], skeleton: Skeleton):
+    """Blend each part mask over the image in its own colour. Returns (H, W, 3) uint8."""
+    out = image.astype(np.float32).copy()
+    for k, name in enumerate(skeleton.part_names):
+        m = part_masks.get(name)
+        if m is None or not m.any():
+            continue
+        colour = np.array(PART_COLOURS[k % len(PART_COLOURS)], np.float32)
+        out[m] = 0.55 * out[m] + 0.45 * colour
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def draw_skeleton(
+    image: np.ndarray,
+    joints_xy: np.ndarray,
+    skeleton: Skeleton,
+    *,
+    joint_colour=RED,
+    limb_colour=GREEN,
+    sides: bool = False,
+    scale: int = 2,
+) -> np.ndarray:
+    """Joints as dots and limbs as lines over the image (NaN joints are skipped).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    joints_xy : (J, 2) float, template order
+    sides : colour the two sides of each left/right pair differently instead of one limb colour
+    scale : the picture is enlarged by this factor so thin lines stay readable.
+
+    Returns
+    -------
+    (H * scale, W * scale, 3) uint8
+    """
+    big = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    xy = np.asarray(joints_xy, float) * scale
+    side_of = {}
+    for a, b in skeleton.joint_pairs:
+        side_of[a], side_of[b] = SIDE_A, SIDE_B
+    thick = max(1, scale)
+    for a, b in skeleton.edges:
+        pa, pb = xy[skeleton.joint_index(a)], xy[skeleton.joint_index(b)]
+        if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
+            colour = limb_colour
+            if sides:
+                colour = side_of.get(b, side_of.get(a, limb_colour))
+            cv2.line(big, _pt(pa + 0.5), _pt(pb + 0.5), colour, thick, cv2.LINE_AA)
+    for j, name in enumerate(skeleton.joints):
+        if np.all(np.isfinite(xy[j])):
+            colour = side_of.get(name, joint_colour) if sides else joint_colour
+            cv2.circle(big, _pt(xy[j] + 0.5), 2 * thick, colour, -1, cv2.LINE_AA)
+    return big
+
+
+def draw_correspondences(
+    exemplar: np.ndarray,
+    query: np.ndarray,
+    exemplar_xy: np.ndarray,
+    query_xy: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    exemplar_joints: np.ndarray | None = None,
+    query_joints: np.ndarray | None = None,
+    skeleton: Skeleton | None = None,
+    captions: tuple[str, str] = ("exemplar", "query"),
+) -> np.ndarray:
+    """Exemplar and query side by side with matched points joined by lines.
+
+    Parameters
+    ----------
+    exemplar, query : (H1, W1, 3), (H2, W2, 3) uint8
+    exemplar_xy, query_xy : (N, 2) matched pairs
+    weights : (N,) in [0, 1], line brightness (e.g. inlier 1, outlier 0.3)
+
+    Returns
+    -------
+    (max(H1, H2) + 20, W1 + W2 + 10, 3) uint8
+    """
+    h = max(exemplar.shape[0], query.shape[0])
+    gap = 10
+    top = 20
+    canvas = np.full((h + top, exemplar.shape[1] + gap + query.shape[1], 3), 255, np.uint8)
+    canvas[top : top + exemplar.shape[0], : exemplar.shape[1]] = exemplar
+    ox = exemplar.shape[1] + gap
+    canvas[top : top + query.shape[0], ox : ox + query.shape[1]] = query
+    cv2.putText(canvas, captions[0], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(canvas, captions[1], (ox + 4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    off_e = np.array([0.0, top])
+    off_q = np.array([ox, top], float)
+    w = np.ones(len(exemplar_xy)) if weights is None else np.asarray(weights, float)
+    for p, q, wt in zip(exemplar_xy, query_xy, w, strict=True):
+        colour = tuple(int(c * wt + 255 * (1 - wt)) for c in GREEN)
+        cv2.line(canvas, _pt(p + off_e), _pt(q + off_q), colour, 1, cv2.LINE_AA)
+    for p in exemplar_xy:
+        cv2.circle(canvas, _pt(p + off_e), 2, RED, -1)
+    for q in query_xy:
+        cv2.circle(canvas, _pt(q + off_q), 2, (30, 60, 230), -1)
+    if skeleton is not None:
+        for joints, off in ((exemplar_joints, off_e), (query_joints, off_q)):
+            if joints is None:
+                continue
+            for a, b in skeleton.edges:
+                pa = joints[skeleton.joint_index(a)] + off
+                pb = joints[skeleton.joint_index(b)] + off
+                if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
+                    cv2.line(canvas, _pt(pa), _pt(pb), (255, 200, 0), 2, cv2.LINE_AA)
+    return canvas
+
+
+def save_png(path, image: np.ndarray) -> None:
+    """Write an (H, W, 3) RGB uint8 picture."""
+    from pathlib import Path
+
+    from gbdb.imageio import encode_png
+    from gbdb.store.library import write_atomic
+
+    write_atomic(Path(path), encode_png(image))

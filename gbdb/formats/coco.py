@@ -1,0 +1,369 @@
+"""COCO keypoint files: import into a library and export from it, losslessly.
+
+Import reads images relative to the file, keypoints ``[x, y, v]`` (v: 2 visible, 1 occluded,
+0 absent), the silhouette from ``mask_file`` (where present), else ``segmentation`` (polygons or
+RLE), else GrabCut from ``bbox``. Fields gbdb does not interpret are kept and given back by
+export. Export writes visibility as v (absent as 0, 0, 0), the silhouette as ``mask_file`` PNGs
+and uncompressed RLE, and edited part masks in the extra field ``gbdb_part_masks``
+(documented in ``docs/coco-export.md``).
+
+References
+----------
+T.-Y. Lin et al. Microsoft COCO: common objects in context. ECCV 2014.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gbdb import imageio
+from gbdb.errors import GbdbError, InputError
+from gbdb.formats import rle
+from gbdb.formats.labels import JointLabel
+from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template
+from gbdb.store.library import ExemplarInfo, Library
+
+V_OF = {"visible": 2, "occluded": 1, "absent": 0}
+VIS_OF = {2: "visible", 1: "occluded", 0: "absent"}
+
+# Fields that gbdb reads itself; everything else in an image or annotation record is kept.
+_IMAGE_FIELDS = {"id", "file_name", "width", "height", "sequence"}
+_ANN_FIELDS = {
+    "id",
+    "image_id",
+    "category_id",
+    "keypoints",
+    "num_keypoints",
+    "segmentation",
+    "bbox",
+    "mask_file",
+    "gbdb_part_masks",
+}
+
+
+@dataclass
+class ImportReport:
+    added: list[ExemplarInfo] = field(default_factory=list)
+    refused: list[tuple[str, str]] = field(default_factory=list)  # (what, reason)
+    notes: list[str] = field(default_factory=list)
+    template: str = ""
+
+
+def _load_json(path: Path) -> dict:
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a COCO object with images, annotations, categories")
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data.get(key), list):
+            raise InputError(f"{path}: missing the list {key!r}")
+    return data
+
+
+def choose_template(
+    category: dict, template: str | None, annotations: list[dict] | None = None
+) -> tuple[Skeleton, list[str]]:
+    """The template for a COCO category: the one named, a built-in one with the same keypoint
+    names in the same order, or one derived from the category's skeleton."""
+    names = category.get("keypoints")
+    if not isinstance(names, list) or not names:
+        raise InputError("the person category has no 'keypoints' list")
+    if template:
+        skel = load_template(template)
+        if list(skel.joints) != list(names):
+            missing = set(names) - set(skel.joints)
+            if missing:
+                raise InputError(
+                    f"template {template!r} lacks the file's keypoints {', '.join(sorted(missing))}"
+                )
+        return skel, [f"template {skel.name} (as asked)"]
+    for name in builtin_template_names():
+        skel = load_template(name)
+        if list(skel.joints) == list(names):
+            return skel, [f"template {skel.name} (its joints match the file's keypoints)"]
+    edges = []
+    for e in category.get("skeleton") or []:
+        try:
+            a, b = int(e[0]) - 1, int(e[1]) - 1
+            edges.append((names[a], names[b]))
+        except (TypeError, ValueError, IndexError):
+            raise InputError(f"malformed skeleton edge {e!r}") from None
+    lengths: dict[tuple[str, str], list[float]] = {}
+    heights = []
+    for ann in annotations or []:
+        kp = np.asarray(ann.get("keypoints") or [], float).reshape(-1, 3)
+        if len(kp) != len(names):
+            continue
+        ok = kp[:, 2] > 0
+        if ok.sum() >= 2:
+            heights.append(np.ptp(kp[ok, 1]))
+        for a, b in edges:
+            ia, ib = names.index(a), names.index(b)
+            if ok[ia] and ok[ib]:
+                lengths.setdefault((a, b), []).append(float(np.hypot(*(kp[ia, :2] - kp[ib, :2]))))
+    med = {k: float(np.median(v)) for k, v in lengths.items()}
+    min_len = 0.1 * float(np.median(heights)) if heights else 0.0
+    skel, notes = derive_template(
+        f"derived-{category.get('name', 'person')}-{len(names)}", list(names), edges, med, min_len
+    )
+    return skel, ["derived a template: " + "; ".join(notes)]
+
+
+def _annotation_mask(ann: dict, base: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    if ann.get("mask_file"):
+        return imageio.load_mask(base / ann["mask_file"], shape)
+    seg = ann.get("segmentation")
+    if isinstance(seg, dict):
+        return rle.decode(seg, shape)
+    if isinstance(seg, list) and seg:
+        m = np.zeros(shape, bool)
+        for poly in seg:
+            try:
+                pts = np.asarray(poly, float).reshape(-1, 2)
+            except ValueError:
+                raise InputError(f"malformed polygon in annotation {ann.get('id')}") from None
+            if len(pts) >= 3:
+                m ^= polygon_mask(pts, shape)
+        return m
+    return None
+
+
+def polygon_mask(xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels whose centres lie inside a polygon (even-odd rule).
+
+    Parameters
+    ----------
+    xy : (N, 2) vertices in pixel-corner coordinates (COCO's).
+    shape : (H, W)
+
+    Returns
+    -------
+    (H, W) bool. A w x h axis-aligned rectangle covers exactly w * h pixels, which OpenCV's
+    fillPoly (boundary pixels included) does not give.
+    """
+    h, w = shape
+    out = np.zeros(shape, bool)
+    a = xy
+    b = np.roll(xy, -1, axis=0)
+    ys = np.arange(h) + 0.5
+    # edges crossing each row's centre line, half-open in y so shared vertices count once
+    lo = np.minimum(a[:, 1], b[:, 1])
+    hi = np.maximum(a[:, 1], b[:, 1])
+    cross = (ys[:, None] >= lo[None]) & (ys[:, None] < hi[None])  # (H, E)
+    dy = np.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
+    xs = a[None, :, 0] + (ys[:, None] - a[None, :, 1]) * (b[:, 0] - a[:, 0])[None] / dy[None]
+    centres = np.arange(w) + 0.5
+    for r in np.nonzero(cross.any(axis=1))[0]:
+        xr = np.sort(xs[r, cross[r]])
+        for x0, x1 in zip(xr[0::2], xr[1::2], strict=False):
+            out[r, (centres >= x0) & (centres < x1)] = True
+    return out
+
+
+def import_coco(
+    library: Library,
+    path: str | os.PathLike,
+    *,
+    template: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ImportReport:
+    """Import a COCO keypoint file, one exemplar per person annotation.
+
+    Each exemplar is committed on its own; refused ones are reported with their reason and the
+    rest are added. Raises InputError only when the file itself cannot be used.
+    """
+    path = Path(path)
+    data = _load_json(path)
+    base = path.parent
+    cats = [c for c in data["categories"] if isinstance(c, dict) and c.get("keypoints")]
+    if not cats:
+        raise InputError(f"{path}: no category with keypoints")
+    cat = cats[0]
+    anns = [a for a in data["annotations"] if isinstance(a, dict)]
+    cat_anns = [a for a in anns if a.get("category_id", cat.get("id")) == cat.get("id")]
+    skel, notes = choose_template(cat, template, cat_anns)
+    report = ImportReport(notes=notes, template=skel.name)
+    images = {}
+    for im in data["images"]:
+        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
+            raise InputError(f"{path}: an image record lacks 'id' or 'file_name'")
+        images[im["id"]] = im
+    decoded: dict[object, np.ndarray] = {}
+    for k, ann in enumerate(cat_anns):
+        what = f"annotation {ann.get('id', k)}"
+        try:
+            if "image_id" not in ann:
+                raise InputError("no image_id")
+            im = images.get(ann["image_id"])
+            if im is None:
+                raise InputError(f"image {ann['image_id']} is not in the file")
+            what = f"{im['file_name']} ({what})"
+            img_path = base / im["file_name"]
+            data_bytes = imageio.read_bytes(img_path)
+            if im["id"] not in decoded:
+                decoded.clear()  # annotations of one image usually follow each other
+                decoded[im["id"]] = imageio.decode_image(data_bytes, str(img_path))
+            pixels = decoded[im["id"]]
+            shape = pixels.shape[:2]
+            kp = ann.get("keypoints") or []
+            if len(kp) not in (0, 3 * len(skel.joints)):
+                raise InputError(
+                    f"{len(kp) // 3} keypoints, but template {skel.name} has {len(skel.joints)}"
+                )
+            joints = []
+            for j, name in enumerate(skel.joints if kp else []):
+                x, y, v = kp[3 * j : 3 * j + 3]
+                if int(v) not in VIS_OF:
+                    raise InputError(f"keypoint {name}: visibility {v} is not 0, 1 or 2")
+                vis = VIS_OF[int(v)]
+                joints.append(
+                    JointLabel(
+                        name,
+                        vis,
+                        None if vis == "absent" else float(x),
+                        None if vis == "absent" else float(y),
+                    )
+                )
+            mask = _annotation_mask(ann, base, shape)
+            bbox = ann.get("bbox")
+            if bbox is not None:
+                if not (isinstance(bbox, list) and len(bbox) == 4):
+                    raise InputError(f"bbox {bbox!r} is not [x, y, w, h]")
+                bbox = tuple(float(v) for v in bbox)
+            part_masks = {
+                p: rle.decode(r, shape) for p, r in (ann.get("gbdb_part_masks") or {}).items()
+            }
+            extra = {
+                "image": {k2: v for k2, v in im.items() if k2 not in _IMAGE_FIELDS},
+                "annotation": {k2: v for k2, v in ann.items() if k2 not in _ANN_FIELDS},
+                "image_id": im["id"],
+            }
+            if ann.get("mask_file"):
+                extra["mask_file"] = ann["mask_file"]
+            info = library.add_exemplar(
+                data_bytes,
+                decoded=pixels,
+                mask=mask,
+                bbox=bbox,
+                joints=joints,
+                part_masks=part_masks or None,
+                template=skel,
+                sequence=im.get("sequence"),
+                source=f"{path.name}#{ann.get('id', k)}",
+                external_id=str(ann["id"]) if "id" in ann else None,
+                extra=extra,
+                original_name=im["file_name"],
+            )
+            report.added.append(info)
+        except GbdbError as exc:
+            report.refused.append((what, str(exc)))
+        if progress:
+            progress(k + 1, len(cat_anns))
+    return report
+
+
+def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None = None) -> dict:
+    """Write the library (or some exemplars) as a COCO keypoint file beside its images and masks.
+
+    Images are written to ``<out's folder>/<their original file name>``, silhouettes to
+    ``mask_file`` (the imported name, else ``masks/<uid>.png``). Returns the written document.
+    """
+    out = Path(out)
+    base = out.parent
+    infos = library.list(ids=ids)
+    if not infos:
+        raise InputError("nothing to export: the database has no exemplars")
+    templates = sorted({i.template for i in infos})
+    if len(templates) > 1:
+        raise InputError(
+            f"exemplars use several templates ({', '.join(templates)}); export one at a time"
+        )
+    skel = library.skeleton(templates[0])
+    images: dict[str, dict] = {}
+    anns = []
+    used_image_ids: set = set()
+    used_ann_ids: set = set()
+    for info in infos:
+        extra = info.extra or {}
+        if info.image_sha256 not in images:
+            name = info.original_name or f"images/{info.image_sha256[:16]}{info.image_file.suffix}"
+            image_id = extra.get("image_id")
+            if image_id is None or image_id in used_image_ids:
+                image_id = max([0, *[i for i in used_image_ids if isinstance(i, int)]]) + 1
+            used_image_ids.add(image_id)
+            rec = {"id": image_id, "file_name": name, "width": info.width, "height": info.height}
+            rec.update(extra.get("image") or {})
+            if info.sequence is not None:
+                rec["sequence"] = info.sequence
+            images[info.image_sha256] = rec
+            dest = base / name
+            if dest.resolve() != info.image_file.resolve():
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                dest.write_bytes(info.image_file.read_bytes())
+        img_rec = images[info.image_sha256]
+        ann_id = int(info.external_id) if (info.external_id or "").isdigit() else None
+        if ann_id is None or ann_id in used_ann_ids:
+            ann_id = max([0, *used_ann_ids]) + 1
+        used_ann_ids.add(ann_id)
+        by_name = {j.name: j for j in info.joints}
+        kp = []
+        for name in skel.joints:
+            j = by_name.get(name)
+            if j is None or j.visibility == "absent":
+                kp += [0, 0, 0]
+            else:
+                kp += [j.x, j.y, V_OF[j.visibility]]
+        mask = library.load_mask(info)
+        mask_name = extra.get("mask_file") or f"masks/{info.uid}.png"
+        mdest = base / mask_name
+        mdest.parent.mkdir(parents=True, exist_ok=True)
+        mdest.write_bytes(imageio.encode_png(mask))
+        ann = {
+            "id": ann_id,
+            "image_id": img_rec["id"],
+            "category_id": 1,
+        }
+        ann.update(extra.get("annotation") or {})
+        ann.update(
+            {
+                "keypoints": kp,
+                "num_keypoints": sum(1 for j in info.joints if j.visibility != "absent"),
+                "segmentation": rle.encode(mask),
+                "bbox": list(info.bbox),
+                "mask_file": mask_name,
+            }
+        )
+        if info.edited_parts:
+            masks = library.part_masks(info, mask)
+            ann["gbdb_part_masks"] = {p: rle.encode(masks[p]) for p in info.edited_parts}
+        anns.append(ann)
+    doc = {
+        "info": {"description": "exported by gbdb", "template": skel.name},
+        "images": list(images.values()),
+        "annotations": anns,
+        "categories": [
+            {
+                "id": 1,
+                "name": "person",
+                "supercategory": "person",
+                "keypoints": list(skel.joints),
+                "skeleton": [
+                    [skel.joint_index(a) + 1, skel.joint_index(b) + 1] for a, b in skel.edges
+                ],
+            }
+        ],
+    }
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, out)
+    return doc

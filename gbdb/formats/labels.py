@@ -1,0 +1,164 @@
+"""The labels JSON format: one exemplar's joints and (optionally) edited part masks.
+
+Documented field by field in ``docs/labels-format.md``. Example::
+
+    {"format": "gbdb-labels", "version": 1, "template": "default14",
+     "joints": [{"name": "head", "visibility": "visible", "x": 120.0, "y": 44.0},
+                {"name": "left_knee", "visibility": "absent"}],
+     "part_masks": {"torso": {"size": [320, 240], "counts": [...]}}}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gbdb.errors import InputError
+from gbdb.formats import rle
+from gbdb.skeleton import Skeleton
+
+FORMAT = "gbdb-labels"
+VERSION = 1
+VISIBILITIES = ("visible", "occluded", "absent")
+
+
+@dataclass(frozen=True)
+class JointLabel:
+    """One labelled joint. ``x``, ``y`` are None exactly when the joint is absent."""
+
+    name: str
+    visibility: str
+    x: float | None = None
+    y: float | None = None
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "visibility": self.visibility}
+        if self.visibility != "absent":
+            d["x"], d["y"] = self.x, self.y
+        return d
+
+
+def parse_joint(d: object) -> JointLabel:
+    """A JointLabel from its dictionary form; InputError on anything malformed."""
+    if not isinstance(d, dict) or "name" not in d:
+        raise InputError(f"a joint must be an object with a name, got {d!r}")
+    name = str(d["name"])
+    vis = d.get("visibility", "visible")
+    if vis not in VISIBILITIES:
+        raise InputError(
+            f"joint {name!r}: visibility {vis!r} is not one of {', '.join(VISIBILITIES)}"
+        )
+    if vis == "absent":
+        return JointLabel(name, vis)
+    try:
+        x, y = float(d["x"]), float(d["y"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"joint {name!r}: {vis} joints need numeric x and y") from None
+    return JointLabel(name, vis, x, y)
+
+
+def validate_joints(
+    joints: list[JointLabel], skeleton: Skeleton, size: tuple[int, int]
+) -> list[JointLabel]:
+    """Check names against the template and coordinates against the image.
+
+    Parameters
+    ----------
+    size : (H, W) of the image; coordinates must lie in [0, W] x [0, H].
+
+    Returns
+    -------
+    The joints in template order.
+    """
+    h, w = size
+    seen: dict[str, JointLabel] = {}
+    for j in joints:
+        skeleton.joint_index(j.name)  # raises on an unknown name
+        if j.name in seen:
+            raise InputError(f"joint {j.name!r} is given twice")
+        if j.visibility not in VISIBILITIES:
+            raise InputError(f"joint {j.name!r}: unknown visibility {j.visibility!r}")
+        if j.visibility != "absent":
+            if j.x is None or j.y is None or not (math.isfinite(j.x) and math.isfinite(j.y)):
+                raise InputError(f"joint {j.name!r}: needs finite x and y")
+            if not (0 <= j.x <= w and 0 <= j.y <= h):
+                raise InputError(
+                    f"joint {j.name!r} at ({j.x:g}, {j.y:g}) is outside the {w} x {h} image"
+                )
+        seen[j.name] = j
+    return [seen[n] for n in skeleton.joints if n in seen]
+
+
+def joints_array(joints: list[JointLabel], skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """Joints as arrays in template order.
+
+    Returns
+    -------
+    xy : (J, 2) float64, NaN where a joint is absent or unlabelled
+    visibility : (J,) int8, 2 visible, 1 occluded, 0 absent, -1 unlabelled
+    """
+    xy = np.full((len(skeleton.joints), 2), np.nan)
+    vis = np.full(len(skeleton.joints), -1, np.int8)
+    code = {"visible": 2, "occluded": 1, "absent": 0}
+    for j in joints:
+        i = skeleton.joint_index(j.name)
+        vis[i] = code[j.visibility]
+        if j.visibility != "absent":
+            xy[i] = (j.x, j.y)
+    return xy, vis
+
+
+@dataclass(frozen=True)
+class Labels:
+    template: str | None
+    joints: list[JointLabel]
+    part_masks: dict[str, np.ndarray | None]
+
+    def to_dict(self) -> dict:
+        out: dict = {"format": FORMAT, "version": VERSION}
+        if self.template:
+            out["template"] = self.template
+        out["joints"] = [j.to_dict() for j in self.joints]
+        if self.part_masks:
+            out["part_masks"] = {
+                k: (rle.encode(v) if v is not None else None) for k, v in self.part_masks.items()
+            }
+        return out
+
+
+def parse_labels(data: object, what: str = "labels") -> Labels:
+    """Parse the labels format from a decoded JSON value (masks are not size-checked here)."""
+    if not isinstance(data, dict):
+        raise InputError(f"{what}: expected a JSON object")
+    if data.get("format", FORMAT) != FORMAT:
+        raise InputError(f"{what}: format {data.get('format')!r} is not {FORMAT!r}")
+    if int(data.get("version", VERSION)) > VERSION:
+        raise InputError(f"{what}: version {data['version']} is newer than this gbdb reads")
+    joints_raw = data.get("joints", [])
+    if isinstance(joints_raw, dict):  # tolerate {name: {...}} as well as a list
+        joints_raw = [{"name": k, **v} for k, v in joints_raw.items()]
+    if not isinstance(joints_raw, list):
+        raise InputError(f"{what}: 'joints' must be a list")
+    joints = [parse_joint(j) for j in joints_raw]
+    masks: dict[str, np.ndarray | None] = {}
+    raw_masks = data.get("part_masks") or {}
+    if not isinstance(raw_masks, dict):
+        raise InputError(f"{what}: 'part_masks' must be an object of part name to RLE")
+    for part, r in raw_masks.items():
+        masks[str(part)] = None if r is None else rle.decode(r)
+    return Labels(data.get("template"), joints, masks)
+
+
+def read_labels(path: str | Path) -> Labels:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such labels file")
+    try:
+        data = json.loads(p.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not valid JSON ({exc})") from None
+    return parse_labels(data, str(p))

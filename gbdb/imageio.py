@@ -1,0 +1,221 @@
+"""Reading and checking images and masks, and estimating a foreground.
+
+Images are decoded fully with Pillow before OpenCV sees them: OpenCV silently returns a partly
+grey picture for a truncated JPEG, and Pillow's full decode raises instead. A pixel limit guards
+against decompression bombs.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from gbdb.errors import InputError, NotFoundError
+
+#: Largest image accepted, in pixels (about 8000 x 8000).
+MAX_PIXELS = 64_000_000
+
+# Pillow's own bomb check only warns between its limit and twice its limit; ours is the one limit.
+Image.MAX_IMAGE_PIXELS = None
+
+
+def _open_checked(data: bytes, what: str) -> Image.Image:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(io.BytesIO(data))
+            w, h = img.size
+            if w * h > MAX_PIXELS:
+                raise InputError(
+                    f"{what}: {w} x {h} pixels is over the limit of {MAX_PIXELS:,} pixels"
+                )
+            img.load()  # full decode: a truncated file raises here
+    except InputError:
+        raise
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombWarning) as exc:
+        raise InputError(f"{what}: not a readable image ({exc})") from None
+    return img
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The bytes of a file, or a NotFoundError naming it."""
+    p = Path(path)
+    if not p.is_file():
+        raise NotFoundError(f"{p}: no such file")
+    return p.read_bytes()
+
+
+def decode_image(data: bytes, what: str = "image") -> np.ndarray:
+    """Decode image bytes to RGB.
+
+    Returns
+    -------
+    image : (H, W, 3) uint8 ndarray
+    """
+    img = _open_checked(data, what)
+    if img.mode not in ("RGB", "L"):
+        img = img.convert("RGBA").convert("RGB") if "A" in img.mode else img.convert("RGB")
+    arr = np.asarray(img.convert("RGB"), dtype=np.uint8)
+    if arr.ndim != 3 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise InputError(f"{what}: empty image")
+    return np.ascontiguousarray(arr)
+
+
+def load_image(path: str | Path) -> np.ndarray:
+    """Read and fully decode an image file. Returns (H, W, 3) uint8 RGB."""
+    return decode_image(read_bytes(path), str(path))
+
+
+def decode_mask(data: bytes, shape: tuple[int, int] | None, what: str = "mask") -> np.ndarray:
+    """Decode a binary mask (grey or RGB PNG whose pixels are 0 or the maximum).
+
+    Parameters
+    ----------
+    data : bytes
+    shape : (H, W) or None
+        The image's size; a mask of another size is refused.
+
+    Returns
+    -------
+    mask : (H, W) bool ndarray
+    """
+    img = _open_checked(data, what)
+    arr = np.asarray(img)
+    if arr.ndim == 3:
+        if arr.shape[2] == 4:
+            arr = arr[..., :3]
+        if not (np.all(arr == arr[..., :1])):
+            raise InputError(f"{what}: colour mask; expected grey or black and white")
+        arr = arr[..., 0]
+    if arr.dtype == bool:
+        mask = arr.copy()
+    else:
+        top = 1 if img.mode in ("1",) else np.iinfo(arr.dtype).max if arr.dtype.kind in "ui" else 1
+        values = np.unique(arr)
+        if not np.all(np.isin(values, (0, top))):
+            if values.size <= 2 and values.min() == 0:
+                top = values.max()
+            else:
+                raise InputError(
+                    f"{what}: not binary (values {', '.join(map(str, values[:6]))}"
+                    f"{'...' if values.size > 6 else ''}); expected 0 and {top}"
+                )
+        mask = arr == top if top != 0 else np.zeros(arr.shape, bool)
+    if shape is not None and mask.shape != tuple(shape):
+        raise InputError(
+            f"{what}: size {mask.shape[1]} x {mask.shape[0]} does not match the image's "
+            f"{shape[1]} x {shape[0]}"
+        )
+    return mask
+
+
+def load_mask(path: str | Path, shape: tuple[int, int] | None) -> np.ndarray:
+    """Read a binary mask file; see :func:`decode_mask`. Returns (H, W) bool."""
+    return decode_mask(read_bytes(path), shape, str(path))
+
+
+def encode_png(array: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 RGB image or an (H, W) bool/uint8 mask."""
+    if array.dtype == bool:
+        array = array.astype(np.uint8) * 255
+    if array.ndim == 3:
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", array)
+    if not ok:
+        raise InputError("could not encode PNG")
+    return buf.tobytes()
+
+
+def mask_from_background(image: np.ndarray, background: np.ndarray, threshold: float = 30.0):
+    """Foreground by background subtraction against an empty plate of the same scene.
+
+    Parameters
+    ----------
+    image, background : (H, W, 3) uint8
+    threshold : float
+        Colour distance (0-441) above which a pixel is foreground.
+
+    Returns
+    -------
+    mask : (H, W) bool, the largest connected foreground blob after a small opening and closing.
+    """
+    if image.shape != background.shape:
+        raise InputError(
+            f"background plate size {background.shape[1]} x {background.shape[0]} does not match "
+            f"the image's {image.shape[1]} x {image.shape[0]}"
+        )
+    diff = np.linalg.norm(image.astype(np.float32) - background.astype(np.float32), axis=2)
+    fg = (cv2.GaussianBlur(diff, (5, 5), 0) > threshold).astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel)
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
+    return largest_component(fg.astype(bool))
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected component of a (H, W) bool mask (empty stays empty)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == best
+
+
+def grabcut_mask(
+    image: np.ndarray, bbox: tuple[float, float, float, float], iterations: int = 5
+) -> np.ndarray:
+    """Estimate a person's silhouette from a box with OpenCV's GrabCut.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    bbox : (x, y, w, h) in pixels; clipped to the image.
+
+    Returns
+    -------
+    mask : (H, W) bool, the largest foreground component inside the box.
+
+    References
+    ----------
+    C. Rother, V. Kolmogorov, A. Blake. "GrabCut": interactive foreground extraction using
+    iterated graph cuts. SIGGRAPH 2004.
+    """
+    h, w = image.shape[:2]
+    x0 = int(np.clip(np.floor(bbox[0]), 0, w - 1))
+    y0 = int(np.clip(np.floor(bbox[1]), 0, h - 1))
+    x1 = int(np.clip(np.ceil(bbox[0] + bbox[2]), x0 + 1, w))
+    y1 = int(np.clip(np.ceil(bbox[1] + bbox[3]), y0 + 1, h))
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        raise InputError(f"box {bbox} is too small for GrabCut")
+    bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    gc = np.full((h, w), cv2.GC_BGD, np.uint8)
+    gc[y0:y1, x0:x1] = cv2.GC_PR_FGD
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
+    rect = (x0, y0, x1 - x0, y1 - y0)
+    # GrabCut needs some background inside the image; a box covering everything has none.
+    if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
+        gc[:2, :] = gc[-2:, :] = cv2.GC_BGD
+        gc[:, :2] = gc[:, -2:] = cv2.GC_BGD
+    cv2.setRNGSeed(0)  # GrabCut's GMM initialisation is random: keep results repeatable
+    cv2.grabCut(bgr, gc, rect, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+    fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return largest_component(fg)
+
+
+def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
+    """(x, y, w, h) of a mask's foreground, or None when it is empty."""
+    ys, xs = np.nonzero(mask)
+    if xs.size == 0:
+        return None
+    return (
+        float(xs.min()),
+        float(ys.min()),
+        float(xs.max() + 1 - xs.min()),
+        float(ys.max() + 1 - ys.min()),
+    )

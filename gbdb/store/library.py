@@ -1,0 +1,854 @@
+"""Adding, labelling and removing exemplars: the one place that keeps catalog and files consistent.
+
+Every operation writes its files first (each under a temporary name, then renamed into place)
+and commits the catalog rows last, as the point of no return. A process killed anywhere leaves
+the database as before the operation (plus orphan files, which ``check`` finds and ``repair``
+moves to ``quarantine/``) or as after it; never an exemplar with missing parts.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import os
+import shutil
+import signal
+import uuid
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import selectinload
+
+from gbdb import imageio
+from gbdb.errors import (
+    DuplicateError,
+    GbdbError,
+    InputError,
+    NotFoundError,
+    ParameterMismatchError,
+)
+from gbdb.formats.labels import JointLabel, joints_array, validate_joints
+from gbdb.params import DEFAULT, Params, descriptor_hash
+from gbdb.partmasks import default_part_masks
+from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template, skeleton_from_dict
+from gbdb.store import descriptors as descriptor_store
+from gbdb.store.database import Database
+from gbdb.store.models import (
+    DescriptorSet,
+    Exemplar,
+    Image,
+    Joint,
+    PartMask,
+    Template,
+    Visibility,
+)
+
+#: Named places in add_exemplar where ``GBDB_CRASH_AT=<name>`` kills the process (crash tests).
+CRASH_POINTS = (
+    "image_written",
+    "mask_written",
+    "part_masks_written",
+    "descriptors_written",
+    "before_commit",
+    "after_commit",
+)
+
+#: Margin around the labelled joints' box when a silhouette is estimated from them.
+JOINT_BOX_MARGIN = 0.15
+
+
+#: Callables run at the named points (tests use them to force two writers to overlap).
+HOOKS: dict[str, list[Callable[[], None]]] = {}
+
+
+def _crash_point(name: str) -> None:
+    if os.environ.get("GBDB_CRASH_AT") == name:
+        os.kill(os.getpid(), signal.SIGKILL)
+    for hook in HOOKS.get(name, ()):
+        hook()
+
+
+class ConflictError(GbdbError):
+    """A save started from an older version of the exemplar than the one stored."""
+
+    def __init__(self, message: str, current_version: int):
+        super().__init__(message)
+        self.current_version = current_version
+
+
+@dataclass(frozen=True)
+class ExemplarInfo:
+    """Everything about one exemplar, detached from the catalog session."""
+
+    id: int
+    uid: str
+    template: str
+    image_file: Path
+    image_sha256: str
+    width: int
+    height: int
+    bbox: tuple[float, float, float, float]
+    mask_file: Path
+    mask_estimated: bool
+    source: str | None
+    sequence: str | None
+    external_id: str | None
+    extra: dict | None
+    original_name: str | None
+    joints: list[JointLabel]
+    edited_parts: list[str]
+    version: int
+    created_at: dt.datetime
+    updated_at: dt.datetime
+    descriptor_hashes: list[str] = field(default_factory=list)
+    n_points: int | None = None
+
+    @property
+    def labelled(self) -> bool:
+        return bool(self.joints)
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "uid": self.uid,
+            "template": self.template,
+            "image": str(self.image_file),
+            "width": self.width,
+            "height": self.height,
+            "bbox": list(self.bbox),
+            "mask_estimated": self.mask_estimated,
+            "source": self.source,
+            "sequence": self.sequence,
+            "joints": [j.to_dict() for j in self.joints],
+            "edited_parts": self.edited_parts,
+            "version": self.version,
+            "n_points": self.n_points,
+            "created_at": self.created_at.isoformat(),
+        }
+
+
+@dataclass
+class CheckReport:
+    """What ``check`` found. ``ok`` when nothing is damaged and nothing is orphaned."""
+
+    exemplars: int = 0
+    damaged: list[str] = field(default_factory=list)
+    orphans: list[Path] = field(default_factory=list)
+    missing_descriptors: list[int] = field(default_factory=list)
+    repaired: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not (self.damaged or self.orphans or self.missing_descriptors)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write bytes under a temporary name in the same folder, fsync, then rename into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _box_key(bbox: tuple[float, float, float, float]) -> str:
+    return ",".join(f"{v:.1f}" for v in bbox)
+
+
+def _image_ext(data: bytes) -> str:
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return ".png"
+    if data[:3] == b"\xff\xd8\xff":
+        return ".jpg"
+    return ".img"
+
+
+def _joint_rows(joints: list[JointLabel]) -> list[Joint]:
+    return [Joint(name=j.name, visibility=Visibility(j.visibility), x=j.x, y=j.y) for j in joints]
+
+
+def _labels_of(ex: Exemplar) -> list[JointLabel]:
+    skel_order = {n: i for i, n in enumerate(ex.template.definition["joints"])}
+    rows = sorted(ex.joints, key=lambda j: skel_order.get(j.name, 1 << 30))
+    return [JointLabel(j.name, j.visibility.value, j.x, j.y) for j in rows]
+
+
+class Library:
+    """The exemplar library of one database.
+
+    Parameters
+    ----------
+    db : an open Database.
+    params : descriptor and sampling settings used for new descriptors.
+    """
+
+    def __init__(self, db: Database, params: Params = DEFAULT):
+        self.db = db
+        self.params = params
+        self.param_hash = descriptor_hash(params.descriptor, params.sampling)
+
+    # -- paths -------------------------------------------------------------------------------
+    def _abs(self, rel: str) -> Path:
+        return self.db.root / rel
+
+    def _content_file(self, data: bytes, ext: str) -> tuple[str, str]:
+        sha = _sha256(data)
+        rel = f"images/{sha[:2]}/{sha}{ext}"
+        path = self._abs(rel)
+        if not path.exists():
+            write_atomic(path, data)
+        return sha, rel
+
+    # -- templates ---------------------------------------------------------------------------
+    def _template_row(self, session, skeleton: Skeleton) -> Template:
+        row = session.execute(
+            select(Template).where(Template.name == skeleton.name)
+        ).scalar_one_or_none()
+        if row is None:
+            row = Template(name=skeleton.name, definition=skeleton.to_dict())
+            session.add(row)
+            session.flush()
+        elif row.definition != skeleton.to_dict():
+            raise InputError(
+                f"template {skeleton.name!r} in this database differs from the one given; "
+                "choose another name"
+            )
+        return row
+
+    def skeleton(self, name: str) -> Skeleton:
+        """The template stored in the catalog under ``name``, else the built-in one."""
+        with self.db.session() as s:
+            row = s.execute(select(Template).where(Template.name == name)).scalar_one_or_none()
+            if row is not None:
+                return skeleton_from_dict(row.definition)
+        return load_template(name)
+
+    # -- reading -----------------------------------------------------------------------------
+    def _info(self, ex: Exemplar) -> ExemplarInfo:
+        sets = [d for d in ex.descriptor_sets if d.status == "complete"]
+        current = next((d for d in sets if d.param_hash == self.param_hash), None)
+        return ExemplarInfo(
+            id=ex.id,
+            uid=ex.uid,
+            template=ex.template.name,
+            image_file=self._abs(ex.image.file),
+            image_sha256=ex.image.sha256,
+            width=ex.image.width,
+            height=ex.image.height,
+            bbox=(ex.bbox_x, ex.bbox_y, ex.bbox_w, ex.bbox_h),
+            mask_file=self._abs(ex.mask_file),
+            mask_estimated=ex.mask_estimated,
+            source=ex.source,
+            sequence=ex.sequence,
+            external_id=ex.external_id,
+            extra=ex.extra,
+            original_name=ex.image.original_name,
+            joints=_labels_of(ex),
+            edited_parts=[p.part for p in ex.part_masks],
+            version=ex.version,
+            created_at=ex.created_at,
+            updated_at=ex.updated_at,
+            descriptor_hashes=[d.param_hash for d in sets],
+            n_points=current.n_points if current else None,
+        )
+
+    @staticmethod
+    def _load_options():
+        return (
+            selectinload(Exemplar.image),
+            selectinload(Exemplar.template),
+            selectinload(Exemplar.joints),
+            selectinload(Exemplar.part_masks),
+            selectinload(Exemplar.descriptor_sets),
+        )
+
+    def get(self, exemplar_id: int) -> ExemplarInfo:
+        """One exemplar; NotFoundError if there is none with that id."""
+        with self.db.session() as s:
+            ex = s.execute(
+                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
+            ).scalar_one_or_none()
+            if ex is None:
+                raise NotFoundError(f"no exemplar {exemplar_id}")
+            return self._info(ex)
+
+    def list(
+        self,
+        ids: Iterable[int] | None = None,
+        sequence: str | None = None,
+        unlabeled: bool = False,
+    ) -> list[ExemplarInfo]:
+        """Exemplars in id order, optionally only some ids, one sequence or the unlabelled."""
+        q = select(Exemplar).options(*self._load_options()).order_by(Exemplar.id)
+        if ids is not None:
+            ids = list(ids)
+            q = q.where(Exemplar.id.in_(ids))
+        if sequence is not None:
+            q = q.where(Exemplar.sequence == sequence)
+        with self.db.session() as s:
+            out = [self._info(ex) for ex in s.execute(q).scalars()]
+        if ids is not None:
+            missing = sorted(set(ids) - {e.id for e in out})
+            if missing:
+                raise NotFoundError(f"no exemplar {', '.join(map(str, missing))}")
+        if unlabeled:
+            out = [e for e in out if not e.labelled]
+        return out
+
+    def count(self) -> int:
+        with self.db.session() as s:
+            return s.execute(select(func.count(Exemplar.id))).scalar_one()
+
+    def load_image(self, info: ExemplarInfo) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of an exemplar's stored image."""
+        return imageio.load_image(info.image_file)
+
+    def load_mask(self, info: ExemplarInfo) -> np.ndarray:
+        """(H, W) bool silhouette."""
+        return imageio.load_mask(info.mask_file, (info.height, info.width))
+
+    def part_masks(
+        self, info: ExemplarInfo, mask: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Each part's mask: the user's edited one where there is one, else the default."""
+        skel = self.skeleton(info.template)
+        mask = self.load_mask(info) if mask is None else mask
+        xy, _ = joints_array(info.joints, skel)
+        out = default_part_masks(skel, xy, mask, person_height=info.bbox[3])
+        with self.db.session() as s:
+            rows = s.execute(select(PartMask).where(PartMask.exemplar_id == info.id)).scalars()
+            for row in rows:
+                out[row.part] = imageio.load_mask(self._abs(row.mask_file), mask.shape)
+        return out
+
+    # -- adding ------------------------------------------------------------------------------
+    def add_exemplar(
+        self,
+        image: str | os.PathLike | bytes,
+        *,
+        mask: str | os.PathLike | bytes | np.ndarray | None = None,
+        background: str | os.PathLike | np.ndarray | None = None,
+        bbox: tuple[float, float, float, float] | None = None,
+        joints: list[JointLabel] | None = None,
+        part_masks: dict[str, np.ndarray] | None = None,
+        template: str | Skeleton = DEFAULT_TEMPLATE,
+        sequence: str | None = None,
+        source: str | None = None,
+        external_id: str | None = None,
+        extra: dict | None = None,
+        original_name: str | None = None,
+        decoded: np.ndarray | None = None,
+    ) -> ExemplarInfo:
+        """Add one person in one image.
+
+        Parameters
+        ----------
+        image : path or the file's bytes (stored as given, content-addressed).
+        mask : the person's silhouette: a path, PNG bytes or an (H, W) bool array.
+        background : an empty plate of the same scene, for background subtraction.
+        bbox : (x, y, w, h) of the person; default the silhouette's box. Without a mask or
+            background, GrabCut estimates the silhouette from this box (or from the joints' box
+            plus a margin) and the exemplar is marked as estimated.
+        joints : labelled joints (validated against the template and the image).
+        part_masks : edited part masks, part name -> (H, W) bool.
+        template : a built-in template name or a Skeleton.
+        decoded : the image already decoded (H, W, 3) uint8, to avoid decoding twice.
+
+        Raises
+        ------
+        InputError, NotFoundError, DuplicateError
+            Before anything is written.
+        """
+        # 1. Everything that can be refused is checked before any file is written.
+        if isinstance(image, bytes):
+            data, what = image, original_name or "image"
+        else:
+            data, what = imageio.read_bytes(image), str(image)
+            original_name = original_name or Path(image).name
+        pixels = decoded if decoded is not None else imageio.decode_image(data, what)
+        h, w = pixels.shape[:2]
+        skel = template if isinstance(template, Skeleton) else load_template(template)
+        joints = validate_joints(list(joints or []), skel, (h, w))
+        estimated = False
+        if mask is not None:
+            if isinstance(mask, np.ndarray):
+                silhouette = np.asarray(mask)
+                if silhouette.shape != (h, w):
+                    raise InputError(
+                        f"mask of size {silhouette.shape[1]} x {silhouette.shape[0]} does not "
+                        f"match the image's {w} x {h}"
+                    )
+                if silhouette.dtype != bool:
+                    if not np.all(np.isin(silhouette, (0, 1, 255))):
+                        raise InputError("mask is not binary")
+                    silhouette = silhouette > 0
+            elif isinstance(mask, bytes):
+                silhouette = imageio.decode_mask(mask, (h, w))
+            else:
+                silhouette = imageio.load_mask(mask, (h, w))
+        elif background is not None:
+            plate = (
+                background if isinstance(background, np.ndarray) else imageio.load_image(background)
+            )
+            silhouette = imageio.mask_from_background(pixels, plate)
+            if bbox is not None:
+                silhouette &= _box_mask(bbox, (h, w))
+                silhouette = imageio.largest_component(silhouette)
+        else:
+            box = bbox if bbox is not None else _joints_box(joints, (h, w))
+            if box is None:
+                raise InputError(
+                    f"{what}: no silhouette; give a mask, a background plate, a box or joints "
+                    "(GrabCut then estimates it)"
+                )
+            silhouette = imageio.grabcut_mask(pixels, box)
+            estimated = True
+        if not silhouette.any():
+            raise InputError(f"{what}: the silhouette is empty")
+        if bbox is None:
+            bbox = imageio.mask_bbox(silhouette)
+        bbox = tuple(float(v) for v in bbox)
+        if bbox[2] <= 0 or bbox[3] <= 0:
+            raise InputError(f"{what}: box {bbox} has no area")
+        edited = {}
+        for part, m in (part_masks or {}).items():
+            skel.part(part)  # unknown part -> error
+            m = np.asarray(m)
+            if m.shape != (h, w):
+                raise InputError(
+                    f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
+                    f"image's {w} x {h}"
+                )
+            edited[part] = m.astype(bool)
+        image_sha = _sha256(data)
+        box_key = _box_key(bbox)
+        with self.db.session() as s:
+            dup = s.execute(
+                select(Exemplar.id)
+                .join(Image)
+                .join(Template)
+                .where(
+                    Image.sha256 == image_sha,
+                    Template.name == skel.name,
+                    Exemplar.box_key == box_key,
+                )
+            ).scalar_one_or_none()
+        if dup is not None:
+            raise DuplicateError(f"{what}: this person is already exemplar {dup}")
+
+        # 2. Files, each complete before the next.
+        uid = uuid.uuid4().hex
+        _, image_rel = self._content_file(data, _image_ext(data))
+        _crash_point("image_written")
+        mask_sha, mask_rel = self._content_file(imageio.encode_png(silhouette), ".png")
+        _crash_point("mask_written")
+        part_rows = []
+        for part, m in edited.items():
+            psha, prel = self._content_file(imageio.encode_png(m), ".png")
+            part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
+        _crash_point("part_masks_written")
+        features = self._extract(pixels, silhouette, image_sha)
+        desc_rel = f"descriptors/{uid}-{self.param_hash}.h5"
+        descriptor_store.write_features(self._abs(desc_rel), features)
+        _crash_point("descriptors_written")
+        point_parts = self._point_parts(features.xy, skel, joints, silhouette, bbox, edited)
+
+        # 3. The catalog rows: the point of no return.
+        try:
+            with self.db.write() as s:
+                tpl = self._template_row(s, skel)
+                img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one_or_none()
+                if img is None:
+                    img = Image(
+                        sha256=image_sha,
+                        file=image_rel,
+                        width=w,
+                        height=h,
+                        original_name=original_name,
+                    )
+                    s.add(img)
+                    s.flush()
+                ex = Exemplar(
+                    uid=uid,
+                    image_id=img.id,
+                    template_id=tpl.id,
+                    bbox_x=bbox[0],
+                    bbox_y=bbox[1],
+                    bbox_w=bbox[2],
+                    bbox_h=bbox[3],
+                    box_key=box_key,
+                    mask_sha256=mask_sha,
+                    mask_file=mask_rel,
+                    mask_estimated=estimated,
+                    source=source or original_name,
+                    sequence=sequence,
+                    external_id=external_id,
+                    extra=extra,
+                    version=1,
+                )
+                ex.joints = _joint_rows(joints)
+                ex.part_masks = part_rows
+                ex.descriptor_sets = [
+                    DescriptorSet(
+                        param_hash=self.param_hash,
+                        file=desc_rel,
+                        n_points=int(len(features.xy)),
+                        status="complete",
+                        point_parts=point_parts,
+                    )
+                ]
+                s.add(ex)
+                s.flush()
+                new_id = ex.id
+                _crash_point("before_commit")
+        except IntegrityError:
+            self._abs(desc_rel).unlink(missing_ok=True)
+            raise DuplicateError(f"{what}: this person was just added by another process") from None
+        _crash_point("after_commit")
+        return self.get(new_id)
+
+    def _extract(self, pixels: np.ndarray, silhouette: np.ndarray, image_sha: str):
+        from gbdb.features import extract_features
+
+        # The sampling's rng comes from the image's content: the same exemplar always gets the
+        # same points, on any machine.
+        seed = int(image_sha[:8], 16)
+        return extract_features(pixels, silhouette, role="exemplar", params=self.params, rng=seed)
+
+    def _point_parts(
+        self,
+        xy: np.ndarray,
+        skel: Skeleton,
+        joints: list[JointLabel],
+        silhouette: np.ndarray,
+        bbox,
+        edited: dict[str, np.ndarray],
+    ) -> bytes:
+        from gbdb.features import label_points
+
+        jxy, _ = joints_array(joints, skel)
+        masks = default_part_masks(skel, jxy, silhouette, person_height=bbox[3])
+        masks.update(edited)
+        if len(xy) == 0 or not masks:
+            return np.full(len(xy), -1, np.int8).tobytes()
+        return np.asarray(label_points(xy, masks, skel), np.int8).tobytes()
+
+    # -- labelling ---------------------------------------------------------------------------
+    def set_labels(
+        self,
+        exemplar_id: int,
+        *,
+        joints: list[JointLabel] | None = None,
+        part_masks: dict[str, np.ndarray | None] | None = None,
+        expected_version: int | None = None,
+        template: str | None = None,
+    ) -> ExemplarInfo:
+        """Replace an exemplar's joints and/or edited part masks in one step.
+
+        Parameters
+        ----------
+        joints : the full new list of joints (None keeps the current ones).
+        part_masks : part name -> (H, W) bool to keep as edited, or None to reset that part to
+            its default. Parts not named keep their current mask.
+        expected_version : the version the caller's edit started from; a save over a newer
+            version raises ConflictError instead of overwriting someone's work.
+        template : change the exemplar's template (its joints must then fit the new one).
+        """
+        info = self.get(exemplar_id)
+        skel = load_template(template) if template else self.skeleton(info.template)
+        size = (info.height, info.width)
+        new_joints = (
+            validate_joints(list(joints), skel, size)
+            if joints is not None
+            else validate_joints(info.joints, skel, size)
+        )
+        new_files = {}
+        for part, m in (part_masks or {}).items():
+            skel.part(part)
+            if m is None:
+                new_files[part] = None
+                continue
+            m = np.asarray(m)
+            if m.shape != size:
+                raise InputError(
+                    f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
+                    f"image's {size[1]} x {size[0]}"
+                )
+            new_files[part] = self._content_file(imageio.encode_png(m.astype(bool)), ".png")
+        silhouette = self.load_mask(info)
+        current_set = self._current_set_file(info)
+        with self.db.write() as s:
+            ex = s.execute(
+                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
+            ).scalar_one_or_none()
+            if ex is None:
+                raise NotFoundError(f"no exemplar {exemplar_id}")
+            if expected_version is not None and ex.version != expected_version:
+                raise ConflictError(
+                    f"exemplar {exemplar_id} was changed by someone else (version {ex.version}, "
+                    f"your edit started from {expected_version})",
+                    ex.version,
+                )
+            if template:
+                ex.template_id = self._template_row(s, skel).id
+            if joints is not None:
+                ex.joints.clear()
+                s.flush()
+                ex.joints.extend(_joint_rows(new_joints))
+            by_part = {p.part: p for p in ex.part_masks}
+            for part, val in new_files.items():
+                if part in by_part:
+                    ex.part_masks.remove(by_part.pop(part))
+                    s.flush()
+                if val is not None:
+                    ex.part_masks.append(PartMask(part=part, mask_sha256=val[0], mask_file=val[1]))
+            ex.version += 1
+            ex.updated_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
+            s.flush()
+            # Re-label the sample points by part; the descriptor file itself stays as it is.
+            if current_set is not None:
+                edited = {}
+                for p in ex.part_masks:
+                    m = new_files.get(p.part)
+                    edited[p.part] = imageio.load_mask(self._abs(p.mask_file), size)
+                    del m
+                xy = descriptor_store.read_features(self._abs(current_set)).xy
+                parts = self._point_parts(xy, skel, new_joints, silhouette, info.bbox, edited)
+                for d in ex.descriptor_sets:
+                    if d.param_hash == self.param_hash:
+                        d.point_parts = parts
+        return self.get(exemplar_id)
+
+    def set_joints(self, exemplar_id: int, joints: list[JointLabel], **kw) -> ExemplarInfo:
+        """Replace an exemplar's joints; see :meth:`set_labels`."""
+        return self.set_labels(exemplar_id, joints=joints, **kw)
+
+    def set_part_masks(
+        self, exemplar_id: int, masks: dict[str, np.ndarray | None], **kw
+    ) -> ExemplarInfo:
+        """Replace (or, with None, reset) edited part masks; see :meth:`set_labels`."""
+        return self.set_labels(exemplar_id, part_masks=masks, **kw)
+
+    def _current_set_file(self, info: ExemplarInfo) -> str | None:
+        with self.db.session() as s:
+            return s.execute(
+                select(DescriptorSet.file).where(
+                    DescriptorSet.exemplar_id == info.id,
+                    DescriptorSet.param_hash == self.param_hash,
+                    DescriptorSet.status == "complete",
+                )
+            ).scalar_one_or_none()
+
+    # -- removing ----------------------------------------------------------------------------
+    def remove_exemplar(self, exemplar_id: int) -> None:
+        """Remove an exemplar; its files go once no other row refers to them."""
+        with self.db.write() as s:
+            ex = s.execute(
+                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
+            ).scalar_one_or_none()
+            if ex is None:
+                raise NotFoundError(f"no exemplar {exemplar_id}")
+            files = [ex.mask_file] + [p.mask_file for p in ex.part_masks]
+            files += [d.file for d in ex.descriptor_sets]
+            img = ex.image
+            s.delete(ex)
+            s.flush()
+            others = s.execute(
+                select(func.count(Exemplar.id)).where(Exemplar.image_id == img.id)
+            ).scalar_one()
+            if others == 0:
+                files.append(img.file)
+                s.delete(img)
+        # After the commit: delete what nothing refers to any more (a crash here leaves orphans
+        # for `check`, never a row without its files).
+        referenced = self._referenced_files()
+        for rel in files:
+            if rel not in referenced:
+                self._abs(rel).unlink(missing_ok=True)
+
+    # -- descriptors -------------------------------------------------------------------------
+    def load_features(self, info: ExemplarInfo):
+        """An exemplar's stored features and each point's part index.
+
+        Returns
+        -------
+        features : gbdb.features.Features
+        point_parts : (N,) int8, index into the template's parts, -1 for none
+
+        Raises
+        ------
+        ParameterMismatchError
+            If the exemplar has no descriptors for the current parameters.
+        """
+        with self.db.session() as s:
+            row = s.execute(
+                select(DescriptorSet).where(
+                    DescriptorSet.exemplar_id == info.id,
+                    DescriptorSet.param_hash == self.param_hash,
+                    DescriptorSet.status == "complete",
+                )
+            ).scalar_one_or_none()
+        if row is None:
+            raise ParameterMismatchError(
+                f"exemplar {info.id} has descriptors for other parameters "
+                f"({', '.join(info.descriptor_hashes) or 'none'}, current {self.param_hash}); "
+                "run `gbdb reindex`"
+            )
+        feats = descriptor_store.read_features(self._abs(row.file), expected_hash=self.param_hash)
+        parts = (
+            np.frombuffer(row.point_parts, np.int8).copy()
+            if row.point_parts is not None
+            else np.full(len(feats.xy), -1, np.int8)
+        )
+        return feats, parts
+
+    def reindex(
+        self, progress: Callable[[int, int], None] | None = None, force: bool = False
+    ) -> int:
+        """Compute descriptors for every exemplar that lacks them for the current parameters.
+
+        Each exemplar is committed on its own, so an interrupted reindex resumes where it
+        stopped. Returns the number of exemplars (re)computed.
+        """
+        todo = [e for e in self.list() if force or self.param_hash not in e.descriptor_hashes]
+        for k, info in enumerate(todo):
+            self._reindex_one(info)
+            if progress:
+                progress(k + 1, len(todo))
+        return len(todo)
+
+    def _reindex_one(self, info: ExemplarInfo) -> None:
+        pixels = self.load_image(info)
+        silhouette = self.load_mask(info)
+        features = self._extract(pixels, silhouette, info.image_sha256)
+        rel = f"descriptors/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
+        descriptor_store.write_features(self._abs(rel), features)
+        skel = self.skeleton(info.template)
+        edited = {
+            k: v
+            for k, v in self.part_masks(info, silhouette).items()
+            if k in set(info.edited_parts)
+        }
+        parts = self._point_parts(features.xy, skel, info.joints, silhouette, info.bbox, edited)
+        old_files = []
+        with self.db.write() as s:
+            ex = s.get(Exemplar, info.id)
+            if ex is None:
+                self._abs(rel).unlink(missing_ok=True)
+                return
+            for d in list(ex.descriptor_sets):
+                old_files.append(d.file)
+                ex.descriptor_sets.remove(d)
+            s.flush()
+            ex.descriptor_sets.append(
+                DescriptorSet(
+                    param_hash=self.param_hash,
+                    file=rel,
+                    n_points=int(len(features.xy)),
+                    status="complete",
+                    point_parts=parts,
+                )
+            )
+        for f in old_files:
+            self._abs(f).unlink(missing_ok=True)
+
+    # -- checking ----------------------------------------------------------------------------
+    def _referenced_files(self) -> set[str]:
+        with self.db.session() as s:
+            refs = set(s.execute(select(Image.file)).scalars())
+            refs |= set(s.execute(select(Exemplar.mask_file)).scalars())
+            refs |= set(s.execute(select(PartMask.mask_file)).scalars())
+            refs |= set(s.execute(select(DescriptorSet.file)).scalars())
+        return refs
+
+    def check(self, repair: bool = False) -> CheckReport:
+        """Verify that every row has its files and every file its row.
+
+        With ``repair``, files no row refers to (what a crash left half-done) move to
+        ``quarantine/<time>/``, and missing descriptor files of otherwise complete exemplars are
+        recomputed. Complete exemplars are never touched.
+        """
+        report = CheckReport()
+        refs = self._referenced_files()
+        infos = self.list()
+        report.exemplars = len(infos)
+        for info in infos:
+            for label, path in (("image", info.image_file), ("mask", info.mask_file)):
+                if not path.is_file():
+                    report.damaged.append(f"exemplar {info.id}: {label} file {path} is missing")
+            if self.param_hash in info.descriptor_hashes:
+                rel = self._current_set_file(info)
+                if rel is None or not self._abs(rel).is_file():
+                    report.missing_descriptors.append(info.id)
+                else:
+                    try:
+                        descriptor_store.read_features(self._abs(rel))
+                    except GbdbError:
+                        report.missing_descriptors.append(info.id)
+        for sub in ("images", "descriptors"):
+            base = self.db.root / sub
+            if not base.is_dir():
+                continue
+            for path in sorted(base.rglob("*")):
+                if path.is_file():
+                    rel = path.relative_to(self.db.root).as_posix()
+                    if rel not in refs:
+                        report.orphans.append(path)
+        if repair:
+            if report.orphans:
+                stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+                qdir = self.db.quarantine_dir / stamp
+                for path in report.orphans:
+                    dest = qdir / path.relative_to(self.db.root)
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.move(str(path), dest)
+                    report.repaired.append(f"moved {path.relative_to(self.db.root)} to {dest}")
+            for ex_id in report.missing_descriptors:
+                self._reindex_one(self.get(ex_id))
+                report.repaired.append(f"recomputed descriptors of exemplar {ex_id}")
+            report.orphans = []
+            report.missing_descriptors = []
+        return report
+
+
+def _box_mask(bbox, shape) -> np.ndarray:
+    h, w = shape
+    m = np.zeros(shape, bool)
+    x0, y0 = max(0, int(bbox[0])), max(0, int(bbox[1]))
+    x1, y1 = min(w, int(np.ceil(bbox[0] + bbox[2]))), min(h, int(np.ceil(bbox[1] + bbox[3])))
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def _joints_box(joints: list[JointLabel], shape) -> tuple[float, float, float, float] | None:
+    pts = np.array([(j.x, j.y) for j in joints if j.visibility != "absent"], float)
+    if len(pts) < 2:
+        return None
+    h, w = shape
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    margin = JOINT_BOX_MARGIN * max(hi - lo)
+    x0, y0 = max(0.0, lo[0] - margin), max(0.0, lo[1] - margin)
+    x1, y1 = min(float(w), hi[0] + margin), min(float(h), hi[1] + margin)
+    return (x0, y0, x1 - x0, y1 - y0)

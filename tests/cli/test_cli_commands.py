@@ -1,0 +1,144 @@
+"""The command line: every command exists and has help with an example; the main flows work."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from gbdb.cli.app import main
+
+EXPECTED_COMMANDS = [
+    ["init"],
+    ["add-exemplar"],
+    ["list"],
+    ["show"],
+    ["rm"],
+    ["import", "coco"],
+    ["export", "coco"],
+    ["check"],
+    ["reindex"],
+    ["db", "upgrade"],
+    ["demo"],
+]
+
+
+def run(capsys, *args) -> tuple[int, str, str]:
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("command", EXPECTED_COMMANDS, ids=" ".join)
+def test_every_command_has_help_with_an_example(capsys, command):
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0, f"gbdb {' '.join(command)} is missing"
+    assert "Example:" in out, f"gbdb {' '.join(command)} --help has no example"
+    assert len(out.split("Example:")[0].strip()) > 20
+
+
+def test_top_level_help_lists_the_commands(capsys):
+    code, out, _ = run(capsys, "--help")
+    assert code == 0
+    for command in {c[0] for c in EXPECTED_COMMANDS}:
+        assert command in out
+
+
+def test_usage_error_exits_2_and_library_error_exits_1(capsys, tmp_path):
+    code, _, err = run(capsys, "list", "--no-such-option")
+    assert code == 2
+    code, _, err = run(capsys, "list", "--db", str(tmp_path / "nowhere"))
+    assert code == 1
+    assert err.startswith("gbdb: error:") and err.count("\n") == 1
+
+
+def test_init_add_list_show_rm(capsys, tmp_path, walker_files):
+    db = str(tmp_path / "db")
+    assert run(capsys, "init", "--db", db)[0] == 0
+    img, mask, fig = walker_files[0]
+    code, out, err = run(capsys, "add-exemplar", str(img), "--mask", str(mask), "--db", db)
+    assert code == 0, err
+    assert "added exemplar 1" in out
+    code, out, _ = run(capsys, "list", "--db", db, "--json")
+    listed = json.loads(out)
+    assert [e["id"] for e in listed] == [1]
+    pic = tmp_path / "show.png"
+    code, out, _ = run(capsys, "show", "1", "--db", db, "--out", str(pic))
+    assert code == 0 and pic.stat().st_size > 1000
+    assert run(capsys, "rm", "1", "--db", db, "--yes")[0] == 0
+    code, out, _ = run(capsys, "list", "--db", db, "--json")
+    assert json.loads(out) == []
+
+
+def test_bulk_add_with_mask_pattern_reports_refusals(capsys, tmp_path, walker_files):
+    db = str(tmp_path / "db")
+    run(capsys, "init", "--db", db)
+    folder = walker_files[0][0].parent
+    # one image whose mask is missing: it is refused, the others are added
+    walker_files[-1][1].unlink()
+    code, out, err = run(
+        capsys,
+        "add-exemplar",
+        str(folder),
+        "--masks-like",
+        "{dir}/../masks/{stem}-map.png",
+        "--db",
+        db,
+    )
+    assert code == 1
+    assert f"refused: {walker_files[-1][0]}" in err
+    assert f"added {len(walker_files) - 1} of {len(walker_files)}" in out
+    code, out, _ = run(capsys, "list", "--db", db, "--json")
+    assert len(json.loads(out)) == len(walker_files) - 1
+
+
+def test_labels_file_and_show_json(capsys, tmp_path, walker_files):
+    db = str(tmp_path / "db")
+    run(capsys, "init", "--db", db)
+    img, mask, fig = walker_files[0]
+    labels = {
+        "format": "gbdb-labels",
+        "version": 1,
+        "joints": [
+            {
+                "name": "head",
+                "visibility": "visible",
+                "x": float(fig.joints[0, 0]),
+                "y": float(fig.joints[0, 1]),
+            },
+            {"name": "left_knee", "visibility": "absent"},
+        ],
+    }
+    lf = tmp_path / "labels.json"
+    lf.write_text(json.dumps(labels))
+    code, _, err = run(
+        capsys, "add-exemplar", str(img), "--mask", str(mask), "--labels", str(lf), "--db", db
+    )
+    assert code == 0, err
+    code, out, _ = run(capsys, "show", "1", "--db", db, "--json")
+    shown = json.loads(out)
+    assert {j["name"]: j["visibility"] for j in shown["joints"]} == {
+        "head": "visible",
+        "left_knee": "absent",
+    }
+
+
+def test_db_default_location_is_gbdb_data(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("GBDB_DB", raising=False)
+    assert run(capsys, "init")[0] == 0
+    assert (tmp_path / "gbdb-data" / "gbdb.json").is_file()
+    monkeypatch.setenv("GBDB_DB", str(tmp_path / "other"))
+    assert run(capsys, "init")[0] == 0
+    assert (tmp_path / "other" / "gbdb.json").is_file()
+
+
+def test_gbdb_script_runs_as_a_process(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "gbdb.cli.app", "list", "--db", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("gbdb: error:")
