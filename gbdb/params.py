@@ -30,10 +30,13 @@ class DescriptorParams:
     channel_angles_deg: tuple[float, ...] = (0.0, 45.0, 90.0, 135.0)
     #: Gain of the sigmoid tanh(gain * v) that compresses the absolute channel responses v
     #: (v: directional derivative of the [0, 1] grey level per normalised pixel).
-    sigmoid_gain: float = 8.0
+    sigmoid_gain: float = 16.0
     #: Keep only oriented edges after non-maximum suppression (Berg's sparse signal) or the dense
     #: channel.
     sparse: bool = False
+    #: Gradient threshold (Canny, 8-bit grey levels) of the sparse variant's non-maximum suppressed
+    #: edges; low, since the sigmoid already discounts weak edges.
+    sparse_threshold: float = 10.0
     #: Take the absolute value of the oriented response (off only for the contrast control in the
     #: tests: signed channels cannot be steered over a half turn).
     absolute: bool = True
@@ -79,7 +82,7 @@ class SamplingParams:
     mask_dilation: int = 3
     #: Sample points are at least this far apart (pixels of the normalised person); fewer points
     #: than asked for come back when the edges are too short.
-    min_distance: float = 2.0
+    min_distance: float = 1.0
 
 
 @dataclass(frozen=True)

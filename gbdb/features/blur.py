@@ -278,9 +278,13 @@ def build_stack(
         factors = tuple(1 for _ in sigmas)
     else:
         ix, iy = ch.gradients(norm.grey)
-        chans = ch.oriented_channels(
-            ix, iy, norm.support, angles, dp, edges=edges if dp.sparse else None
-        )
+        thin = None
+        if dp.sparse:
+            # Berg's sparse signal: the thin ridge of non-maximum suppressed gradients (Canny with
+            # one low threshold, so no hysteresis). It does not depend on phi: steering stays exact.
+            t = dp.sparse_threshold
+            thin = cv2.Canny(norm.grey, t, t, L2gradient=True) > 0
+        chans = ch.oriented_channels(ix, iy, norm.support, angles, dp, edges=thin)
         levels, factors = blur_levels(chans, sigmas)
     reach = max(r / f for r, f in zip(radii, factors, strict=True))
     atlas, origins, shapes = pack_atlas(levels, pad=math.ceil(reach) + 2)
