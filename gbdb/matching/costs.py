@@ -98,7 +98,8 @@ def distortion(
     Notes
     -----
     The angle is computed as ``arctan2(|r x s|, r . s)``, equal to the paper's arccos but
-    accurate for small angles, where arccos of a rounded cosine loses half the digits.
+    accurate for small angles, where arccos of a rounded cosine loses half the digits; the
+    arctangent is a polynomial accurate to 5.2e-8 rad (see ``_angle``).
     """
     if not (np.isfinite(unit) and unit > 0):
         raise InputError(f"unit must be a positive length, got {unit!r}")
@@ -106,22 +107,177 @@ def distortion(
     s = np.asarray(s, dtype=np.float64)
     if r.shape[-1:] != (2,) or s.shape[-1:] != (2,):
         raise InputError(f"offsets must have shape (..., 2), got r {r.shape} and s {s.shape}")
-    rx, ry = r[..., 0] / unit, r[..., 1] / unit
-    sx, sy = s[..., 0] / unit, s[..., 1] / unit
-    nr = np.hypot(rx, ry)
-    ns = np.hypot(sx, sy)
+    out = distortion_xy(
+        r[..., 0] / unit,
+        r[..., 1] / unit,
+        s[..., 0] / unit,
+        s[..., 1] / unit,
+        gamma=gamma,
+        alpha_d=alpha_d,
+        beta_d=beta_d,
+    )
+    return np.asarray(out, dtype=np.float64)
+
+
+def distortion_xy(
+    rx: np.ndarray,
+    ry: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    *,
+    gamma: float = 0.1,
+    alpha_d: float = 10.0,
+    beta_d: float = 1.0,
+) -> np.ndarray:
+    """:func:`distortion` on offset components already measured in units.
+
+    Avoids stacking and slicing ``(..., 2)`` arrays, which on large arrays costs more than the
+    arithmetic.
+
+    Parameters
+    ----------
+    rx, ry, sx, sy : array_like
+        Components of the exemplar and query offsets; broadcast together.
+
+    Returns
+    -------
+    D : ndarray
+        Broadcast shape, float64.
+    """
+    rx, ry, sx, sy = (np.asarray(v, dtype=np.float64) for v in (rx, ry, sx, sy))
+    shape = np.broadcast_shapes(rx.shape, ry.shape, sx.shape, sy.shape)
+    if not shape:
+        # In-place ufuncs need arrays, and NumPy turns 0-d results into scalars.
+        rx, ry, sx, sy = (v.reshape(1) for v in (rx, ry, sx, sy))
+    # In-place arithmetic throughout: on the matcher's blocks every fresh temporary costs more
+    # than the operation that fills it.
+    nr = np.sqrt(rx * rx + ry * ry)
+    ns = sx * sx
+    ns += sy * sy
+    np.sqrt(ns, out=ns)
     # Every operation below is symmetric in (r, s) in floating point too: products and sums of
     # two terms commute exactly, and |r x s| is the same either way round.
-    dot = rx * sx + ry * sy
-    cross = np.abs(rx * sy - ry * sx)
-    angle = np.arctan2(cross, dot)
-    prod = nr * ns
+    dot = rx * sx
+    dot += ry * sy
+    cross = rx * sy
+    cross -= ry * sx
+    np.abs(cross, out=cross)
+    return _combine(nr, ns, dot, cross, gamma, alpha_d, beta_d).reshape(shape)
+
+
+def distortion_in_frame(
+    r_length: np.ndarray,
+    along: np.ndarray,
+    across: np.ndarray,
+    *,
+    gamma: float = 0.1,
+    alpha_d: float = 10.0,
+    beta_d: float = 1.0,
+) -> np.ndarray:
+    """:func:`distortion` with the query offset given in the exemplar offset's frame.
+
+    The matcher's pairwise blocks project every candidate onto each edge's direction once
+    (``2 m`` projections per edge) and then need only differences for the ``m^2`` label pairs,
+    which saves most of the arithmetic of :func:`distortion_xy`. The result equals
+    :func:`distortion` to rounding (about 1e-13) but is not bitwise symmetric.
+
+    Parameters
+    ----------
+    r_length : array_like
+        ``|r|`` in units.
+    along, across : array_like
+        Components of ``s`` along ``r / |r|`` and across it (either sign), in units.
+
+    Returns
+    -------
+    D : ndarray
+        Broadcast shape, float64.
+    """
+    r_length, along, across = (np.asarray(v, dtype=np.float64) for v in (r_length, along, across))
+    shape = np.broadcast_shapes(r_length.shape, along.shape, across.shape)
+    if not shape:
+        r_length, along, across = (v.reshape(1) for v in (r_length, along, across))
+    across = np.abs(across)
+    ns = along * along
+    ns += across * across
+    np.sqrt(ns, out=ns)
+    # atan2(|r x s|, r . s) = atan2(|r| across, |r| along): the common factor |r| drops out.
+    return _combine(r_length, ns, along, across, gamma, alpha_d, beta_d).reshape(shape)
+
+
+def _combine(
+    nr: np.ndarray,
+    ns: np.ndarray,
+    dot: np.ndarray,
+    cross: np.ndarray,
+    gamma: float,
+    alpha_d: float,
+    beta_d: float,
+) -> np.ndarray:
+    """D from the lengths and from any positive multiple of (r . s, |r x s|)."""
+    out = _angle(dot, cross)
+    # Rotation: (alpha_d / max(|r||s|, 1) + beta_d) * angle, the product floored at one unit^2.
+    prefactor = nr * ns
+    np.maximum(prefactor, 1.0, out=prefactor)
+    np.divide(alpha_d, prefactor, out=prefactor)
+    prefactor += beta_d
+    out *= prefactor
+    out *= gamma
+    # Scaling: ||r| - |s|| / (|r| + |s|); the sum is positive unless the pair is degenerate,
+    # and degenerate entries are overwritten below.
+    scaling = nr - ns
+    np.abs(scaling, out=scaling)
     total = nr + ns
+    np.maximum(total, _ZERO, out=total)
+    scaling /= total
+    scaling *= 1.0 - gamma
+    out += scaling
     degenerate = (nr < _ZERO) | (ns < _ZERO)
-    angle = np.where(degenerate, np.pi, angle)
-    scaling = np.where(degenerate, 1.0, np.abs(nr - ns) / np.where(degenerate, 1.0, total))
-    rotation = (alpha_d / np.maximum(prod, 1.0) + beta_d) * angle
-    return gamma * rotation + (1.0 - gamma) * scaling
+    if degenerate.any():
+        out[np.broadcast_to(degenerate, out.shape)] = max_distortion(gamma, alpha_d, beta_d)
+    return out
+
+
+# Least-squares fit (on 40001 Chebyshev nodes of [0, 1], made for gbdb) of
+# arctan(t) = t * (1 + c1 t^2 + c2 t^4 + ... + c7 t^14): the absolute error is below 5.2e-8 rad
+# and the constant term is exactly 1, so small angles keep their relative accuracy.
+_ATAN_COEFFS = (
+    1.0,
+    -0.33331610040921483,
+    0.199618601406872,
+    -0.13971536401963558,
+    0.0978005073046554,
+    -0.057569239158027266,
+    0.02289398647863842,
+    -0.004314273384245837,
+)
+
+
+def _angle(dot: np.ndarray, cross: np.ndarray) -> np.ndarray:
+    """``arctan2(cross, dot)`` for ``cross >= 0``, in [0, pi], as a new array.
+
+    NumPy's arctan2 is not vectorised and dominated the time of the matcher's pairwise blocks;
+    this octant reduction and polynomial uses only vectorised arithmetic.
+    """
+    a = np.abs(dot)
+    steep = cross > a
+    t = np.minimum(a, cross)
+    t /= np.maximum(np.maximum(a, cross), 1e-300)
+    u = t * t
+    angle = np.full_like(u, _ATAN_COEFFS[-1])
+    for c in _ATAN_COEFFS[-2::-1]:
+        angle *= u
+        angle += c
+    angle *= t
+    # Undo the reductions without np.where (slow on large arrays): past 45 degrees the legs
+    # swap, angle -> pi/2 - angle; past 90 degrees (negative dot) angle -> pi - angle.
+    u = np.pi / 2 - 2.0 * angle
+    u *= steep
+    angle += u
+    u = np.pi - 2.0 * angle
+    u *= dot < 0
+    angle += u
+    return angle
 
 
 def distortion_from_params(

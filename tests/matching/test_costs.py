@@ -22,7 +22,20 @@ def test_matches_equations_2_and_3():
     nr, ns = 5.0, 10.0
     angle = math.acos((r @ s) / (nr * ns))
     expected = 0.1 * (10.0 / (nr * ns) + 1.0) * angle + 0.9 * abs(nr - ns) / (nr + ns)
-    assert costs.distortion(r, s) == pytest.approx(expected, rel=1e-12)
+    assert costs.distortion(r, s) == pytest.approx(expected, abs=1e-8)
+
+
+def test_angle_is_the_arccos_of_the_paper():
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(20000, 2)) * rng.uniform(0.1, 100, size=(20000, 1))
+    s = rng.normal(size=(20000, 2)) * rng.uniform(0.1, 100, size=(20000, 1))
+    # gamma = 1, alpha_d = 0, beta_d = 1 leaves the bare angle.
+    angle = costs.distortion(r, s, gamma=1.0, alpha_d=0.0, beta_d=1.0)
+    cos = (r * s).sum(1) / (np.linalg.norm(r, axis=1) * np.linalg.norm(s, axis=1))
+    np.testing.assert_allclose(angle, np.arccos(np.clip(cos, -1, 1)), atol=1e-7)
+    cross = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    exact = np.arctan2(np.abs(cross), (r * s).sum(1))
+    np.testing.assert_allclose(angle, exact, atol=6e-8)
 
 
 def test_identical_offsets_cost_nothing():
