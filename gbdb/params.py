@@ -115,6 +115,9 @@ class MatchParams:
     iqp_method: str = "ipfp"
     #: RANSAC inlier tolerance for the per-part transforms, as a fraction of the person's scale.
     ransac_tol: float = 0.1
+    #: Fewer matched points than this and a part's RANSAC fails (two fix a similarity exactly,
+    #: so a third is the least that can vote).
+    ransac_min_points: int = 3
 
 
 @dataclass(frozen=True)
