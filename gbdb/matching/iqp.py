@@ -104,7 +104,9 @@ def _normalise_edges(edges: np.ndarray, n: int) -> np.ndarray:
         raise InputError(f"edges must index points 0..{n - 1}")
     e = np.sort(e.astype(np.int64), axis=1)
     e = e[e[:, 0] != e[:, 1]]
-    return np.unique(e, axis=0).reshape(-1, 2)
+    # Unique pairs through one integer key each: np.unique(axis=0) is several times slower.
+    keys = np.unique(e[:, 0] * n + e[:, 1])
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def _colour_classes(n: int, edges: np.ndarray) -> list[np.ndarray]:
