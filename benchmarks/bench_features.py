@@ -172,13 +172,13 @@ def _variants() -> dict[str, Params]:
         return dataclasses.replace(DEFAULT, descriptor=dataclasses.replace(d, **kw))
 
     return {
-        "dense": DEFAULT,
+        "dense (default, gain 16)": DEFAULT,
         "sparse, NMS threshold 10": v(sparse=True),
         "sparse, NMS threshold 30": v(sparse=True, sparse_threshold=30.0),
-        "dense, gain 4": v(sigmoid_gain=4.0),
-        "dense, gain 16": v(sigmoid_gain=16.0),
+        "dense, gain 8": v(sigmoid_gain=8.0),
         "dense, gain 32": v(sigmoid_gain=32.0),
-        "sparse, gain 16": v(sparse=True, sigmoid_gain=16.0),
+        "dense, gain 128": v(sigmoid_gain=128.0),
+        "sparse, gain 128": v(sparse=True, sigmoid_gain=128.0),
         "dense, radii 0.05-0.35": v(radius_max=0.35),
         "dense, radii 0.05-0.7": v(radius_max=0.7),
         "dense, no scale normalisation": v(normalise_scale=False),
@@ -278,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_storage(people)
     if "retrieval" in want:
         joint_retrieval(people, n_pairs=args.pairs)
+        joint_retrieval(people, n_pairs=args.pairs, query_masks=False)
     return 0
 
 

@@ -31,6 +31,10 @@ import numpy as np
 from gbdb.errors import InputError
 from gbdb.params import DescriptorParams, SamplingParams
 
+#: Largest side of the normalised crop: a tiny person scale over a large region would otherwise
+#: upsample the whole image many times over.
+MAX_CROP_SIDE = 4096
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -204,6 +208,12 @@ def normalise(
         raise InputError(f"bbox: {bbox} lies outside the {w_img} x {h_img} image")
     w_out = max(1, round((x1 - x0) * s))
     h_out = max(1, round((y1 - y0) * s))
+    if max(w_out, h_out) > MAX_CROP_SIDE:
+        raise InputError(
+            f"scale: a person of scale {s_person:.1f} px in a {x1 - x0} x {y1 - y0} px region "
+            f"would be resized to {w_out} x {h_out} px (at most {MAX_CROP_SIDE}); give a mask or "
+            "a box around the person, or a larger scale"
+        )
     sx, sy = w_out / (x1 - x0), h_out / (y1 - y0)
     interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
     crop = grey[y0:y1, x0:x1]

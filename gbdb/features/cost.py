@@ -68,19 +68,24 @@ def gb_costs(
         return np.zeros((t, n, k), np.float32)
     pad = candidates < 0
     safe = np.where(pad, 0, candidates) if pad.any() else candidates
+    na = np.sqrt(np.einsum("tnd,tnd->nt", rotated, rotated))  # (N, T)
+    nq = np.sqrt(np.einsum("md,md->m", query_desc, query_desc))  # (M,)
+    if normalised:
+        # Unit query rows once (M is small); the exemplar side is divided after the product.
+        # A zero descriptor (no edges in reach) stays zero instead of dividing by zero.
+        dq = np.maximum(nq, _EPS)
+        query_desc = query_desc / dq[:, None]
+        da = np.maximum(na, _EPS)
+        sa, ea, eb = -2.0 / da, (na / da) ** 2, ((nq / dq) ** 2)[safe]
+    else:
+        sa, ea, eb = np.full_like(na, -2.0), na**2, (nq**2)[safe]
     qb = query_desc[safe]  # (N, k, D)
     # One batched product over points: (N, k, D) @ (N, D, T) -> (N, k, T).
-    ab = np.matmul(qb, np.ascontiguousarray(rotated.transpose(1, 2, 0)))
-    na = np.sqrt(np.einsum("tnd,tnd->nt", rotated, rotated))  # (N, T)
-    nq = np.sqrt(np.einsum("md,md->m", query_desc, query_desc))
-    nb = nq[safe]  # (N, k)
-    if normalised:
-        # |a/|a| - b/|b||^2 without normalised copies; a zero descriptor stays zero (no edges).
-        da, db = np.maximum(na, _EPS), np.maximum(nb, _EPS)
-        ea, eb = (na / da) ** 2, (nb / db) ** 2
-        sq = ea[:, None, :] + eb[:, :, None] - 2.0 * ab / (da[:, None, :] * db[:, :, None])
-    else:
-        sq = na[:, None, :] ** 2 + nb[:, :, None] ** 2 - 2.0 * ab
+    sq = np.matmul(qb, np.ascontiguousarray(rotated.transpose(1, 2, 0)))
+    # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, in place on the (N, k, T) block.
+    sq *= sa[:, None, :]
+    sq += ea[:, None, :]
+    sq += eb[:, :, None]
     np.maximum(sq, 0.0, out=sq)  # rounding can dip below zero for identical descriptors
     cost = np.sqrt(sq, out=sq).transpose(2, 0, 1)  # (T, N, k)
     if pad.any():

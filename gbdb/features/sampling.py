@@ -67,29 +67,26 @@ def farthest_point_order(
     if n <= 0:
         return np.zeros(0, np.int64)
     rng = np.random.default_rng(rng)
-    x = np.ascontiguousarray(xy[:, 0], dtype=np.float32)
-    y = np.ascontiguousarray(xy[:, 1], dtype=np.float32)
+    # Points as complex numbers: one subtraction and one abs per step give every distance to the
+    # new point, and this loop is the whole cost of sampling (numpy call overhead dominates).
+    z = np.asarray(xy[:, 0], np.float32) + 1j * np.asarray(xy[:, 1], np.float32)
+    z = z.astype(np.complex64)
     order = np.empty(n, np.int64)
     i = int(rng.integers(e))
     order[0] = i
-    d = (x - x[i]) ** 2 + (y - y[i]) ** 2
-    dx = np.empty_like(x)
-    dy = np.empty_like(y)
-    md2 = np.float32(min_distance) ** 2
+    d = np.abs(z - z[i])
+    buf = np.empty_like(z)
+    dist = np.empty_like(d)
     k = 1
     while k < n:
-        i = int(np.argmax(d))
-        if d[i] < md2 or d[i] == 0:
+        i = int(d.argmax())
+        if d[i] < min_distance or d[i] == 0:
             break
         order[k] = i
         k += 1
-        # In-place updates: this loop is the cost of sampling, keep it allocation-free.
-        np.subtract(x, x[i], out=dx)
-        np.multiply(dx, dx, out=dx)
-        np.subtract(y, y[i], out=dy)
-        np.multiply(dy, dy, out=dy)
-        np.add(dx, dy, out=dx)
-        np.minimum(d, dx, out=d)
+        np.subtract(z, z[i], out=buf)
+        np.abs(buf, out=dist)
+        np.minimum(d, dist, out=d)
     return order[:k]
 
 

@@ -117,3 +117,8 @@ def test_points_outside_the_crop_read_zero(figure):
     stack = F.prepare_rotations(figure.image, figure.mask)
     r = F.rotated_descriptors(stack, np.array([[-500.0, -500.0], [5000.0, 10.0]]), np.zeros(1))
     assert not r.any()
+
+
+def test_absurd_upsampling_is_refused():
+    with pytest.raises(InputError, match="scale"):
+        F.extract_features(np.zeros((2000, 2000), np.uint8), None, role="query", scale=2.0)
