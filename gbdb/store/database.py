@@ -18,11 +18,7 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
-from sqlalchemy import create_engine, event, inspect, select
+from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
@@ -35,6 +31,9 @@ MARKER_FORMAT = 1
 CATALOG = "catalog.sqlite"
 DEFAULT_DB = "gbdb-data"
 BUSY_TIMEOUT_MS = 60_000
+#: The newest migration; opening a catalog compares with this without loading Alembic (a test
+#: keeps it equal to the migrations' head).
+SCHEMA_HEAD = "0002"
 
 
 def resolve_db_path(path: str | os.PathLike | None) -> Path:
@@ -44,7 +43,10 @@ def resolve_db_path(path: str | os.PathLike | None) -> Path:
     return Path(path).expanduser().absolute()
 
 
-def _migrations_config(connection=None) -> Config:
+def _migrations_config(connection=None):
+    # Alembic is imported only to migrate: it costs half of the command line's start-up.
+    from alembic.config import Config
+
     cfg = Config()
     cfg.set_main_option("script_location", str(resources.files("gbdb.migrations")))
     if connection is not None:
@@ -53,10 +55,15 @@ def _migrations_config(connection=None) -> Config:
 
 
 def head_revision() -> str:
+    """The head of the migration scripts (what SCHEMA_HEAD must equal)."""
+    from alembic.script import ScriptDirectory
+
     return ScriptDirectory.from_config(_migrations_config()).get_current_head()
 
 
 def _known_revisions() -> set[str]:
+    from alembic.script import ScriptDirectory
+
     script = ScriptDirectory.from_config(_migrations_config())
     return {rev.revision for rev in script.walk_revisions()}
 
@@ -164,7 +171,10 @@ class Database:
     # -- schema ------------------------------------------------------------------------------------
     def current_revision(self) -> str | None:
         with self.engine.connect() as conn:
-            return MigrationContext.configure(conn).get_current_revision()
+            if not inspect(conn).has_table("alembic_version"):
+                return None
+            rows = conn.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
+            return rows[0] if len(rows) == 1 else None
 
     def written_by(self) -> str | None:
         try:
@@ -181,9 +191,9 @@ class Database:
             tables = set(inspect(self.engine).get_table_names())
         except Exception as exc:
             raise DatabaseError(f"{self.root}: cannot open the catalog ({exc})") from None
-        head = head_revision()
-        if rev == head:
+        if rev == SCHEMA_HEAD:
             return
+        head = SCHEMA_HEAD
         if rev is None:
             if not tables - {"alembic_version"}:
                 raise SchemaError(f"{self.root}: the catalog is empty; run `gbdb init`")
@@ -205,6 +215,8 @@ class Database:
         before = self.current_revision()
         if before is not None and before not in _known_revisions():
             self.check_schema()  # raises the "newer" message
+        from alembic import command
+
         with self.engine.begin() as conn:
             command.upgrade(_migrations_config(conn), "head")
         with self.write() as s:

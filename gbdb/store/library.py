@@ -227,10 +227,17 @@ class Library:
             select(Template).where(Template.name == skeleton.name)
         ).scalar_one_or_none()
         if row is None:
-            row = Template(name=skeleton.name, definition=skeleton.to_dict())
-            session.add(row)
-            session.flush()
-        elif row.definition != skeleton.to_dict():
+            # Another process may insert the same template at the same moment (PostgreSQL runs
+            # both transactions at once): try in a savepoint and read theirs if we lose.
+            try:
+                with session.begin_nested():
+                    row = Template(name=skeleton.name, definition=skeleton.to_dict())
+                    session.add(row)
+            except IntegrityError:
+                row = session.execute(
+                    select(Template).where(Template.name == skeleton.name)
+                ).scalar_one()
+        if row.definition != skeleton.to_dict():
             raise InputError(
                 f"template {skeleton.name!r} in this database differs from the one given; "
                 "choose another name"
@@ -481,15 +488,18 @@ class Library:
                 tpl = self._template_row(s, skel)
                 img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one_or_none()
                 if img is None:
-                    img = Image(
-                        sha256=image_sha,
-                        file=image_rel,
-                        width=w,
-                        height=h,
-                        original_name=original_name,
-                    )
-                    s.add(img)
-                    s.flush()
+                    try:
+                        with s.begin_nested():
+                            img = Image(
+                                sha256=image_sha,
+                                file=image_rel,
+                                width=w,
+                                height=h,
+                                original_name=original_name,
+                            )
+                            s.add(img)
+                    except IntegrityError:  # the same image, added by another process just now
+                        img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one()
                 ex = Exemplar(
                     uid=uid,
                     image_id=img.id,

@@ -52,6 +52,12 @@ def test_older_schema_says_how_to_upgrade_and_upgrade_keeps_data(tmp_path, walke
     assert lib.get(info.id).image_sha256 == info.image_sha256
 
 
+def test_schema_head_constant_matches_the_migrations():
+    from gbdb.store.database import SCHEMA_HEAD
+
+    assert SCHEMA_HEAD == head_revision()
+
+
 def test_init_is_idempotent(tmp_path):
     a = init_database(tmp_path / "db")
     b = init_database(tmp_path / "db")

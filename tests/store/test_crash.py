@@ -1,0 +1,134 @@
+"""A process killed anywhere in add_exemplar leaves a database that `check --repair` makes
+consistent, with every exemplar that was reported added complete."""
+
+from __future__ import annotations
+
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from gbdb.store.library import CRASH_POINTS
+
+pytestmark = pytest.mark.slow
+
+
+def gbdb(*args, env=None, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "gbdb.cli.app", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+        **kw,
+    )
+
+
+def consistent(db) -> tuple[set[int], bool]:
+    """Repair, then assert check passes and every exemplar's files load.
+
+    Returns the exemplar ids and whether the repair had anything to do.
+    """
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    lib = Library(open_database(db))
+    had_work = not lib.check().ok
+    lib.check(repair=True)
+    report = lib.check()
+    assert report.ok, (report.damaged, report.orphans, report.missing_descriptors)
+    for info in lib.list():
+        lib.load_image(info)
+        lib.load_mask(info)
+        feats, parts = lib.load_features(info)
+        assert len(feats.xy) == info.n_points == len(parts)
+    ids = {e.id for e in lib.list()}
+    lib.db.dispose()
+    return ids, had_work
+
+
+def test_every_named_crash_point(tmp_path, walker_files):
+    db = tmp_path / "db"
+    assert gbdb("init", "--db", db).returncode == 0
+    img, mask, _ = walker_files[0]
+    for point in CRASH_POINTS:
+        proc = gbdb("add-exemplar", img, "--mask", mask, "--db", db, env={"GBDB_CRASH_AT": point})
+        assert proc.returncode == -signal.SIGKILL, f"crash point {point} was not reached"
+        ids, _ = consistent(db)
+        if point == "after_commit":
+            assert ids == {1}
+        else:
+            assert ids == set(), f"a crash at {point} must leave no exemplar"
+    # after all that, a normal add still works and is complete
+    assert (
+        gbdb(
+            "add-exemplar", walker_files[1][0], "--mask", walker_files[1][1], "--db", db
+        ).returncode
+        == 0
+    )
+    assert len(consistent(db)[0]) == 2
+
+
+def test_random_kills_during_a_bulk_add(tmp_path):
+    from conftest import write_png
+
+    from gbdb import synth
+
+    folder = tmp_path / "frames"
+    figs = synth.make_walkers(30, rng=5)
+    for k, fig in enumerate(figs):
+        write_png(folder / "images" / f"f{k:02d}.png", fig.image)
+        write_png(folder / "masks" / f"f{k:02d}-map.png", fig.mask)
+    db = tmp_path / "db"
+    assert gbdb("init", "--db", db).returncode == 0
+    rng = random.Random(7)
+    kills = 0
+    left_work = 0
+    reported: set[int] = set()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for _ in range(70):
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "gbdb.cli.app",
+                "add-exemplar",
+                str(folder / "images"),
+                "--masks-like",
+                "{dir}/../masks/{stem}-map.png",
+                "--db",
+                str(db),
+                "-v",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=env,
+        )
+        time.sleep(rng.uniform(0.7, 2.0))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        out, _ = proc.communicate()
+        reported |= {int(m) for m in re.findall(r"added exemplar (\d+)", out)}
+        ids, had_work = consistent(db)
+        left_work += had_work
+        assert reported <= ids, "an exemplar reported added was lost"
+        if len(ids) >= 8:
+            # keep the next runs busy adding: start again from an empty library
+            from gbdb.store.database import open_database
+            from gbdb.store.library import Library
+
+            lib = Library(open_database(db))
+            for i in ids:
+                lib.remove_exemplar(i)
+            lib.db.dispose()
+            reported.clear()
+        if kills >= 50:
+            break
+    assert kills >= 50, f"only {kills} kills happened"
+    assert left_work > 0, "no kill left anything for --repair to do"
