@@ -80,7 +80,26 @@ def bench(n: int, m: int, k: int, repeats: int = 7, seed: int = 0) -> None:
     print(f"  build + icm, fresh    {best_of(end_to_end, repeats):7.2f} ms")
 
 
+def bench_refinement(parts: int = 9, angles: int = 9, n: int = 25, m: int = 15, k: int = 8) -> None:
+    """The refinement's shape: one small IQP per part and trial rotation."""
+    rng = np.random.default_rng(1)
+    made = [make_problem(n, m, k, rng) for _ in range(parts * angles)]
+    params = MatchParams()
+
+    def problems():
+        return [iqp.IQPProblem(*a[:4], unit=a[4], params=params) for a, _ in made]
+
+    print(f"refinement: {parts * angles} problems of n={n} m={m} k={k}")
+    for method in ("icm", "ipfp"):
+        one = best_of(lambda method=method: [iqp.solve_iqp(p, method) for p in problems()], 3)
+        many = best_of(lambda method=method: iqp.solve_many(problems(), method), 3)
+        print(
+            f"  {method:4s} one by one {one:7.2f} ms   solve_many {many:7.2f} ms   (incl. blocks)"
+        )
+
+
 if __name__ == "__main__":
     bench(250, 15, 8)
     bench(100, 15, 8)
     bench(25, 15, 8)
+    bench_refinement()

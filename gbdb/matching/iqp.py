@@ -154,6 +154,50 @@ class _Graph:
             )
 
 
+def _project(q: np.ndarray, ux: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Components of query points ``q`` (c, k, 2) along and across edge directions (c,).
+
+    Offsets are differences of projections, computed the same way for the blocks and for
+    :func:`evaluate`, so both give bitwise equal distortions."""
+    ux, uy = ux[:, None], uy[:, None]
+    return q[..., 0] * ux + q[..., 1] * uy, q[..., 1] * ux - q[..., 0] * uy
+
+
+def _frame_distortion(length, along, across, params: MatchParams) -> np.ndarray:
+    return distortion_in_frame(
+        length, along, across, gamma=params.gamma, alpha_d=params.alpha_d, beta_d=params.beta_d
+    )
+
+
+def _pair_blocks(
+    qi: np.ndarray,
+    qj: np.ndarray,
+    length: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    params: MatchParams,
+) -> np.ndarray:
+    """Distortions ``(E, m, m)`` from the candidates at each edge's ends, ``(E, m, 2)`` each
+    (in units, theta undone), and each edge's length and direction."""
+    n_edges, m = qi.shape[:2]
+    out = np.empty((n_edges, m, m))
+    # Chunks of a few thousand entries: whole-block temporaries miss the cache and were
+    # several times slower than the arithmetic itself.
+    step = max(1, _CHUNK // (m * m))
+    for lo in range(0, n_edges, step):
+        sl = slice(lo, lo + step)
+        along_i, across_i = _project(qi[sl], ux[sl], uy[sl])
+        along_j, across_j = _project(qj[sl], ux[sl], uy[sl])
+        c = len(along_i)
+        out[sl] = _frame_distortion(
+            length[sl, None],
+            (along_j[:, None, :] - along_i[:, :, None]).reshape(c, m * m),
+            (across_j[:, None, :] - across_i[:, :, None]).reshape(c, m * m),
+            params,
+        ).reshape(c, m, m)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class IQPProblem:
     """One correspondence problem.
@@ -269,8 +313,14 @@ class IQPProblem:
         return u / self.n
 
     @cached_property
-    def _graph(self) -> _Graph:
-        return _Graph(self.n, self.m, self.edges)
+    def _model(self) -> _Model:
+        return _Model(
+            self.valid,
+            self._unary_weighted,
+            self.pair_costs,
+            np.full(self.n_edges, self._pair_weight),
+            self.edges,
+        )
 
     @cached_property
     def _pair_weight(self) -> float:
@@ -298,42 +348,14 @@ class IQPProblem:
         safe = np.maximum(length, 1e-300)
         return length, r[:, 0] / safe, r[:, 1] / safe
 
-    def _project(self, q: np.ndarray, ux: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Components of query points ``q`` (c, k, 2) along and across edge directions (c,).
-
-        Offsets are differences of projections, computed the same way for the blocks and for
-        :func:`evaluate`, so both give bitwise equal distortions."""
-        ux, uy = ux[:, None], uy[:, None]
-        return q[..., 0] * ux + q[..., 1] * uy, q[..., 1] * ux - q[..., 0] * uy
-
-    def _frame_distortion(self, length, along, across) -> np.ndarray:
-        p = self.params
-        return distortion_in_frame(
-            length, along, across, gamma=p.gamma, alpha_d=p.alpha_d, beta_d=p.beta_d
-        )
-
     @cached_property
     def pair_costs(self) -> np.ndarray:
         """Distortion of every label pair on every edge, ``(E, m, m)``: ``[e, a, b]`` for
         ``l_i = a, l_j = b`` where ``edges[e] = (i, j)``. Read only."""
-        m = self.m
-        out = np.empty((self.n_edges, m, m))
         q = self._query_units
-        length, ux, uy = self._edge_frames
-        # Chunks of a few thousand entries: whole-block temporaries miss the cache and were
-        # several times slower than the arithmetic itself.
-        step = max(1, _CHUNK // (m * m))
-        for lo in range(0, self.n_edges, step):
-            sl = slice(lo, lo + step)
-            i, j = self.edges[sl, 0], self.edges[sl, 1]
-            along_i, across_i = self._project(q[i], ux[sl], uy[sl])
-            along_j, across_j = self._project(q[j], ux[sl], uy[sl])
-            c = len(i)
-            out[sl] = self._frame_distortion(
-                length[sl, None],
-                (along_j[:, None, :] - along_i[:, :, None]).reshape(c, m * m),
-                (across_j[:, None, :] - across_i[:, :, None]).reshape(c, m * m),
-            ).reshape(c, m, m)
+        out = _pair_blocks(
+            q[self.edges[:, 0]], q[self.edges[:, 1]], *self._edge_frames, self.params
+        )
         out.setflags(write=False)
         return out
 
@@ -394,13 +416,10 @@ def evaluate(problem: IQPProblem, labels: np.ndarray, *, method: str = "evaluate
         i, j = problem.edges[:, 0], problem.edges[:, 1]
         q = problem._query_units[rows, lab]
         length, ux, uy = problem._edge_frames
-        along_i, across_i = problem._project(q[i][:, None, :], ux, uy)
-        along_j, across_j = problem._project(q[j][:, None, :], ux, uy)
-        dist = float(
-            problem._frame_distortion(
-                length, (along_j - along_i)[:, 0], (across_j - across_i)[:, 0]
-            ).mean()
-        )
+        along_i, across_i = _project(q[i][:, None, :], ux, uy)
+        along_j, across_j = _project(q[j][:, None, :], ux, uy)
+        along, across = (along_j - along_i)[:, 0], (across_j - across_i)[:, 0]
+        dist = float(_frame_distortion(length, along, across, problem.params).mean())
     else:
         dist = 0.0
     a = problem.params.alpha
@@ -414,55 +433,103 @@ def evaluate(problem: IQPProblem, labels: np.ndarray, *, method: str = "evaluate
     )
 
 
+class _Model:
+    """The objective in solver form: ``sum_i u[i, l_i] + sum_e we[e] P[e, l_i, l_j]``.
+
+    One problem, or several independent ones side by side (:func:`solve_many`): then
+    ``component`` tells which problem each point and edge belongs to, and labels that are
+    padding (``valid`` False) are never chosen.
+    """
+
+    def __init__(
+        self,
+        valid: np.ndarray,
+        u: np.ndarray,
+        P: np.ndarray,
+        we: np.ndarray,
+        edges: np.ndarray,
+        point_component: np.ndarray | None = None,
+        edge_component: np.ndarray | None = None,
+    ) -> None:
+        self.valid, self.u, self.P, self.we, self.edges = valid, u, P, we, edges
+        self.n, self.m = u.shape
+        self.n_edges = len(edges)
+        if point_component is None:
+            point_component = np.zeros(self.n, dtype=np.int64)
+            edge_component = np.zeros(self.n_edges, dtype=np.int64)
+        self.point_component = point_component
+        self.edge_component = edge_component
+        self.n_components = int(point_component.max()) + 1
+
+    @cached_property
+    def graph(self) -> _Graph:
+        return _Graph(self.n, self.m, self.edges)
+
+    def pair_values(self, labels: np.ndarray) -> np.ndarray:
+        """Weighted pair cost of each edge under a labelling, (E,)."""
+        g = self.graph
+        return self.we * self.P[np.arange(self.n_edges), labels[g.ei], labels[g.ej]]
+
+    def objectives(self, labels: np.ndarray) -> np.ndarray:
+        """The objective of each component, (n_components,)."""
+        unary = self.u[np.arange(self.n), labels]
+        if self.n_components == 1:
+            return np.array([unary.sum() + self.pair_values(labels).sum()])
+        k = self.n_components
+        out = np.bincount(self.point_component, unary, k)
+        if self.n_edges:
+            out += np.bincount(self.edge_component, self.pair_values(labels), k)
+        return out
+
+    def pick(self, options: list[np.ndarray]) -> np.ndarray:
+        """Per component, the labelling of lowest objective among ``options`` (first on ties)."""
+        values = np.stack([self.objectives(lab) for lab in options])
+        best = values.argmin(axis=0)
+        if self.n_components == 1:
+            return options[int(best[0])]
+        choice = best[self.point_component]
+        return np.stack(options)[choice, np.arange(self.n)]
+
+
 def _objective(problem: IQPProblem, labels: np.ndarray) -> float:
     """The objective in solver form, from the cached blocks (equal to ``evaluate().cost``)."""
-    rows = np.arange(problem.n)
-    value = problem._unary_weighted[rows, labels].sum()
-    if problem.n_edges:
-        e = problem.edges
-        pair = problem.pair_costs[np.arange(problem.n_edges), labels[e[:, 0]], labels[e[:, 1]]]
-        value += problem._pair_weight * pair.sum()
-    return float(value)
+    return float(problem._model.objectives(labels)[0])
 
 
-def _masked(problem: IQPProblem, local: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
-    return np.where(problem.valid[rows], local, np.inf)
+def _greedy(model: _Model) -> np.ndarray:
+    return np.where(model.valid, model.u, np.inf).argmin(axis=1)
 
 
-def _greedy(problem: IQPProblem) -> np.ndarray:
-    return _masked(problem, problem._unary_weighted, slice(None)).argmin(axis=1)
-
-
-def _icm(problem: IQPProblem, labels: np.ndarray, max_sweeps: int) -> tuple[np.ndarray, int]:
+def _icm(model: _Model, labels: np.ndarray, max_sweeps: int) -> tuple[np.ndarray, int]:
     """Exact moves of whole colour classes until a sweep changes nothing."""
     labels = labels.copy()
-    m = problem.m
-    if not problem.n_edges:
-        return _greedy(problem), 0
-    P = problem.pair_costs
-    w = problem._pair_weight
-    g = problem._graph
+    m = model.m
+    if not model.n_edges:
+        return _greedy(model), 0
+    P, we, g = model.P, model.we, model.graph
     sweeps = 0
     while sweeps < max_sweeps:
         sweeps += 1
         changed = 0
         for members, left, at_left, right, at_right in g.classes:
             size = len(members)
-            local = problem._unary_weighted[members]
             pair = np.zeros(size * m)
             if len(left):
                 # Edges (i, j) with i moving: row P[e, :, l_j].
-                pair += np.bincount(at_left, P[left, :, labels[g.ej[left]]].ravel(), size * m)
+                rows = P[left, :, labels[g.ej[left]]] * we[left, None]
+                pair += np.bincount(at_left, rows.ravel(), size * m)
             if len(right):
                 # Edges (i, j) with j moving: column P[e, l_i, :].
-                pair += np.bincount(at_right, P[right, labels[g.ei[right]], :].ravel(), size * m)
-            local = _masked(problem, local + w * pair.reshape(size, m), members)
+                cols = P[right, labels[g.ei[right]], :] * we[right, None]
+                pair += np.bincount(at_right, cols.ravel(), size * m)
+            local = model.u[members] + pair.reshape(size, m)
+            local = np.where(model.valid[members], local, np.inf)
             best = local.argmin(axis=1)
             current = labels[members]
-            rows = np.arange(size)
+            rows_ = np.arange(size)
             # Move only on a strict improvement, so ties cannot make ICM cycle.
-            now = local[rows, current]
-            move = local[rows, best] < now - 1e-12 * np.abs(now)
+            now = local[rows_, current]
+            move = local[rows_, best] < now - 1e-12 * np.abs(now)
             if move.any():
                 changed += int(move.sum())
                 labels[members[move]] = best[move]
@@ -471,57 +538,59 @@ def _icm(problem: IQPProblem, labels: np.ndarray, max_sweeps: int) -> tuple[np.n
     return labels, sweeps
 
 
-def _pair_products(problem: IQPProblem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(P_e x_j, x_i^T P_e)`` for every edge: the pairwise parts of the gradient, (E, m)."""
-    P = problem.pair_costs
-    g = problem._graph
-    to_i = np.matmul(P, x[g.ej][:, :, None])[:, :, 0]
-    to_j = np.matmul(x[g.ei][:, None, :], P)[:, 0, :]
-    return to_i, to_j
+def _ipfp(model: _Model, max_iter: int) -> tuple[np.ndarray, int]:
+    """Frank-Wolfe on the row-stochastic relaxation, keeping the best discrete step.
 
-
-def _ipfp(problem: IQPProblem, max_iter: int) -> tuple[np.ndarray, int]:
-    """Frank-Wolfe on the row-stochastic relaxation, keeping the best discrete step."""
-    n, m = problem.n, problem.m
-    valid = problem.valid
+    With several components the best discrete step is kept per component."""
+    n, m = model.n, model.m
+    valid = model.valid
     x = valid / valid.sum(axis=1, keepdims=True)
     rows = np.arange(n)
-    g_ = problem._graph
-    w = problem._pair_weight
-    u = problem._unary_weighted
-    P = problem.pair_costs
-    edges = np.arange(problem.n_edges)
-    best, best_value = None, np.inf
+    g = model.graph
+    P, we, u = model.P, model.we, model.u
+    edges = np.arange(model.n_edges)
+    best: np.ndarray | None = None
+    best_values = np.full(model.n_components, np.inf)
     it = 0
     while it < max_iter:
         it += 1
         grad = u.copy()
-        if problem.n_edges:
-            to_i, to_j = _pair_products(problem, x)
-            acc = np.bincount(g_.scatter_i, to_i.ravel(), n * m)
-            acc += np.bincount(g_.scatter_j, to_j.ravel(), n * m)
-            grad += w * acc.reshape(n, m)
+        if model.n_edges:
+            # P_e x_j and x_i^T P_e for every edge: the pairwise parts of the gradient.
+            to_i = np.matmul(P, x[g.ej][:, :, None])[:, :, 0] * we[:, None]
+            to_j = np.matmul(x[g.ei][:, None, :], P)[:, 0, :] * we[:, None]
+            acc = np.bincount(g.scatter_i, to_i.ravel(), n * m)
+            acc += np.bincount(g.scatter_j, to_j.ravel(), n * m)
+            grad += acc.reshape(n, m)
         labels = np.where(valid, grad, np.inf).argmin(axis=1)
-        # The objective of the discrete step, from quantities at hand.
-        value = float(u[rows, labels].sum())
-        if problem.n_edges:
-            value += w * float(P[edges, labels[g_.ei], labels[g_.ej]].sum())
-        if value < best_value:
-            best, best_value = labels, value
+        values = model.objectives(labels)
+        if best is None:
+            best, best_values = labels, values
+        elif np.any(values < best_values):
+            best = model.pick([best, labels])
+            best_values = np.minimum(best_values, values)
         d = -x
         d[rows, labels] += 1.0
-        slope = float((grad * d).sum())
-        if slope >= -1e-14:
-            break  # x is a fixed point: no discrete direction descends
-        if problem.n_edges:
-            # Curvature w * sum_e d_i^T P_e d_j with P_e d_j = P_e[:, b_j] - P_e x_j: the first
-            # term is a gather (b is one-hot), the second was computed for the gradient.
-            pd = P[edges, :, labels[g_.ej]] - to_i
-            curv = w * float(np.einsum("ea,ea->", d[g_.ei], pd))
+        # Each component has its own line search, so stacked problems run exactly as they
+        # would alone; a component stops at its fixed point (no discrete direction descends).
+        k = model.n_components
+        pc = model.point_component
+        slope = np.bincount(pc, (grad * d).sum(axis=1), k)
+        moving = slope < -1e-14
+        if not moving.any():
+            break
+        if model.n_edges:
+            # Curvature sum_e we_e d_i^T P_e d_j with P_e d_j = P_e[:, b_j] - P_e x_j: the
+            # first term is a gather (b is one-hot), the second was computed for the gradient.
+            pd = P[edges, :, labels[g.ej]] * we[:, None] - to_i
+            curv = np.bincount(model.edge_component, (d[g.ei] * pd).sum(axis=1), k)
         else:
-            curv = 0.0
-        t = 1.0 if curv <= 0 else min(1.0, -slope / (2.0 * curv))
-        x = x + t * d
+            curv = np.zeros(k)
+        step = np.ones(k)
+        bend = curv > 0
+        step[bend] = np.minimum(1.0, -slope[bend] / (2.0 * curv[bend]))
+        step[~moving] = 0.0
+        x = x + step[pc][:, None] * d
     assert best is not None
     return best, it
 
@@ -535,13 +604,12 @@ def _exhaustive(problem: IQPProblem) -> np.ndarray:
     all_labels = np.array(list(itertools.product(range(m), repeat=n)), dtype=np.int64)
     ok = problem.valid[np.arange(n), all_labels].all(axis=1)
     all_labels = all_labels[ok]
-    values = problem._unary_weighted[np.arange(n), all_labels].sum(axis=1)
+    model = problem._model
+    values = model.u[np.arange(n), all_labels].sum(axis=1)
     if problem.n_edges:
         e = problem.edges
-        pair = problem.pair_costs[
-            np.arange(problem.n_edges), all_labels[:, e[:, 0]], all_labels[:, e[:, 1]]
-        ]
-        values = values + problem._pair_weight * pair.sum(axis=1)
+        pair = model.P[np.arange(problem.n_edges), all_labels[:, e[:, 0]], all_labels[:, e[:, 1]]]
+        values = values + (pair * model.we).sum(axis=1)
     return all_labels[int(values.argmin())]
 
 
@@ -577,19 +645,101 @@ def solve_iqp(
     method = method or problem.params.iqp_method
     if method not in METHODS:
         raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    greedy = _greedy(problem)
-    start = problem._check_labels(init) if init is not None else greedy
-    iterations = 0
-    if method == "greedy":
-        labels = greedy
-    elif method == "icm":
-        labels, iterations = _icm(problem, start, max_sweeps)
-    elif method == "ipfp":
-        found, iterations = _ipfp(problem, max_iter)
-        options = [found, start] if init is None else [found, start, greedy]
-        values = [_objective(problem, lab) for lab in options]
-        labels, _ = _icm(problem, options[int(np.argmin(values))], max_sweeps)
+    start = problem._check_labels(init) if init is not None else None
+    if method == "exhaustive":
+        labels, iterations = _exhaustive(problem), 0
     else:
-        labels = _exhaustive(problem)
+        labels, iterations = _solve(problem._model, method, start, max_sweeps, max_iter)
     result = evaluate(problem, labels, method=method)
     return IQPResult(**{**result.__dict__, "iterations": iterations})
+
+
+def _solve(
+    model: _Model,
+    method: str,
+    start: np.ndarray | None,
+    max_sweeps: int,
+    max_iter: int,
+    found: tuple[np.ndarray, int] | None = None,
+) -> tuple[np.ndarray, int]:
+    greedy = _greedy(model)
+    if method == "greedy":
+        return greedy, 0
+    first = greedy if start is None else start
+    if method == "icm":
+        return _icm(model, first, max_sweeps)
+    found, iterations = found or _ipfp(model, max_iter)
+    options = [found, greedy] if start is None else [found, start, greedy]
+    # Per problem the better of IPFP's best step and the starting points, then ICM, which
+    # moves each problem on its own and never raises its cost.
+    labels, _ = _icm(model, model.pick(options), max_sweeps)
+    return labels, iterations
+
+
+def solve_many(
+    problems: list[IQPProblem],
+    method: str | None = None,
+    *,
+    max_sweeps: int = 20,
+    max_iter: int = 50,
+) -> list[IQPResult]:
+    """Solve several independent problems at once, e.g. one per trial rotation of a part.
+
+    The problems are stacked side by side, each with its own weights, so every solver step
+    covers all of them in one pass of array operations; for the many small problems of the
+    refinement (section 3.3.2) this removes much of the per-problem overhead of ICM. Labels are
+    those each problem would get alone (IPFP's relaxation runs problem by problem, its ICM
+    polish together).
+
+    Parameters
+    ----------
+    problems : list of IQPProblem
+        Any sizes; candidate counts may differ (shorter ones are padded with missing candidates).
+    method : {"greedy", "icm", "ipfp", "exhaustive"}, optional
+        Defaults to the first problem's ``params.iqp_method``.
+    max_sweeps, max_iter : int
+        As for :func:`solve_iqp`.
+
+    Returns
+    -------
+    list of IQPResult
+        In the order of ``problems``.
+    """
+    if not problems:
+        return []
+    method = method or problems[0].params.iqp_method
+    if method not in METHODS:
+        raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method == "exhaustive" or len(problems) == 1:
+        return [solve_iqp(p, method, max_sweeps=max_sweeps, max_iter=max_iter) for p in problems]
+    m = max(p.m for p in problems)
+    models = [p._model for p in problems]
+
+    def pad(a: np.ndarray, value: float, axes: tuple[int, ...]) -> np.ndarray:
+        widths = [(0, m - a.shape[k]) if k in axes else (0, 0) for k in range(a.ndim)]
+        return np.pad(a, widths, constant_values=value) if a.shape[axes[0]] < m else a
+
+    sizes = np.array([md.n for md in models])
+    offsets = np.r_[0, np.cumsum(sizes)[:-1]]
+    edge_counts = np.array([md.n_edges for md in models])
+    combined = _Model(
+        valid=np.vstack([pad(md.valid, False, (1,)) for md in models]),
+        u=np.vstack([pad(md.u, 0.0, (1,)) for md in models]),
+        P=np.concatenate([pad(md.P, 0.0, (1, 2)) for md in models]),
+        we=np.concatenate([md.we for md in models]),
+        edges=np.concatenate([md.edges + off for md, off in zip(models, offsets, strict=True)]),
+        point_component=np.repeat(np.arange(len(models)), sizes),
+        edge_component=np.repeat(np.arange(len(models)), edge_counts),
+    )
+    found = None
+    if method == "ipfp":
+        # Run apart: in lockstep every problem would wait for the slowest to converge, doing
+        # several times the work; the ICM polish is shared.
+        runs = [_ipfp(md, max_iter) for md in models]
+        found = (np.concatenate([lab for lab, _ in runs]), max(it for _, it in runs))
+    labels, iterations = _solve(combined, method, None, max_sweeps, max_iter, found)
+    out = []
+    for p, off in zip(problems, offsets, strict=True):
+        result = evaluate(p, labels[off : off + p.n], method=method)
+        out.append(IQPResult(**{**result.__dict__, "iterations": iterations}))
+    return out

@@ -276,3 +276,23 @@ def test_bad_solver_calls_raise():
         iqp.evaluate(problem, np.zeros(19, dtype=int))
     with pytest.raises(InputError):
         iqp.evaluate(problem, np.full(20, 4))
+
+
+def test_solve_many_matches_solving_one_by_one():
+    problems = [
+        planted(n=n, m=m, rng=20 + k)[0]
+        for k, (n, m) in enumerate([(15, 4), (30, 6), (5, 3), (1, 3)])
+    ]
+    together = iqp.solve_many(problems, "icm")
+    for p, r in zip(problems, together, strict=True):
+        alone = iqp.solve_iqp(p, "icm")
+        np.testing.assert_array_equal(r.labels, alone.labels)
+        assert r.cost == pytest.approx(alone.cost)
+    for p, r in zip(problems, iqp.solve_many(problems, "ipfp"), strict=True):
+        np.testing.assert_array_equal(r.labels, iqp.solve_iqp(p, "ipfp").labels)
+        assert r.cost <= iqp.solve_iqp(p, "greedy").cost + 1e-12
+    exact = iqp.solve_many(problems[2:], "exhaustive")
+    assert [r.cost for r in exact] == [iqp.solve_iqp(p, "exhaustive").cost for p in problems[2:]]
+    assert iqp.solve_many([]) == []
+    with pytest.raises(InputError):
+        iqp.solve_many(problems, "annealing")
