@@ -27,10 +27,13 @@ Solvers (:func:`solve_iqp`):
 ``ipfp``
     Integer projected fixed point (Leordeanu, Hebert and Sukthankar 2009): a Frank-Wolfe descent
     on the relaxation to row-stochastic soft labellings, whose linear steps are discrete
-    labellings, with an exact line search; the best discrete labelling met is polished by ICM,
-    and the greedy labelling is kept if it is better still.
+    labellings, with an exact line search; the better of the best discrete labelling met and
+    the greedy one is polished by ICM.
 ``exhaustive``
     Enumeration of all ``m ** n`` labellings, for tiny problems and tests.
+
+:func:`solve_many` solves many independent problems side by side (the refinement's one problem
+per part and trial rotation), and :func:`evaluate` gives the cost terms of any labelling.
 
 References
 ----------
