@@ -275,3 +275,36 @@ def test_deform_bad_input():
         deform.deform_joints(SKELETON, fig.joints, part_of, src, dst, -costs)
     with pytest.raises(InputError):
         deform.deform_joints(SKELETON, fig.joints, part_of, src, dst[:-1], costs)
+
+
+def test_recovers_the_joints_of_another_pose():
+    # Exemplar and query are the same synthetic person at two walking phases. Each part's true
+    # motion is the similarity through its own joints, so points sampled inside the exemplar's
+    # parts land exactly where that part moved; a fifth of them are then made outliers.
+    rng = np.random.default_rng(5)
+    exemplar = synth.render_figure(synth.walking_pose(0.1), background="plain", rng=1)
+    query = synth.render_figure(synth.walking_pose(0.35), background="plain", rng=2)
+    src, dst, part_of = [], [], []
+    for k, part in enumerate(SKELETON.parts):
+        idx = [SKELETON.joint_index(j) for j in part.joints]
+        motion = deform.fit_similarity(exemplar.joints[idx], query.joints[idx])
+        ys, xs = np.nonzero(exemplar.part_masks[part.name])
+        pick = rng.choice(len(xs), 30, replace=False)
+        p = np.c_[xs[pick], ys[pick]] + 0.5
+        src.append(p)
+        dst.append(motion.apply(p))
+        part_of.append(np.full(30, k))
+    src, dst, part_of = np.vstack(src), np.vstack(dst), np.concatenate(part_of)
+    outliers = rng.uniform(size=len(src)) < 0.2
+    dst[outliers] += rng.uniform(15, 40, (outliers.sum(), 1)) * rng.choice(
+        [-1, 1], (outliers.sum(), 2)
+    )
+    result = deform.deform_joints(
+        SKELETON, exemplar.joints, part_of, src, dst, np.ones(len(src)), rng=0, tol=2.0
+    )
+    assert all(result.part_ok.values())
+    np.testing.assert_array_equal(result.inliers, ~outliers)
+    # The torso keeps its lean through the cycle, so every part's motion is rigid and the
+    # inliers pin each joint exactly, shared ones included.
+    np.testing.assert_allclose(result.joints, query.joints, atol=1e-6)
+    assert np.all(result.confidence == pytest.approx(0.5 * (1 - outliers.mean()), abs=0.15))
