@@ -86,6 +86,16 @@ def median_ms(fn, repeat: int = 30, warmup: int = 3) -> float:
     return 1e3 * statistics.median(ts)
 
 
+def min_ms(fn, repeat: int = 30) -> float:
+    """Fastest run: what the code costs when other processes leave the core alone."""
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return 1e3 * min(ts)
+
+
 def bench_extraction(people: list[Person]) -> None:
     print("== extraction (one core, median over 30 runs each, 10 TUD images, mask given)")
     ex, qu, n_ex, n_qu = [], [], [], []
@@ -121,17 +131,22 @@ def bench_costs(people: list[Person], n_angles: int = 13, k: int = 60) -> None:
     shift = qf.xy.mean(0) - ex.xy.mean(0)
     d = np.linalg.norm((ex.xy + shift)[:, None] - qf.xy[None], axis=-1)
     cand = np.argsort(d, axis=1)[:, :k]
-    t_rot = median_ms(lambda: F.rotated_descriptors(stack, ex.xy, thetas))
     rot = F.rotated_descriptors(stack, ex.xy, thetas)
-    t_cost = median_ms(lambda: F.gb_costs(rot, qf.descriptors, cand))
-    t_raw = median_ms(lambda: F.gb_costs(rot, qf.descriptors, cand, normalised=False))
-    both = median_ms(
-        lambda: F.gb_costs(F.rotated_descriptors(stack, ex.xy, thetas), qf.descriptors, cand)
-    )
-    print(f"rotate: {t_rot:.1f} ms, costs (normalised L2): {t_cost:.1f} ms, raw L2 {t_raw:.1f} ms")
-    print(f"rotate + costs: {both:.1f} ms")
-    t24 = median_ms(lambda: F.rotated_descriptors(stack, ex.xy, np.radians(15.0 * np.arange(24))))
-    print(f"all 24 angles of the full circle: {t24:.1f} ms")
+    runs = {
+        "rotate": lambda: F.rotated_descriptors(stack, ex.xy, thetas),
+        "costs (normalised L2)": lambda: F.gb_costs(rot, qf.descriptors, cand),
+        "costs (raw L2)": lambda: F.gb_costs(rot, qf.descriptors, cand, normalised=False),
+        "rotate + costs": lambda: F.gb_costs(
+            F.rotated_descriptors(stack, ex.xy, thetas), qf.descriptors, cand
+        ),
+        "rotate, all 24 angles of the full circle": lambda: F.rotated_descriptors(
+            stack, ex.xy, np.radians(15.0 * np.arange(24))
+        ),
+    }
+    for label, fn in runs.items():
+        med = median_ms(fn, repeat=60)
+        low = min_ms(fn, repeat=60)
+        print(f"{label}: median {med:.1f} ms, fastest {low:.1f} ms")
 
 
 def bench_storage(people: list[Person]) -> None:

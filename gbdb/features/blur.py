@@ -375,7 +375,7 @@ def rotated_descriptors(stack: ChannelStack, xy: np.ndarray, thetas: np.ndarray)
     -------
     rotated : (T, N, D) float32 ndarray
         ``rotated[t]`` is what the descriptors would be in the image turned by ``thetas[t]``;
-        ``thetas = [0]`` gives the ordinary descriptors.
+        ``thetas = [0]`` gives the ordinary descriptors. A transposed view of (N, T, D) memory.
     """
     xy = np.asarray(xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2:
@@ -386,22 +386,35 @@ def rotated_descriptors(stack: ChannelStack, xy: np.ndarray, thetas: np.ndarray)
     n_t, n_p = len(thetas), len(xy)
     n_c, n_o, n_r = len(stack.channel_angles), len(stack.orientations), len(stack.radii)
     cidx = _channel_index(stack, thetas)  # (T, C)
+    # Split each theta into whole steps of the sampling directions (which only permute the
+    # directions) and a remaining phase in [0, 2 pi / O): on a 15 degree grid with 12 directions
+    # there are two phases, so every point is read at two turned patterns over the channels used,
+    # and the T rotated descriptors are gathered from those reads.
+    o_step = 2 * math.pi / n_o
+    shift = np.floor(thetas / o_step + 1e-9)
+    phase = thetas - shift * o_step
+    key = np.round(phase / _ANGLE_TOL).astype(np.int64)
+    _, first, pidx = np.unique(key, return_index=True, return_inverse=True)
+    phases = phase[first]  # (P,)
+    used = np.unique(cidx)  # held channels read, (U,)
+    upos = np.searchsorted(used, cidx)  # (T, C) position in `used`
+    n_ph, n_u = len(phases), len(used)
     local = stack.frame.to_local(xy)  # (N, 2)
-    # The pattern turned by -theta: directions a_o - theta_t, at every radius.
-    dirs = stack.orientations[None, :] - thetas[:, None]  # (T, O)
+    # The pattern turned by -phase: directions a_o - phase_p, at every radius.
+    dirs = stack.orientations[None, :] - phases[:, None]  # (P, O)
     r = stack.radii[None, None, :]
-    off_x = np.cos(dirs)[..., None] * r  # (T, O, R)
+    off_x = np.cos(dirs)[..., None] * r  # (P, O, R)
     off_y = np.sin(dirs)[..., None] * r
     # Level coordinates: level k's pixel j has its centre at factor_k * j + 0.5 crop pixels.
-    # Split into a per-point and a per-(angle, direction) term so the big sums run in float32.
+    # Split into a per-point and a per-(phase, direction) term so the big sums run in float32.
     inv = 1.0 / np.asarray(stack.factors, np.float64)
     h_k, w_k = stack.level_shapes[:, 0], stack.level_shapes[:, 1]
     px = (local[:, 0, None] * inv).astype(np.float32)  # (N, R)
     py = (local[:, 1, None] * inv).astype(np.float32)
-    ox = ((off_x - 0.5) * inv).astype(np.float32)  # (T, O, R)
+    ox = ((off_x - 0.5) * inv).astype(np.float32)  # (P, O, R)
     oy = ((off_y - 0.5) * inv).astype(np.float32)
-    lx = px[None, :, None, :] + ox[:, None]  # (T, N, O, R)
-    ly = py[None, :, None, :] + oy[:, None]
+    lx = px[:, None, None, :] + ox[None]  # (N, P, O, R)
+    ly = py[:, None, None, :] + oy[None]
     h_c, w_c = stack.frame.shape
     if not (np.all(local >= 0.0) and np.all(local[:, 0] <= w_c) and np.all(local[:, 1] <= h_c)):
         # The atlas's zero padding covers the pattern around points inside the crop; reads around
@@ -409,33 +422,41 @@ def rotated_descriptors(stack: ChannelStack, xy: np.ndarray, thetas: np.ndarray)
         # are zero off the support, so that is their true value).
         np.clip(lx, -1.0, w_k.astype(np.float32), out=lx)
         np.clip(ly, -1.0, h_k.astype(np.float32), out=ly)
-    # Tile origin of (radius k, channel phi_c - theta_t), repeated over orientations so the sums
-    # below run over contiguous (O * R) rows: (T, C, O * R).
-    org = stack.origins[np.arange(n_r)[None, None, :], cidx[:, :, None]].astype(np.float32)
-    org = np.broadcast_to(org[:, :, None], (n_t, n_c, n_o, n_r, 2))
-    org_x = np.ascontiguousarray(org[..., 0]).reshape(n_t, 1, n_c, n_o * n_r)
-    org_y = np.ascontiguousarray(org[..., 1]).reshape(n_t, 1, n_c, n_o * n_r)
-    n = n_t * n_p * n_c * n_o * n_r
+    # Tile origin of (radius k, used channel u), repeated over directions so the sums below run
+    # over contiguous (O * R) rows: (U, O * R).
+    org = stack.origins[:, used].transpose(1, 0, 2).astype(np.float32)  # (U, R, 2)
+    org = np.broadcast_to(org[:, None], (n_u, n_o, n_r, 2))
+    org_x = np.ascontiguousarray(org[..., 0]).reshape(1, 1, n_u, n_o * n_r)
+    org_y = np.ascontiguousarray(org[..., 1]).reshape(1, 1, n_u, n_o * n_r)
+    block = n_ph * n_u * n_o * n_r
+    n = n_p * block
     rows = max(1, -(-n // _REMAP_ROW))
     mx = np.empty(rows * _REMAP_ROW, np.float32)
     my = np.empty(rows * _REMAP_ROW, np.float32)
     mx[n:] = -10.0  # padding of the last row reads nothing
     my[n:] = -10.0
-    shape = (n_t, n_p, n_c, n_o * n_r)
-    # All reads of all radii, channels and angles in one remap, laid out as the descriptor is.
-    np.add(lx.reshape(n_t, n_p, 1, n_o * n_r), org_x, out=mx[:n].reshape(shape))
-    np.add(ly.reshape(n_t, n_p, 1, n_o * n_r), org_y, out=my[:n].reshape(shape))
-    out = cv2.remap(
+    shape = (n_p, n_ph, n_u, n_o * n_r)
+    # All reads of all radii, channels and phases in one remap: reads[n, p, u, o, k].
+    np.add(lx.reshape(n_p, n_ph, 1, n_o * n_r), org_x, out=mx[:n].reshape(shape))
+    np.add(ly.reshape(n_p, n_ph, 1, n_o * n_r), org_y, out=my[:n].reshape(shape))
+    reads = cv2.remap(
         stack.atlas,
         mx.reshape(rows, _REMAP_ROW),
         my.reshape(rows, _REMAP_ROW),
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
-    )
-    return out.reshape(-1)[:n].reshape(n_t, n_p, n_c * n_o * n_r)
+    ).reshape(-1)[:n]
+    # D_theta[c, o, k] = reads[phase of theta, channel phi_c - theta, o - shift, k].
+    o_src = np.mod(np.arange(n_o)[None, :] - shift[:, None].astype(np.int64), n_o)  # (T, O)
+    idx = (
+        (pidx[:, None, None, None] * n_u + upos[:, :, None, None]) * n_o + o_src[:, None, :, None]
+    ) * n_r + np.arange(n_r)[None, None, None, :]  # (T, C, O, R)
+    out = np.take(reads.reshape(n_p, block), idx.reshape(-1), axis=1)  # (N, T * D)
+    # A (T, N, D) view of point-major memory: gb_costs' batched product reads it without a copy.
+    return out.reshape(n_p, n_t, n_c * n_o * n_r).transpose(1, 0, 2)
 
 
 def descriptors(stack: ChannelStack, xy: np.ndarray) -> np.ndarray:
-    """Unrotated descriptors, (N, 2) original pixels -> (N, D) float32."""
-    return rotated_descriptors(stack, xy, np.zeros(1))[0]
+    """Unrotated descriptors, (N, 2) original pixels -> (N, D) float32, C-contiguous."""
+    return np.ascontiguousarray(rotated_descriptors(stack, xy, np.zeros(1))[0])

@@ -285,15 +285,22 @@ def oriented_channels(
     -------
     channels : (h, w, A) float32 ndarray
         ``tanh(gain * |cos(phi) ix + sin(phi) iy|)`` (signed if ``dp.absolute`` is off), zero outside
-        the support.
+        the support; interleaved, as OpenCV blurs all channels of an image in one pass.
     """
     keep = support if edges is None else (support & edges)
     keep = keep.astype(np.float32)
+    gain = np.float32(dp.sigmoid_gain)
     out = np.empty(ix.shape + (len(angles),), np.float32)
     for a, phi in enumerate(np.asarray(angles, dtype=np.float64)):
         r = cv2.addWeighted(ix, math.cos(phi), iy, math.sin(phi), 0.0)
         if dp.absolute:
-            r = np.abs(r)
-        np.tanh(r * np.float32(dp.sigmoid_gain), out=r)
-        out[..., a] = r * keep
+            # tanh(y) = (1 - e^-2y) / (1 + e^-2y) for y >= 0, with OpenCV's vectorised exp: numpy's
+            # tanh was a third of the time of preparing rotations.
+            np.abs(r, out=r)
+            r *= -2.0 * gain
+            e = cv2.exp(r)
+            r = (1.0 - e) / (1.0 + e)
+        else:
+            r = np.tanh(r * gain)
+        np.multiply(r, keep, out=out[..., a])
     return out

@@ -81,7 +81,8 @@ def gb_costs(
         sa, ea, eb = np.full_like(na, -2.0), na**2, (nq**2)[safe]
     qb = query_desc[safe]  # (N, k, D)
     # One batched product over points: (N, k, D) @ (N, D, T) -> (N, k, T).
-    sq = np.matmul(qb, np.ascontiguousarray(rotated.transpose(1, 2, 0)))
+    # No copy of the transposed operand: BLAS reads it in place (faster than copying it first).
+    sq = np.matmul(qb, rotated.transpose(1, 2, 0))
     # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, in place on the (N, k, T) block.
     sq *= sa[:, None, :]
     sq += ea[:, None, :]
