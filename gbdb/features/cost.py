@@ -46,7 +46,8 @@ def gb_costs(
     -------
     costs : (T, N, k) float32 ndarray
         ``costs[t, i, j]`` = L2 distance between exemplar point i's descriptor rotated by theta_t
-        and the descriptor of query point ``candidates[i, j]``.
+        and the descriptor of query point ``candidates[i, j]``; a transposed view of (N, k, T)
+        memory.
     """
     rotated = np.asarray(rotated, dtype=np.float32)
     query_desc = np.asarray(query_desc, dtype=np.float32)
@@ -90,5 +91,6 @@ def gb_costs(
     np.maximum(sq, 0.0, out=sq)  # rounding can dip below zero for identical descriptors
     cost = np.sqrt(sq, out=sq).transpose(2, 0, 1)  # (T, N, k)
     if pad.any():
-        cost = np.where(pad[None], np.float32(np.inf), cost)
-    return np.ascontiguousarray(cost, dtype=np.float32)
+        cost[:, pad] = np.inf
+    # A (T, N, k) view of the (N, k, T) block: copying it out would cost more than the sums.
+    return cost
