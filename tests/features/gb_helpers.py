@@ -1,11 +1,52 @@
-"""Helpers of the feature tests: rotating images exactly about a point, descriptor distances."""
+"""Helpers of the feature tests: test data, rotating images exactly about a point, distances.
+
+Kept out of a conftest.py: other tests import the root conftest by name, and a second module named
+``conftest`` would shadow it.
+"""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
+
+# <repo>/../shared/data, beside the checkout (never copied into the repository).
+SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+TUD_JSON = SHARED / "tud" / "tud-arms.json"
+
+
+def skip_or_fail(reason: str) -> None:
+    """Skip, or fail under GBDB_STRICT=1 (CI), where absent data must not pass as skipped."""
+    if os.environ.get("GBDB_STRICT") == "1":
+        pytest.fail(f"GBDB_STRICT=1 and {reason}")
+    pytest.skip(reason)
+
+
+def load_tud_people(n: int = 4) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The first n TUD people of tud-arms.json as (RGB image, silhouette) pairs."""
+    if not TUD_JSON.is_file():
+        skip_or_fail(f"the shared TUD data is not at {TUD_JSON.resolve()}")
+    meta = json.loads(TUD_JSON.read_text())
+    images = {im["id"]: im for im in meta["images"]}
+    out = []
+    for ann in meta["annotations"][:n]:
+        im = images[ann["image_id"]]
+        bgr = cv2.imread(str(TUD_JSON.parent / im["file_name"]), cv2.IMREAD_COLOR)
+        mask = cv2.imread(str(TUD_JSON.parent / ann["mask_file"]), cv2.IMREAD_GRAYSCALE)
+        out.append((cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), mask > 127))
+    return out
+
+
+def make_figure():
+    """The synthetic walker most tests use (gbdb.synth, seed 0, 220 px tall in 400 x 400)."""
+    from gbdb import synth
+
+    return synth.render_figure(image_size=(400, 400), height=220.0, rng=0)
 
 
 def rotation(theta: float) -> np.ndarray:

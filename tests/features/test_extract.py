@@ -6,10 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from gb_helpers import make_figure
 
 from gbdb import features as F
 from gbdb.errors import InputError
 from gbdb.params import DEFAULT, descriptor_hash
+
+
+@pytest.fixture(scope="module")
+def figure():
+    return make_figure()
 
 
 def test_exemplar_features_shapes_and_dtypes(figure):

@@ -10,10 +10,15 @@ import dataclasses
 import cv2
 import numpy as np
 import pytest
-from gb_helpers import unit_distance
+from gb_helpers import load_tud_people, unit_distance
 
 from gbdb import features as F
 from gbdb.params import DEFAULT
+
+
+@pytest.fixture(scope="module")
+def tud_people():
+    return load_tud_people(2)
 
 
 def params(**kw):

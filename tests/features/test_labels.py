@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gb_helpers import make_figure
 
 from gbdb import features as F
 from gbdb.errors import InputError
 from gbdb.skeleton import load_template
+
+
+@pytest.fixture(scope="module")
+def figure():
+    return make_figure()
 
 
 @pytest.fixture

@@ -15,9 +15,15 @@ import math
 
 import numpy as np
 import pytest
-from gb_helpers import move, rotate_about, unit_distance
+from gb_helpers import make_figure, move, rotate_about, unit_distance
 
 from gbdb import features as F
+
+
+@pytest.fixture(scope="module")
+def figure():
+    return make_figure()
+
 
 BOUND = {15: 0.06, 30: 0.06, 45: 0.06, 60: 0.06, 90: 0.06}
 
