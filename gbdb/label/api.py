@@ -1,0 +1,271 @@
+"""What the label page can ask of the library, as plain dictionaries (no HTTP here).
+
+A :class:`LabelSession` holds the exemplars chosen for one ``gbdb label`` run and answers the
+page's questions: the list, one exemplar with its template and part masks, the default masks that
+unsaved joints imply, a save, and a suggestion from the matcher. The HTTP layer
+(:mod:`gbdb.label.server`) only routes requests here and turns exceptions into status codes.
+
+Masks travel as COCO uncompressed RLE (:mod:`gbdb.formats.rle`), as in the labels JSON format; a
+save body *is* a labels JSON document plus ``expected_version``, so what the page saves and what
+``gbdb label ID --labels FILE`` reads are the same thing.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Iterable
+
+from gbdb.errors import GbdbError, InputError, NotFoundError
+from gbdb.formats import rle
+from gbdb.formats.labels import (
+    Labels,
+    joints_array,
+    parse_joint,
+    parse_labels,
+    validate_joints,
+)
+from gbdb.partmasks import default_part_masks
+from gbdb.store.library import ExemplarInfo, Library
+
+#: Media types of the image files the library stores (it keeps the bytes it was given).
+IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
+
+Suggest = Callable[[Library, int], "dict | None"]
+
+
+class SuggestionsUnavailable(GbdbError):
+    """The matcher that suggests joints is not installed (or not yet written)."""
+
+
+def matcher_suggest(library: Library, exemplar_id: int) -> dict | None:
+    """Joints for an exemplar from the matcher, imported only when first asked for.
+
+    Raises
+    ------
+    SuggestionsUnavailable
+        If ``gbdb.matching.suggest.suggest_joints`` cannot be imported: the page then says so
+        instead of failing.
+    """
+    try:
+        from gbdb.matching.suggest import suggest_joints
+    except (ImportError, AttributeError):
+        raise SuggestionsUnavailable("suggestions need the matcher") from None
+    return suggest_joints(library, exemplar_id)
+
+
+def select_exemplars(
+    library: Library,
+    ids: Iterable[int] | None = None,
+    *,
+    unlabeled: bool = False,
+    sequence: str | None = None,
+) -> list[int]:
+    """Ids to label, in id order: the given ones, or all, narrowed by ``unlabeled``/``sequence``.
+
+    Raises
+    ------
+    NotFoundError
+        If a given id does not exist, or nothing is left to label.
+    """
+    ids = list(ids) if ids else None
+    infos = library.list(ids=ids, sequence=sequence, unlabeled=unlabeled)
+    if not infos:
+        what = []
+        if unlabeled:
+            what.append("unlabelled")
+        if sequence is not None:
+            what.append(f"in sequence {sequence!r}")
+        raise NotFoundError(f"no exemplars to label{' (' + ', '.join(what) + ')' if what else ''}")
+    return [i.id for i in infos]
+
+
+def apply_labels(
+    library: Library,
+    exemplar_id: int,
+    labels: Labels,
+    expected_version: int | None = None,
+) -> ExemplarInfo:
+    """Save a labels document on an exemplar (the page's save and ``--labels FILE`` alike).
+
+    The joints replace the exemplar's joints; each part mask named replaces (or, as null, resets)
+    that part's edited mask. A template other than the exemplar's moves it to that template.
+    """
+    current = library.get(exemplar_id)
+    template = labels.template if labels.template and labels.template != current.template else None
+    return library.set_labels(
+        exemplar_id,
+        joints=labels.joints,
+        part_masks=labels.part_masks or None,
+        expected_version=expected_version,
+        template=template,
+    )
+
+
+def _finite(value: object, what: str) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InputError(f"suggestion: {what} is not a number: {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"suggestion: {what} is not finite")
+    return v
+
+
+def _clean_suggestion(raw: dict, info: ExemplarInfo, joint_names: tuple[str, ...]) -> dict:
+    """The matcher's answer with plain JSON types, only known joints, and points in the image."""
+    joints = {}
+    for name, j in (raw.get("joints") or {}).items():
+        if name not in joint_names:
+            continue
+        x, y = _finite(j["x"], f"{name}.x"), _finite(j["y"], f"{name}.y")
+        # A transferred joint can land just outside the picture; the page can only place it inside.
+        x, y = min(max(x, 0.0), float(info.width)), min(max(y, 0.0), float(info.height))
+        joints[name] = {"x": x, "y": y, "confidence": _finite(j.get("confidence", 0.0), name)}
+    return {
+        "exemplar": int(raw["exemplar"]),
+        "cost": None if raw.get("cost") is None else _finite(raw["cost"], "cost"),
+        "confidence": _finite(raw.get("confidence", 0.0), "confidence"),
+        "joints": joints,
+    }
+
+
+class LabelSession:
+    """The exemplars of one labelling run and the page's operations on them.
+
+    Parameters
+    ----------
+    library : the Library to read and label.
+    ids : the exemplar ids shown, in page order (see :func:`select_exemplars`).
+    suggest : ``suggest(library, exemplar_id) -> dict | None``; the matcher by default. Tests
+        pass their own.
+    """
+
+    def __init__(self, library: Library, ids: list[int], suggest: Suggest | None = None):
+        if not ids:
+            raise NotFoundError("no exemplars to label")
+        self.library = library
+        self.ids = list(ids)
+        self.suggest = suggest or matcher_suggest
+        # Saves go one at a time: two pages saving the same exemplar at once then meet the
+        # version check one after the other instead of racing inside the library.
+        self.save_lock = threading.Lock()
+        self._suggestions: dict[tuple[int, int], dict | None] = {}
+        self._suggest_lock = threading.Lock()
+
+    def _info(self, exemplar_id: int) -> ExemplarInfo:
+        # Only the exemplars of this run are reachable: the page is no window on the database.
+        if exemplar_id not in self.ids:
+            raise NotFoundError(f"exemplar {exemplar_id} is not among the ones being labelled")
+        return self.library.get(exemplar_id)
+
+    # -- reading -------------------------------------------------------------------------------
+    def listing(self) -> dict:
+        """The run's exemplars in order, with how many are labelled."""
+        infos = self.library.list(ids=self.ids)
+        items = [
+            {
+                "id": i.id,
+                "labelled": i.labelled,
+                "placed": sum(1 for j in i.joints if j.visibility != "absent"),
+                "sequence": i.sequence,
+                "version": i.version,
+            }
+            for i in infos
+        ]
+        return {
+            "exemplars": items,
+            "total": len(items),
+            "labelled": sum(1 for i in items if i["labelled"]),
+        }
+
+    def exemplar(self, exemplar_id: int) -> dict:
+        """One exemplar: its labels, its template and every part's current mask (RLE)."""
+        info = self._info(exemplar_id)
+        skel = self.library.skeleton(info.template)
+        masks = self.library.part_masks(info)
+        out = info.to_dict()
+        del out["image"]  # an absolute path on the server: the page has no use for it
+        out.update(
+            {
+                "index": self.ids.index(info.id),
+                "count": len(self.ids),
+                "image_url": f"/api/exemplars/{info.id}/image",
+                "skeleton": skel.to_dict(),
+                "part_masks": {part: rle.encode(m) for part, m in masks.items()},
+            }
+        )
+        return out
+
+    def image(self, exemplar_id: int) -> tuple[bytes, str]:
+        """The stored image file's bytes and media type, found by id (never by a path)."""
+        info = self._info(exemplar_id)
+        root = self.library.db.root.resolve()
+        path = info.image_file.resolve()
+        if not path.is_relative_to(root) or not path.is_file():
+            raise NotFoundError(f"exemplar {exemplar_id}: image file is missing")
+        return path.read_bytes(), IMAGE_TYPES.get(path.suffix.lower(), "application/octet-stream")
+
+    def default_masks(self, exemplar_id: int, body: object) -> dict:
+        """The part masks that (unsaved) joints and the silhouette imply, for live defaults."""
+        info = self._info(exemplar_id)
+        if not isinstance(body, dict) or not isinstance(body.get("joints"), list):
+            raise InputError("default masks: expected {'joints': [...]}")
+        skel = self.library.skeleton(info.template)
+        joints = validate_joints(
+            [parse_joint(j) for j in body["joints"]], skel, (info.height, info.width)
+        )
+        xy, _ = joints_array(joints, skel)
+        masks = default_part_masks(skel, xy, self.library.load_mask(info), info.bbox[3])
+        return {"part_masks": {part: rle.encode(m) for part, m in masks.items()}}
+
+    # -- writing -------------------------------------------------------------------------------
+    def save(self, exemplar_id: int, body: object) -> dict:
+        """Save a labels document carrying the version the edit started from.
+
+        Raises
+        ------
+        InputError
+            For a malformed document, unknown joints, points outside the image, masks of the
+            wrong size, or a missing ``expected_version``.
+        ConflictError
+            If the exemplar changed since ``expected_version``.
+        """
+        self._info(exemplar_id)
+        if not isinstance(body, dict):
+            raise InputError("save: expected a labels JSON object")
+        version = body.get("expected_version")
+        if not isinstance(version, int) or isinstance(version, bool):
+            raise InputError(
+                "save: 'expected_version' (the version the edit started from) is required"
+            )
+        labels = parse_labels(body, "save")
+        with self.save_lock:
+            apply_labels(self.library, exemplar_id, labels, expected_version=version)
+        return self.exemplar(exemplar_id)
+
+    # -- suggestions ---------------------------------------------------------------------------
+    def suggestion(self, exemplar_id: int) -> dict:
+        """The matcher's joints for an exemplar, ``{"suggestion": None}`` when it has none.
+
+        Raises
+        ------
+        SuggestionsUnavailable
+            When the matcher is missing.
+        """
+        info = self._info(exemplar_id)
+        key = (info.id, info.version)
+        with self._suggest_lock:
+            if key in self._suggestions:
+                return {"suggestion": self._suggestions[key]}
+        raw = self.suggest(self.library, info.id)
+        if raw is None:
+            cleaned = None
+        else:
+            try:
+                cleaned = _clean_suggestion(raw, info, self.library.skeleton(info.template).joints)
+            except (KeyError, TypeError, AttributeError) as exc:
+                raise InputError(f"suggestion: malformed answer from the matcher ({exc})") from None
+        with self._suggest_lock:
+            self._suggestions[key] = cleaned
+        return {"suggestion": cleaned}
