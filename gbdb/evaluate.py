@@ -1,0 +1,322 @@
+"""The paper's evaluation protocol on a labelled database, and its error table.
+
+Each query is matched against ``min(per_sequence, length)`` frames from each of ``sequences``
+seeded random other sequences (never its own), as in Chen et al. section 4 (8 frames of 7 other
+subjects); images without a sequence are each their own, and ``all_others`` makes every other
+image an exemplar. Errors are pixel distances between estimated and labelled joints, reported per
+joint group as mean and standard deviation (the paper's Table 1), as a percentage of the person's
+height (the silhouette's box, else the annotation's box), as PCK at 0.05 and 0.1 of that height,
+with bootstrap 95 % intervals of the mean. For templates whose sides are only consistent within a
+data set (TUD's ``_a``/``_b``) every image is scored under the better of its two side assignments.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gbdb import imageio
+from gbdb.errors import InputError
+from gbdb.formats.labels import joints_array
+from gbdb.matching.query import prepare_query
+from gbdb.matching.retrieve import Matcher
+from gbdb.params import DEFAULT, Params
+from gbdb.skeleton import Skeleton
+
+FOREGROUNDS = ("mask", "grabcut", "none")
+#: GrabCut queries start from the person's box enlarged by this fraction on each side.
+GRABCUT_MARGIN = 0.10
+
+
+@dataclass
+class EvalConfig:
+    per_sequence: int = 8
+    sequences: int = 7
+    all_others: bool = False
+    queries: list[str] | None = None
+    seed: int = 0
+    side_swap: bool | None = None
+    foreground: str = "mask"
+    top_k: int | None = -1
+    workers: int = 1
+    refine: str | None = None
+    max_queries: int | None = None
+    query_ids: list[int] | None = None
+
+
+@dataclass
+class QueryOutcome:
+    query_id: int
+    exemplar_ids: list[int]
+    best_exemplar: int | None
+    errors: np.ndarray  # (J,) px, NaN where not scored
+    confidence: np.ndarray  # (J,)
+    height: float
+    swapped: bool
+    seconds: float
+    reason: str = ""
+
+
+@dataclass
+class EvalReport:
+    joints: list[str]
+    outcomes: list[QueryOutcome]
+    config: EvalConfig
+    seconds: float = 0.0
+    groups: dict[str, list[int]] = field(default_factory=dict)
+
+    @property
+    def errors(self) -> np.ndarray:
+        """(Q, J) pixel errors."""
+        return np.array([o.errors for o in self.outcomes]).reshape(len(self.outcomes), -1)
+
+    @property
+    def heights(self) -> np.ndarray:
+        return np.array([o.height for o in self.outcomes])
+
+    def mean_error(self) -> float:
+        e = self.errors
+        return float(np.nanmean(e)) if np.isfinite(e).any() else float("nan")
+
+    def table(self, n_boot: int = 1000, seed: int = 0) -> list[dict]:
+        """One row per joint group and a final 'mean' row.
+
+        Each row: group, n, mean, std, ci95 (low, high), pct (mean as % of height),
+        pck05, pck10 (fractions).
+        """
+        e = self.errors
+        rel = e / self.heights[:, None]
+        rng = np.random.default_rng(seed)
+        rows = []
+        items = list(self.groups.items()) + [("mean", list(range(len(self.joints))))]
+        for name, cols in items:
+            v = e[:, cols]
+            r = rel[:, cols]
+            ok = np.isfinite(v)
+            if not ok.any():
+                continue
+            flat, rflat = v[ok], r[ok]
+            # Bootstrap over queries (the unit that was sampled), not over single joints.
+            per_q_sum = np.where(ok, v, 0).sum(axis=1)
+            per_q_n = ok.sum(axis=1)
+            idx = rng.integers(0, len(v), size=(n_boot, len(v)))
+            boots = per_q_sum[idx].sum(axis=1) / np.maximum(per_q_n[idx].sum(axis=1), 1)
+            rows.append(
+                {
+                    "group": name,
+                    "n": int(ok.sum()),
+                    "mean": float(flat.mean()),
+                    "std": float(flat.std()),
+                    "ci95": (float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))),
+                    "pct": float(100 * rflat.mean()),
+                    "pck05": float((rflat <= 0.05).mean()),
+                    "pck10": float((rflat <= 0.1).mean()),
+                }
+            )
+        return rows
+
+    def to_dict(self) -> dict:
+        return {
+            "joints": self.joints,
+            "groups": self.groups,
+            "queries": len(self.outcomes),
+            "mean_exemplars": float(np.mean([len(o.exemplar_ids) for o in self.outcomes]))
+            if self.outcomes
+            else 0.0,
+            "seconds": self.seconds,
+            "foreground": self.config.foreground,
+            "side_swap": self.config.side_swap,
+            "table": self.table(),
+            "per_query": [
+                {
+                    "query": o.query_id,
+                    "best_exemplar": o.best_exemplar,
+                    "exemplars": len(o.exemplar_ids),
+                    "errors": [
+                        None if not math.isfinite(x) else round(float(x), 3) for x in o.errors
+                    ],
+                    "swapped": o.swapped,
+                    "seconds": round(o.seconds, 3),
+                    "reason": o.reason,
+                }
+                for o in self.outcomes
+            ],
+        }
+
+
+_SIDE = re.compile(r"^(left_|right_|l_|r_)|(_a|_b|_left|_right|_l|_r)$")
+
+
+def joint_groups(skeleton: Skeleton) -> dict[str, list[int]]:
+    """Joints grouped by name without side markers (``shoulder_a``, ``shoulder_b`` -> shoulder)."""
+    groups: dict[str, list[int]] = {}
+    for k, name in enumerate(skeleton.joints):
+        groups.setdefault(_SIDE.sub("", name), []).append(k)
+    return groups
+
+
+def select_exemplars(query, candidates, cfg: EvalConfig, rng: np.random.Generator) -> list[int]:
+    """Exemplar ids for one query under the protocol."""
+
+    def seq_of(info):
+        return info.sequence if info.sequence is not None else f"image:{info.id}"
+
+    others = [c for c in candidates if c.id != query.id and seq_of(c) != seq_of(query)]
+    if cfg.all_others:
+        return sorted(c.id for c in others)
+    by_seq: dict[str, list[int]] = {}
+    for c in others:
+        by_seq.setdefault(seq_of(c), []).append(c.id)
+    names = sorted(by_seq)
+    chosen = rng.choice(len(names), size=min(cfg.sequences, len(names)), replace=False)
+    out = []
+    for k in sorted(chosen):
+        ids = sorted(by_seq[names[k]])
+        take = rng.choice(len(ids), size=min(cfg.per_sequence, len(ids)), replace=False)
+        out += [ids[t] for t in sorted(take)]
+    return sorted(out)
+
+
+def score_joints(
+    pred: np.ndarray, truth: np.ndarray, skeleton: Skeleton, side_swap: bool
+) -> tuple[np.ndarray, bool]:
+    """Per-joint errors, under the better of the two side assignments if ``side_swap``.
+
+    Returns
+    -------
+    errors : (J,) float, NaN where the truth or the estimate is missing
+    swapped : bool
+    """
+    err = np.linalg.norm(pred - truth, axis=1)
+    if not side_swap:
+        return err, False
+    alt = np.linalg.norm(pred[skeleton.mirror_permutation()] - truth, axis=1)
+    if np.isfinite(alt).any() and np.nanmean(alt) < np.nanmean(err):
+        return alt, True
+    return err, False
+
+
+def person_height(info, mask: np.ndarray) -> float:
+    """The box height: the silhouette's (given ones), else the annotation's box."""
+    if not info.mask_estimated:
+        box = imageio.mask_bbox(mask)
+        if box is not None:
+            return float(box[3])
+    return float(info.bbox[3])
+
+
+def evaluate(
+    library,
+    cfg: EvalConfig,
+    params: Params = DEFAULT,
+    progress: Callable[[int, int], None] | None = None,
+) -> EvalReport:
+    """Run the protocol over the database's labelled exemplars.
+
+    Raises
+    ------
+    InputError
+        If the database has no labelled exemplars of one template, or no query is selected.
+    """
+    if cfg.foreground not in FOREGROUNDS:
+        raise InputError(f"foreground must be one of {', '.join(FOREGROUNDS)}")
+    infos = [i for i in library.list() if i.labelled]
+    if not infos:
+        raise InputError("the database has no labelled exemplars to evaluate")
+    templates = sorted({i.template for i in infos})
+    if len(templates) > 1:
+        raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
+    skel = library.skeleton(templates[0])
+    side_swap = (not skel.true_sides) if cfg.side_swap is None else cfg.side_swap
+    cfg.side_swap = side_swap
+    queries = infos
+    if cfg.queries:
+        wanted = set(cfg.queries)
+        queries = [q for q in infos if q.sequence in wanted]
+        if not queries:
+            raise InputError(f"no labelled exemplar in sequence(s) {', '.join(sorted(wanted))}")
+    if cfg.query_ids is not None:
+        ids = set(cfg.query_ids)
+        queries = [q for q in queries if q.id in ids]
+    if cfg.max_queries is not None:
+        queries = queries[: cfg.max_queries]
+    report = EvalReport(
+        joints=list(skel.joints), outcomes=[], config=cfg, groups=joint_groups(skel)
+    )
+    t_all = time.perf_counter()
+    with Matcher(library, params, workers=cfg.workers, refine=cfg.refine) as matcher:
+        for k, q in enumerate(queries):
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([cfg.seed, q.id])
+            ex_ids = select_exemplars(q, infos, cfg, rng)
+            image = library.load_image(q)
+            mask = library.load_mask(q)
+            truth, vis = joints_array(q.joints, skel)
+            truth = np.where((vis > 0)[:, None], truth, np.nan)
+            height = person_height(q, mask)
+            reason = ""
+            try:
+                if cfg.foreground == "mask":
+                    query = prepare_query(image, mask=mask, params=params)
+                elif cfg.foreground == "grabcut":
+                    box = imageio.mask_bbox(mask) if not q.mask_estimated else q.bbox
+                    x, y, w, h = box
+                    grow = (
+                        x - GRABCUT_MARGIN * w,
+                        y - GRABCUT_MARGIN * h,
+                        w * (1 + 2 * GRABCUT_MARGIN),
+                        h * (1 + 2 * GRABCUT_MARGIN),
+                    )
+                    query = prepare_query(image, bbox=grow, params=params)
+                else:
+                    query = prepare_query(image, params=params)
+                ranking = matcher.rank(query, ex_ids, top_k=cfg.top_k, seed=cfg.seed)
+                best = ranking.best
+            except InputError as exc:
+                best, reason = None, str(exc)
+            if best is None:
+                errors = np.full(len(skel.joints), np.nan)
+                conf = np.zeros(len(skel.joints))
+                swapped = False
+                reason = reason or "no exemplar matched"
+            else:
+                errors, swapped = score_joints(best.joints, truth, skel, side_swap)
+                conf = best.confidence
+            report.outcomes.append(
+                QueryOutcome(
+                    query_id=q.id,
+                    exemplar_ids=ex_ids,
+                    best_exemplar=best.exemplar_id if best else None,
+                    errors=errors,
+                    confidence=conf,
+                    height=height,
+                    swapped=swapped,
+                    seconds=time.perf_counter() - t0,
+                    reason=reason,
+                )
+            )
+            if progress:
+                progress(k + 1, len(queries))
+    report.seconds = time.perf_counter() - t_all
+    return report
+
+
+def format_table(report: EvalReport) -> str:
+    """The error table as text (pixels, % of height, PCK, bootstrap interval)."""
+    lines = [
+        f"{'joint':<12} {'n':>5} {'mean px':>8} {'std':>6} {'95% CI':>13} {'% H':>6} "
+        f"{'PCK.05':>7} {'PCK.1':>6}"
+    ]
+    for row in report.table():
+        lo, hi = row["ci95"]
+        lines.append(
+            f"{row['group']:<12} {row['n']:>5} {row['mean']:>8.2f} {row['std']:>6.2f} "
+            f"{f'{lo:.1f}-{hi:.1f}':>13} {row['pct']:>6.2f} {row['pck05']:>7.2f} "
+            f"{row['pck10']:>6.2f}"
+        )
+    return "\n".join(lines)

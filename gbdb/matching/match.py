@@ -1,0 +1,347 @@
+"""Match one query to one exemplar: seeding, correspondence, deformation (Chen et al. 3.3-3.4).
+
+1. Descriptor costs between every exemplar point and every query point (normalised L2).
+2. Seeding (3.3.1): the initialiser subset P0 with its top ``m`` candidates, one IQP. Its
+   matches put each exemplar point somewhere in the query (the median of its nearest seeds'
+   offsets); the point's candidates are then the ``m`` best query points within the seed radius
+   of that place. Restricting candidates to where a coarse alignment puts them is what keeps
+   left and right limbs, front and back edges apart (``../shared/CALIBRATION.md``).
+3. The correspondence IQP over all exemplar points with those candidates.
+4. Deformation (3.4): per-part similarity transforms by relaxing RANSAC; joints moved by their
+   parts' transforms.
+
+The refinement with per-part rotation (3.3.2) plugs in between 3 and 4 (``refine.py``).
+
+Coordinates handed to the IQP are divided by each person's scale (the square root of the
+silhouette's area), so the distortion compares shapes, not sizes, and one ``distortion_unit``
+means the same for every pair.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gbdb.features import Features
+from gbdb.matching import iqp
+from gbdb.matching.deform import deform_joints
+from gbdb.params import DEFAULT, Params
+from gbdb.skeleton import Skeleton
+
+#: Seeds whose offsets predict where an exemplar point lies in the query.
+N_PREDICTING_SEEDS = 5
+
+
+@dataclass
+class Query:
+    """A query image's features and what is known of its person.
+
+    Attributes
+    ----------
+    features : Features (dense sampling)
+    image : (H, W, 3) uint8
+    mask : (H, W) bool or None
+    foreground : str
+        How the search area was found: "mask", "background", "grabcut" or "none".
+    height : float
+        The person's height in pixels (box height), for the seed radius.
+    """
+
+    features: Features
+    image: np.ndarray
+    mask: np.ndarray | None
+    foreground: str
+    height: float
+    bbox: tuple[float, float, float, float] | None = None
+
+
+@dataclass
+class Exemplar:
+    """What the matcher needs of one exemplar.
+
+    Attributes
+    ----------
+    id : int
+    skeleton : Skeleton
+    joints : (J, 2) float, NaN where absent or unlabelled
+    features : Features
+    point_parts : (N,) int, part index per point (-1 none)
+    height : float, the person's box height in pixels
+    mirrored : bool, whether this is the exemplar flipped left-right
+    """
+
+    id: int
+    skeleton: Skeleton
+    joints: np.ndarray
+    features: Features
+    point_parts: np.ndarray
+    height: float
+    mirrored: bool = False
+    uid: str = ""
+    sequence: str | None = None
+    image_file: str | None = None
+    mask_file: str | None = None
+    image_size: tuple[int, int] = (0, 0)
+
+
+@dataclass
+class MatchResult:
+    """The outcome of matching one exemplar to a query.
+
+    ``ok`` False with a ``reason`` when the match could not be made (expected failure is a
+    value). ``joints`` are the exemplar's joints deformed onto the query, template order.
+    """
+
+    exemplar_id: int
+    ok: bool
+    reason: str = ""
+    cost: float = float("inf")
+    match_cost: float = float("nan")
+    dist_cost: float = float("nan")
+    joints: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    src: np.ndarray | None = None
+    dst: np.ndarray | None = None
+    inliers: np.ndarray | None = None
+    point_parts: np.ndarray | None = None
+    seeds_src: np.ndarray | None = None
+    seeds_dst: np.ndarray | None = None
+    part_rotations: dict[str, float] = field(default_factory=dict)
+    part_ok: dict[str, bool] = field(default_factory=dict)
+    mirrored: bool = False
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def unit_rows(d: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (zero rows stay zero). (N, D) float32."""
+    d = np.asarray(d, np.float32)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    return d / np.maximum(n, 1e-6)
+
+
+def cost_matrix(exemplar_desc: np.ndarray, query_desc: np.ndarray) -> np.ndarray:
+    """Normalised L2 descriptor cost of every exemplar point to every query point.
+
+    Parameters
+    ----------
+    exemplar_desc : (N, D), query_desc : (M, D)
+
+    Returns
+    -------
+    (N, M) float32 in [0, 2]
+    """
+    a, b = unit_rows(exemplar_desc), unit_rows(query_desc)
+    return np.sqrt(np.maximum(2.0 - 2.0 * (a @ b.T), 0.0))
+
+
+def top_candidates(costs: np.ndarray, allowed: np.ndarray | None, m: int) -> np.ndarray:
+    """Each row's ``m`` cheapest columns among the allowed ones (-1 where fewer exist).
+
+    Parameters
+    ----------
+    costs : (N, M), allowed : (N, M) bool or None
+
+    Returns
+    -------
+    (N, m) int, sorted by cost
+    """
+    c = costs if allowed is None else np.where(allowed, costs, np.inf)
+    m_eff = min(m, c.shape[1])
+    idx = np.argpartition(c, m_eff - 1, axis=1)[:, :m_eff]
+    order = np.argsort(np.take_along_axis(c, idx, axis=1), axis=1)
+    idx = np.take_along_axis(idx, order, axis=1)
+    bad = ~np.isfinite(np.take_along_axis(c, idx, axis=1))
+    idx = np.where(bad, -1, idx)
+    if m_eff < m:
+        idx = np.pad(idx, ((0, 0), (0, m - m_eff)), constant_values=-1)
+    return idx
+
+
+def build_problem(
+    points: np.ndarray,
+    query_points: np.ndarray,
+    costs: np.ndarray,
+    cand: np.ndarray,
+    params: Params,
+    *,
+    extra: np.ndarray | None = None,
+    theta: float = 0.0,
+) -> iqp.IQPProblem:
+    """An IQP over exemplar ``points`` (scale-normalised) with candidate indices ``cand``.
+
+    Parameters
+    ----------
+    points : (n, 2) normalised exemplar coordinates
+    query_points : (M, 2) normalised query coordinates
+    costs : (n, M) descriptor costs
+    cand : (n, m) int indices into the query points, -1 for none
+    """
+    mp = params.match
+    safe = np.maximum(cand, 0)
+    unary = np.take_along_axis(costs, safe, axis=1).astype(np.float64)
+    unary[cand < 0] = np.inf
+    coords = query_points[safe]
+    edges = iqp.neighbour_graph(points, k=mp.n_neighbours, radius=mp.neighbour_radius)
+    return iqp.IQPProblem(
+        unary=unary,
+        candidates=coords,
+        points=points,
+        edges=edges,
+        extra=extra,
+        theta=theta,
+        unit=mp.distortion_unit,
+        params=mp,
+    )
+
+
+def predict_positions(
+    points: np.ndarray, seeds_src: np.ndarray, seeds_dst: np.ndarray, k: int = N_PREDICTING_SEEDS
+) -> np.ndarray:
+    """Where each exemplar point lies in the query, from the seeds' matches.
+
+    Each point is carried by the offsets of its ``k`` nearest seeds (in the exemplar) and the
+    median of those predictions taken, which a few wrong seeds do not move.
+
+    Parameters
+    ----------
+    points : (n, 2), seeds_src : (s, 2), seeds_dst : (s, 2), all scale-normalised
+
+    Returns
+    -------
+    (n, 2) predicted normalised query positions
+    """
+    k = min(k, len(seeds_src))
+    _, idx = cKDTree(seeds_src).query(points, k=k)
+    idx = np.asarray(idx).reshape(len(points), k)
+    pred = seeds_dst[idx] + (points[:, None, :] - seeds_src[idx])
+    return np.median(pred, axis=1)
+
+
+def match_exemplar(
+    query: Query,
+    exemplar: Exemplar,
+    params: Params = DEFAULT,
+    rng: np.random.Generator | int | None = 0,
+    refine=None,
+) -> MatchResult:
+    """Match one exemplar to a query and carry its joints over.
+
+    Parameters
+    ----------
+    query : Query
+    exemplar : Exemplar
+    params : Params
+    rng : seed of the RANSAC sampling (results are deterministic given it)
+    refine : callable, optional
+        ``refine(context) -> (labels, cand, part_rotations)`` run after the global IQP (the
+        chain-wise refinement of section 3.3.2); None keeps the global correspondence.
+
+    Returns
+    -------
+    MatchResult
+    """
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    qf, ef = query.features, exemplar.features
+    res = MatchResult(exemplar.id, ok=False, mirrored=exemplar.mirrored)
+    if qf.empty:
+        res.reason = "the query has no edge points"
+        return res
+    if ef.empty:
+        res.reason = f"exemplar {exemplar.id} has no sample points"
+        return res
+    if not np.isfinite(exemplar.joints).any():
+        res.reason = f"exemplar {exemplar.id} has no labelled joints"
+        return res
+    mp = params.match
+    m = mp.n_candidates
+    qs = max(qf.scale, 1e-6)
+    es = max(ef.scale, 1e-6)
+    # Normalised coordinates: offsets in units of each person's scale.
+    q_xy = qf.xy.astype(np.float64) / qs
+    e_xy = ef.xy.astype(np.float64) / es
+
+    costs = cost_matrix(ef.descriptors, qf.descriptors)
+    timings["costs"] = time.perf_counter() - t0
+
+    # 1. Seeding: P0 with its top m candidates anywhere in the query.
+    t = time.perf_counter()
+    p0 = ef.initial if len(ef.initial) else np.arange(len(ef.xy))
+    cand0 = top_candidates(costs[p0], None, m)
+    seed_problem = build_problem(e_xy[p0], q_xy, costs[p0], cand0, params)
+    seed = iqp.solve_iqp(seed_problem)
+    seeds_dst = q_xy[cand0[np.arange(len(p0)), seed.labels]]
+    seeds_src = e_xy[p0]
+    timings["seeding"] = time.perf_counter() - t
+
+    # 2. Candidates from the seeded regions.
+    t = time.perf_counter()
+    pred = predict_positions(e_xy, seeds_src, seeds_dst)
+    radius = mp.seed_radius * max(query.height, 1.0) / qs
+    d2 = ((pred[:, None, :] - q_xy[None, :, :]) ** 2).sum(axis=2)
+    allowed = d2 <= radius**2
+    # A point with too few query points in its region also gets its nearest ones.
+    nearest = np.argsort(d2, axis=1)[:, :3]
+    np.put_along_axis(allowed, nearest, True, axis=1)
+    cand = top_candidates(costs, allowed, m)
+    problem = build_problem(e_xy, q_xy, costs, cand, params)
+    result = iqp.solve_iqp(problem)
+    labels = result.labels
+    timings["correspondence"] = time.perf_counter() - t
+
+    part_rotations: dict[str, float] = {}
+    if refine is not None:
+        t = time.perf_counter()
+        labels, cand, part_rotations, result = refine(
+            {
+                "query": query,
+                "exemplar": exemplar,
+                "params": params,
+                "costs": costs,
+                "e_xy": e_xy,
+                "q_xy": q_xy,
+                "allowed": allowed,
+                "cand": cand,
+                "labels": labels,
+                "result": result,
+            }
+        )
+        timings["refinement"] = time.perf_counter() - t
+
+    # 3. Deformation.
+    t = time.perf_counter()
+    chosen = cand[np.arange(len(labels)), labels]
+    src = ef.xy.astype(np.float64)
+    dst = qf.xy[chosen].astype(np.float64)
+    point_costs = costs[np.arange(len(labels)), chosen].astype(np.float64)
+    deformed = deform_joints(
+        exemplar.skeleton,
+        exemplar.joints,
+        exemplar.point_parts.astype(np.int64),
+        src,
+        dst,
+        point_costs,
+        params=mp,
+        rng=rng,
+        tol=mp.ransac_tol * qs,
+    )
+    timings["deformation"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    res.ok = True
+    res.cost = float(result.cost)
+    res.match_cost = float(result.match_cost)
+    res.dist_cost = float(result.dist_cost)
+    res.joints = deformed.joints
+    res.confidence = deformed.confidence
+    res.src, res.dst = src, dst
+    res.inliers = deformed.inliers
+    res.point_parts = exemplar.point_parts
+    res.seeds_src = ef.xy[p0].astype(np.float64)
+    res.seeds_dst = seeds_dst * qs
+    res.part_rotations = part_rotations
+    res.part_ok = deformed.part_ok
+    res.timings = timings
+    return res

@@ -1,0 +1,83 @@
+"""Prepare a query: its foreground (mask, background plate, GrabCut from a box, or none) and its
+densely sampled features."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gbdb import imageio
+from gbdb.errors import InputError
+from gbdb.features import extract_features
+from gbdb.matching.match import Query
+from gbdb.params import DEFAULT, Params
+
+#: With no foreground the person's height is unknown: take this fraction of the image height.
+NO_FOREGROUND_HEIGHT = 0.8
+
+
+def prepare_query(
+    image: np.ndarray,
+    *,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    bbox: tuple[float, float, float, float] | None = None,
+    params: Params = DEFAULT,
+    rng: int = 0,
+) -> Query:
+    """Features of a query image with the best foreground it comes with.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8
+    mask : (H, W) bool, the person's silhouette
+    background : (H, W, 3) uint8, an empty plate of the scene (background subtraction)
+    bbox : (x, y, w, h), a box around the person: GrabCut estimates the silhouette
+    params : Params
+    rng : seed of the sampling
+
+    Returns
+    -------
+    Query
+        ``foreground`` says which was used; with none the whole image is the search area.
+
+    Raises
+    ------
+    InputError
+        When the foreground is empty or the image has no edges to match.
+    """
+    h, w = image.shape[:2]
+    if mask is not None:
+        if mask.shape != (h, w):
+            raise InputError(
+                f"mask of size {mask.shape[1]} x {mask.shape[0]} does not match the query's "
+                f"{w} x {h}"
+            )
+        fg, how = mask.astype(bool), "mask"
+    elif background is not None:
+        fg, how = imageio.mask_from_background(image, background), "background"
+    elif bbox is not None:
+        fg, how = imageio.grabcut_mask(image, bbox), "grabcut"
+    else:
+        fg, how = None, "none"
+    if fg is not None and not fg.any():
+        raise InputError(f"the query's foreground ({how}) is empty: nothing to match")
+    if fg is not None:
+        box = imageio.mask_bbox(fg)
+        height = box[3]
+        features = extract_features(image, fg, role="query", params=params, rng=rng)
+    else:
+        box = bbox
+        height = NO_FOREGROUND_HEIGHT * h if bbox is None else bbox[3]
+        # Without a silhouette the scale comes from the assumed height: a person's
+        # sqrt(silhouette area) is about 0.3 of their height.
+        scale = 0.3 * height
+        features = extract_features(
+            image, None, role="query", params=params, rng=rng, bbox=bbox, scale=scale
+        )
+    if features.empty:
+        raise InputError(f"the query has no edges to match (foreground: {how})")
+    if not math.isfinite(features.scale) or features.scale <= 0:
+        raise InputError("could not find the person's scale in the query")
+    return Query(features=features, image=image, mask=fg, foreground=how, height=height, bbox=box)

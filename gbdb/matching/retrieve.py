@@ -1,0 +1,311 @@
+"""Rank a database's exemplars against a query: a cheap prefilter, then the full match of the
+top K in a process pool.
+
+The prefilter compares where each person's edge points lie, in coordinates normalised by the
+person's centroid and scale: a coarse picture of the silhouette's outline, read from the stored
+points without opening an image. Results are independent of the number of workers: every
+exemplar's match has its own seed.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gbdb.formats.labels import joints_array
+from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
+from gbdb.params import DEFAULT, Params
+
+#: Shape-code grid: cells across and down, and the half-extent in units of the person's scale.
+GRID = (8, 14)
+EXTENT = (2.2, 3.9)
+
+
+@dataclass
+class Ranking:
+    """Matched exemplars, best (lowest cost) first.
+
+    Attributes
+    ----------
+    results : list of MatchResult, ok ones sorted by cost, then the failed ones
+    considered : int, exemplars in the database that could be matched (labelled)
+    prefilter : list of (exemplar id, mirrored, shape distance) in prefilter order
+    fully_matched : list of (exemplar id, mirrored) that got the full match
+    """
+
+    results: list[MatchResult]
+    considered: int
+    prefilter: list[tuple[int, bool, float]] = field(default_factory=list)
+    fully_matched: list[tuple[int, bool]] = field(default_factory=list)
+
+    @property
+    def best(self) -> MatchResult | None:
+        return self.results[0] if self.results and self.results[0].ok else None
+
+
+def shape_code(xy: np.ndarray, scale: float) -> np.ndarray:
+    """A normalised occupancy histogram of points about their centroid.
+
+    Parameters
+    ----------
+    xy : (N, 2), scale : the person's scale (sqrt of silhouette area)
+
+    Returns
+    -------
+    (GRID[1] * GRID[0],) float32 summing to 1 (zeros for no points)
+    """
+    if len(xy) == 0:
+        return np.zeros(GRID[0] * GRID[1], np.float32)
+    p = (np.asarray(xy, np.float64) - np.median(xy, axis=0)) / max(scale, 1e-6)
+    hist, _, _ = np.histogram2d(
+        p[:, 1],
+        p[:, 0],
+        bins=(GRID[1], GRID[0]),
+        range=((-EXTENT[1], EXTENT[1]), (-EXTENT[0], EXTENT[0])),
+    )
+    # A little blur so a limb one cell over is near, not far.
+    k = np.array([0.25, 0.5, 0.25])
+    hist = np.apply_along_axis(lambda r: np.convolve(r, k, mode="same"), 0, hist)
+    hist = np.apply_along_axis(lambda r: np.convolve(r, k, mode="same"), 1, hist)
+    s = hist.sum()
+    return (hist / s if s > 0 else hist).astype(np.float32).ravel()
+
+
+def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
+    """The exemplar flipped left-right: points, descriptors, joints and parts (sides swapped).
+
+    Mirroring x maps a channel at orientation phi to pi - phi and a sampling direction a to
+    pi - a, so the mirrored image's descriptors are a permutation of the stored ones.
+    """
+    from gbdb.features.mirror import mirror_descriptors
+
+    f = ex.features
+    xy = f.xy.copy()
+    xy[:, 0] = width - xy[:, 0]
+    feats = type(f)(xy, mirror_descriptors(f.descriptors), f.initial, f.scale, f.param_hash)
+    skel = ex.skeleton
+    joints = ex.joints.copy()
+    joints[:, 0] = width - joints[:, 0]
+    joints = joints[skel.mirror_permutation()]
+    part_index = {p.name: k for k, p in enumerate(skel.parts)}
+    perm = np.array([part_index[skel.mirror_part(p.name)] for p in skel.parts], np.int64)
+    parts = np.where(ex.point_parts >= 0, perm[np.maximum(ex.point_parts, 0)], -1)
+    return Exemplar(
+        id=ex.id,
+        skeleton=skel,
+        joints=joints,
+        features=feats,
+        point_parts=parts.astype(np.int8),
+        height=ex.height,
+        mirrored=True,
+        uid=ex.uid,
+        sequence=ex.sequence,
+        image_file=ex.image_file,
+        mask_file=ex.mask_file,
+        image_size=ex.image_size,
+    )
+
+
+class ExemplarSource:
+    """Loads exemplars from a library for matching, with a cache (a worker keeps its own)."""
+
+    def __init__(self, library) -> None:
+        self.library = library
+        self._cache: dict[tuple[int, bool], Exemplar] = {}
+        self._skeletons: dict = {}
+
+    def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
+        key = (exemplar_id, mirrored)
+        if key in self._cache:
+            return self._cache[key]
+        if mirrored:
+            plain = self.get(exemplar_id, False)
+            ex = mirror_exemplar(plain, plain.image_size[1])
+        else:
+            info = self.library.get(exemplar_id)
+            skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
+            self._skeletons[info.template] = skel
+            feats, parts = self.library.load_features(info)
+            jxy, _ = joints_array(info.joints, skel)
+            ex = Exemplar(
+                id=info.id,
+                skeleton=skel,
+                joints=jxy,
+                features=feats,
+                point_parts=parts,
+                height=info.bbox[3],
+                uid=info.uid,
+                sequence=info.sequence,
+                image_file=str(info.image_file),
+                mask_file=str(info.mask_file),
+                image_size=(info.height, info.width),
+            )
+        if len(self._cache) > 4096:
+            self._cache.clear()
+        self._cache[key] = ex
+        return ex
+
+
+def pair_seed(base: int, exemplar_id: int, mirrored: bool) -> int:
+    """A seed of its own for every (exemplar, side): results do not depend on the worker."""
+    return (int(base) * 1_000_003 + exemplar_id * 2 + int(mirrored)) % (2**32)
+
+
+# -- the worker pool -----------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _pin_threads() -> None:
+    # One thread per worker: two workers on two cores, no oversubscription.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:
+        pass
+
+
+def _init_worker(db_root: str, url: str | None, params: Params) -> None:
+    _pin_threads()
+    from gbdb.store.database import Database
+    from gbdb.store.library import Library
+
+    lib = Library(Database(Path(db_root), url), params)
+    _WORKER["source"] = ExemplarSource(lib)
+    _WORKER["params"] = params
+
+
+def _match_chunk(query: Query, items: list[tuple[int, bool]], seed: int, refine_name: str | None):
+    source: ExemplarSource = _WORKER["source"]
+    params: Params = _WORKER["params"]
+    return _match_items(source, query, items, params, seed, refine_name)
+
+
+def _refiner(name: str | None):
+    if name is None:
+        return None
+    from gbdb.matching import refine
+
+    return refine.refine_chains
+
+
+def _match_items(source, query, items, params, seed, refine_name):
+    refine = _refiner(refine_name)
+    out = []
+    for exemplar_id, mirrored in items:
+        ex = source.get(exemplar_id, mirrored)
+        out.append(
+            match_exemplar(
+                query, ex, params, rng=pair_seed(seed, exemplar_id, mirrored), refine=refine
+            )
+        )
+    return out
+
+
+class Matcher:
+    """Matches queries against a library's exemplars, in this process or a pool of workers.
+
+    Parameters
+    ----------
+    library : gbdb.store.library.Library
+    params : Params
+    workers : processes for the full matches (1: in this process)
+    refine : name of the refinement to run ("chains") or None
+    """
+
+    def __init__(
+        self, library, params: Params = DEFAULT, workers: int = 1, refine: str | None = None
+    ):
+        self.library = library
+        self.params = params
+        self.workers = max(1, int(workers))
+        self.refine = refine
+        self.source = ExemplarSource(library)
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> Matcher:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            import multiprocessing as mp
+
+            db = self.library.db
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(str(db.root), db.url, self.params),
+            )
+        return self._pool
+
+    def prefilter(
+        self, query: Query, exemplar_ids: list[int], top_k: int | None
+    ) -> list[tuple[int, bool, float]]:
+        """Exemplar (and mirrored) candidates by shape distance, closest first."""
+        qcode = shape_code(query.features.xy, query.features.scale)
+        scored = []
+        for eid in exemplar_ids:
+            sides = (False, True) if self.params.match.mirror else (False,)
+            for mirrored in sides:
+                ex = self.source.get(eid, mirrored)
+                d = float(np.abs(shape_code(ex.features.xy, ex.features.scale) - qcode).sum())
+                scored.append((eid, mirrored, d))
+        scored.sort(key=lambda s: (s[2], s[0], s[1]))
+        if top_k is not None and query.foreground != "none":
+            scored = scored[: max(1, top_k)]
+        return scored
+
+    def rank(
+        self,
+        query: Query,
+        exemplar_ids: list[int],
+        *,
+        top_k: int | None = -1,
+        seed: int = 0,
+    ) -> Ranking:
+        """Prefilter, fully match the top K, and rank by cost.
+
+        Parameters
+        ----------
+        exemplar_ids : the exemplars to consider (labelled ones)
+        top_k : how many pass the prefilter; -1 for ``params.match.prefilter_top_k``, None for
+            all (and with no foreground the prefilter cannot judge shape, so all are matched).
+        """
+        if top_k == -1:
+            top_k = self.params.match.prefilter_top_k
+        pre = self.prefilter(query, exemplar_ids, top_k)
+        items = [(eid, mir) for eid, mir, _ in pre]
+        if self.workers == 1 or len(items) < 4:
+            results = _match_items(self.source, query, items, self.params, seed, self.refine)
+        else:
+            pool = self._get_pool()
+            n_chunks = min(len(items), self.workers * 3)
+            chunks = [items[k::n_chunks] for k in range(n_chunks)]
+            futures = [pool.submit(_match_chunk, query, c, seed, self.refine) for c in chunks]
+            got = {}
+            for chunk, fut in zip(chunks, futures, strict=True):
+                for item, r in zip(chunk, fut.result(), strict=True):
+                    got[item] = r
+            results = [got[it] for it in items]
+        results.sort(key=lambda r: (not r.ok, r.cost, r.exemplar_id, r.mirrored))
+        return Ranking(
+            results=results, considered=len(exemplar_ids), prefilter=pre, fully_matched=items
+        )
