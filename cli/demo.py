@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import tempfile
 from pathlib import Path
 from typing import Annotated
@@ -15,25 +16,45 @@ def register(app: typer.Typer) -> None:
 
 def demo(
     db: Annotated[
-        Path | None, typer.Option("--db", help="Folder for the demo database (default: temporary).")
+        Path | None,
+        typer.Option("--db", help="Folder for the demo database (default: a temporary one)."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for the pictures.")] = Path("demo-out"),
-    n: Annotated[int, typer.Option(help="Number of synthetic exemplars.")] = 12,
+    n: Annotated[int, typer.Option(help="Number of synthetic exemplars.")] = 24,
+    seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
+    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 1,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
 ) -> None:
-    """Build a small database of synthetic walkers and draw it.
+    """Build a small database of synthetic walkers, match a held-out walker, show the result.
+
+    The synthetic figures come with exact joints, so the demo prints how far each estimated
+    joint is from the truth, and writes result.png (the estimated skeleton on the held-out
+    walker) and explain.png (exemplar and query with the matched points).
 
     Example: gbdb demo --out demo-out
     """
-    from gbdb.demo import run_demo
+    from gbdb.demo import format_demo, run_demo
+    from gbdb.report import available_refinement
 
+    if n < 2:
+        raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--n")
     with tempfile.TemporaryDirectory(prefix="gbdb-demo-") as tmp:
         path = db or Path(tmp) / "db"
-        result = run_demo(path, out, n)
-        typer.echo(f"demo database: {path}{' (temporary)' if db is None else ''}")
-        for info in result.exemplars:
-            typer.echo(
-                f"  exemplar {info.id:>3}  {info.sequence:<9} {len(info.joints)} joints, "
-                f"{info.n_points} descriptor points"
-            )
-        for p in result.pictures:
-            typer.echo(f"wrote {p}")
+        result = run_demo(
+            path, out, n, rng=seed, workers=max(1, workers), refine=available_refinement()
+        )
+    if as_json:
+        typer.echo(json.dumps(result.document, indent=2))
+        return
+    typer.echo(format_demo(result))
+    typer.echo("")
+    where = f"{path}" if db is not None else "a temporary folder (removed; keep one with --db)"
+    typer.echo(f"Database: {where}")
+    captions = {
+        "result.png": "the estimated joints (red) and limbs (green) on the held-out walker",
+        "explain.png": "exemplar and query side by side, matched points joined",
+        "exemplars.png": "some exemplars with their labelled parts and joints",
+    }
+    for p in result.pictures:
+        typer.echo(f"Wrote {p}: {captions.get(p.name, '')}")
+    typer.echo("Next: gbdb match YOUR-IMAGE.png --mask YOUR-MASK.png --db YOUR-DATABASE")

@@ -1,31 +1,68 @@
-"""The built-in demo: a small database of synthetic walkers, shown as pictures.
+"""The built-in demo: a small database of synthetic walkers, and a held-out walker matched to it.
 
-The matcher turns this into a full demo (match a held-out figure, per-joint error); until then
-it builds the database and draws its exemplars.
+The figures come from :mod:`gbdb.synth`, which knows every joint exactly, so the demo can say how
+far each estimated joint is from the truth. The held-out walker is another person (height and limb
+widths differ) at a phase of the walking cycle between those of the exemplars, on its own random
+background; it is never in the database.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from gbdb import draw, synth
-from gbdb.formats.labels import JointLabel, joints_array
-from gbdb.skeleton import load_template
+from gbdb.errors import InputError
+from gbdb.formats.labels import JointLabel
+from gbdb.matching.retrieve import Matcher
+from gbdb.params import DEFAULT, Params
+from gbdb.report import MatchRun, explain_picture, match_document, result_picture, run_match
+from gbdb.skeleton import Skeleton, load_template
 from gbdb.store.database import init_database
 from gbdb.store.library import ExemplarInfo, Library
+
+#: Exemplars in the demo database: with 24 the walking cycle is sampled every 15 degrees of phase,
+#: close enough that the nearest exemplar differs from the held-out pose mostly by deformation.
+DEFAULT_EXEMPLARS = 24
 
 
 @dataclass
 class DemoResult:
+    """What the demo did.
+
+    Attributes
+    ----------
+    db_path : Path
+    exemplars : list of ExemplarInfo
+    held_out : synth.Figure, the query with its true joints
+    run : MatchRun
+    document : dict, the match document (``docs/match-json.md``)
+    errors : (J,) float, pixel distance of each estimated joint to the truth
+    swapped_errors : (J,) float, the same with the estimate's left and right exchanged
+    pictures : list of Path written
+    seconds : dict of str to float, ``build`` and ``match``
+    """
+
     db_path: Path
     exemplars: list[ExemplarInfo]
+    held_out: synth.Figure
+    run: MatchRun
+    document: dict
+    errors: np.ndarray
+    swapped_errors: np.ndarray
     pictures: list[Path] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return self.run.skeleton
 
 
 def figure_joints(fig: synth.Figure) -> list[JointLabel]:
+    """A synthetic figure's exact joints as labels."""
     skel = load_template(fig.skeleton)
     return [
         JointLabel(n, "visible", float(x), float(y))
@@ -33,13 +70,42 @@ def figure_joints(fig: synth.Figure) -> list[JointLabel]:
     ]
 
 
+def demo_figures(n: int, rng: int = 0) -> tuple[list[synth.Figure], synth.Figure]:
+    """``n`` exemplar walkers and one held out between them.
+
+    Parameters
+    ----------
+    n : exemplars (at least 2)
+    rng : seed of the figures
+
+    Returns
+    -------
+    exemplars : list of n Figure
+    held_out : Figure, the walker at the middle phase of n + 1 evenly spaced ones
+    """
+    if n < 2:
+        raise InputError(f"the demo needs at least 2 exemplars, got {n}")
+    figures = synth.make_walkers(n + 1, rng=rng)
+    held_out = figures.pop((n + 1) // 2)
+    return figures, held_out
+
+
 def build_demo_database(
-    path: Path, n: int = 12, rng: int = 0
-) -> tuple[Library, list[synth.Figure]]:
-    """A database at ``path`` with ``n`` synthetic walkers (two sequences)."""
+    path: Path, n: int = DEFAULT_EXEMPLARS, rng: int = 0
+) -> tuple[Library, list[synth.Figure], synth.Figure]:
+    """A database at ``path`` with ``n`` synthetic walkers (two sequences).
+
+    An existing demo database at ``path`` is reused: figures already in it are not added again.
+
+    Returns
+    -------
+    library : Library
+    exemplars : list of Figure, the ones in the database
+    held_out : Figure, the one not in it
+    """
     db = init_database(path)
     lib = Library(db)
-    figures = synth.make_walkers(n, rng=rng)
+    figures, held_out = demo_figures(n, rng)
     for k, fig in enumerate(figures):
         if lib.count() > k:
             continue
@@ -51,7 +117,7 @@ def build_demo_database(
             original_name=f"walker-{k:02d}.png",
             decoded=fig.image,
         )
-    return lib, figures
+    return lib, figures, held_out
 
 
 def synth_png(fig: synth.Figure) -> bytes:
@@ -60,20 +126,129 @@ def synth_png(fig: synth.Figure) -> bytes:
     return encode_png(fig.image)
 
 
-def run_demo(path: Path, out_dir: Path, n: int = 12) -> DemoResult:
-    lib, _ = build_demo_database(path, n)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    result = DemoResult(db_path=path, exemplars=lib.list())
+def run_demo(
+    path: Path,
+    out_dir: Path,
+    n: int = DEFAULT_EXEMPLARS,
+    *,
+    rng: int = 0,
+    workers: int = 1,
+    params: Params = DEFAULT,
+    refine: str | None = None,
+) -> DemoResult:
+    """Build the demo database, match the held-out walker, score it and draw the pictures.
+
+    Parameters
+    ----------
+    path : the database folder (created, or reused if it holds the demo already)
+    out_dir : where ``result.png``, ``explain.png`` and ``exemplars.png`` go
+    n : exemplars
+    rng : seed of the figures
+    workers : processes for the full matches (1: this process, quickest for a few exemplars)
+    params : matcher settings
+    refine : the refinement to run (see :class:`~gbdb.matching.retrieve.Matcher`)
+
+    Returns
+    -------
+    DemoResult
+    """
+    t0 = time.perf_counter()
+    lib, _, held = build_demo_database(path, n, rng)
+    infos = [i for i in lib.list() if i.labelled]
+    skel = lib.skeleton(infos[0].template)
+    t1 = time.perf_counter()
+    with Matcher(lib, params, workers=workers, refine=refine) as matcher:
+        run = run_match(
+            lib,
+            matcher,
+            held.image,
+            [i.id for i in infos],
+            skel,
+            name="held-out walker (not in the database)",
+            mask=held.mask,
+        )
+        t2 = time.perf_counter()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        pictures = [out_dir / "result.png", out_dir / "explain.png", out_dir / "exemplars.png"]
+        draw.save_png(pictures[0], result_picture(run))
+        if run.best is not None:
+            draw.save_png(pictures[1], explain_picture(run, matcher))
+        else:
+            pictures.remove(pictures[1])
+    draw.save_png(pictures[-1], exemplar_sheet(lib, infos[:8], skel))
+    truth = held.joints
+    if run.best is None:
+        errors = swapped = np.full(len(skel.joints), np.nan)
+    else:
+        errors = np.linalg.norm(run.best.joints - truth, axis=1)
+        swapped = np.linalg.norm(run.best.joints[skel.mirror_permutation()] - truth, axis=1)
+    return DemoResult(
+        db_path=path,
+        exemplars=infos,
+        held_out=held,
+        run=run,
+        document=match_document(run, top_n=3),
+        errors=errors,
+        swapped_errors=swapped,
+        pictures=pictures,
+        seconds={"build": t1 - t0, "match": t2 - t1},
+    )
+
+
+def exemplar_sheet(lib: Library, infos: list[ExemplarInfo], skel: Skeleton) -> np.ndarray:
+    """Exemplars side by side with their part masks, joints and limbs (the two sides coloured).
+
+    Returns
+    -------
+    (H, W * len(infos), 3) uint8
+    """
+    from gbdb.formats.labels import joints_array
+
     tiles = []
-    for info in result.exemplars[:6]:
-        skel = lib.skeleton(info.template)
+    for info in infos:
         img = lib.load_image(info)
         pic = draw.draw_parts(img, lib.part_masks(info), skel)
         xy, _ = joints_array(info.joints, skel)
         tiles.append(draw.draw_skeleton(pic, xy, skel, sides=True, scale=1))
-    if tiles:
-        sheet = np.concatenate(tiles, axis=1)
-        p = out_dir / "exemplars.png"
-        draw.save_png(p, sheet)
-        result.pictures.append(p)
-    return result
+    return np.concatenate(tiles, axis=1)
+
+
+def format_demo(result: DemoResult) -> str:
+    """The demo's report for a new user: what was built, what matched, how far off each joint is."""
+    doc = result.document
+    skel = result.skeleton
+    lines = [
+        f"Built a database of {len(result.exemplars)} synthetic walkers (exact joints, "
+        f"silhouettes) in {result.seconds['build']:.1f} s.",
+        "Matched a held-out walker (another person, another phase of the walk) against them "
+        f"in {result.seconds['match']:.1f} s;",
+        f"  {doc['fully_matched']} of {2 * len(result.exemplars)} candidates (each exemplar "
+        "as is and mirrored) passed the prefilter and were fully matched.",
+    ]
+    best = doc["best"]
+    if best is None:
+        lines.append("No exemplar could be matched.")
+        return "\n".join(lines)
+    side = " (mirrored)" if best["mirrored"] else ""
+    lines.append(f"Best exemplar: {best['exemplar']}{side}, cost {best['cost']:.3f}.")
+    lines.append("")
+    height = result.held_out.bbox[3]
+    lines.append(f"{'joint':<16} {'error px':>8}  confidence")
+    for k, name in enumerate(skel.joints):
+        conf = best["joints"][name]["confidence"]
+        err = result.errors[k]
+        err_txt = f"{err:8.1f}" if np.isfinite(err) else f"{'-':>8}"
+        conf_txt = f"{conf:.2f}" if conf is not None else "-"
+        lines.append(f"{name:<16} {err_txt}  {conf_txt}")
+    mean = float(np.nanmean(result.errors))
+    lines.append(
+        f"{'mean':<16} {mean:8.1f}  ({100 * mean / height:.1f} % of the walker's "
+        f"{height:.0f} px height)"
+    )
+    alt = float(np.nanmean(result.swapped_errors))
+    if alt < mean:
+        lines.append(
+            f"With left and right exchanged the mean error would be {alt:.1f} px: a side view "
+            "hides which leg is in front, so the sides can swap."
+        )
+    return "\n".join(lines)

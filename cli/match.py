@@ -1,0 +1,230 @@
+"""``gbdb match``: estimate a person's pose in one image, or in many (COCO keypoint results)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+
+from gbdb.errors import GbdbError, InputError, NotFoundError
+
+
+def register(app: typer.Typer) -> None:
+    app.command("match")(match)
+
+
+def _refine_option(value: str) -> str | None:
+    from gbdb.report import available_refinement
+
+    if value == "auto":
+        return available_refinement()
+    if value == "none":
+        return None
+    if value == "chains":
+        return value
+    raise typer.BadParameter(f"{value!r} is not auto, chains or none", param_hint="--refine")
+
+
+def match(
+    images: Annotated[
+        list[Path] | None,
+        typer.Argument(
+            help="Query image(s); several (or --coco) need --results.", show_default=False
+        ),
+    ] = None,
+    db: DbOption = None,
+    mask: Annotated[Path | None, typer.Option(help="The person's silhouette (one image).")] = None,
+    background: Annotated[
+        Path | None, typer.Option(help="Empty background plate: background subtraction.")
+    ] = None,
+    bbox: Annotated[
+        str | None, typer.Option(help="Person box x,y,w,h: GrabCut estimates the silhouette.")
+    ] = None,
+    top: Annotated[int, typer.Option("--top", help="Runners-up to list.")] = 5,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result JSON.")] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Picture of the estimated joints over the query (PNG).")
+    ] = None,
+    explain: Annotated[
+        Path | None,
+        typer.Option(help="Picture of exemplar and query with the correspondences (PNG)."),
+    ] = None,
+    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
+    top_k: Annotated[
+        int | None,
+        typer.Option("--top-k", help="Exemplars kept by the prefilter [default: the parameters']."),
+    ] = None,
+    all_exemplars: Annotated[
+        bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
+    ] = False,
+    no_mirror: Annotated[
+        bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
+    ] = False,
+    template: Annotated[
+        str | None, typer.Option(help="Template to match (when the database holds several).")
+    ] = None,
+    results: Annotated[
+        Path | None,
+        typer.Option(help="Write COCO keypoint results of every query to this JSON file."),
+    ] = None,
+    coco: Annotated[
+        Path | None,
+        typer.Option(help="Queries from a COCO file: its images, ids, boxes and masks."),
+    ] = None,
+    refine: Annotated[
+        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
+    ] = "auto",
+    seed: Annotated[int, typer.Option(help="Seed of the sampling and RANSAC.")] = 0,
+) -> None:
+    """Estimate the pose of the person in an image by matching the database's exemplars.
+
+    Prints which foreground was used, the best exemplar and its cost, each joint's position
+    and confidence, and the runners-up. With --results (several images, or --coco) writes COCO
+    keypoint results instead, one per person.
+
+    Example: gbdb match person.png --mask person-mask.png --out result.png --explain corr.png
+    """
+    from gbdb.matching.retrieve import Matcher
+    from gbdb.params import DEFAULT
+    from gbdb.report import coco_queries, image_queries, labelled_exemplars, with_mirror
+
+    images = list(images or [])
+    box = parse_bbox(bbox)
+    n_fg = sum(x is not None for x in (mask, background, box))
+    if n_fg > 1:
+        raise typer.BadParameter("give at most one of --mask, --background, --bbox")
+    if top_k is not None and all_exemplars:
+        raise typer.BadParameter("give --top-k or --all-exemplars, not both")
+    if top_k is not None and top_k < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--top-k")
+    if workers < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--workers")
+    batch = coco is not None or len(images) > 1 or results is not None
+    if coco is not None and images:
+        raise typer.BadParameter("give query images or --coco, not both")
+    if not images and coco is None:
+        raise typer.BadParameter("give a query image (or --coco FILE --results OUT)")
+    if batch and results is None:
+        raise typer.BadParameter("several queries (or --coco) need --results FILE")
+    if batch and (out is not None or explain is not None):
+        raise typer.BadParameter("--out and --explain draw one query; not with --results")
+    if mask is not None and (len(images) != 1 or coco is not None):
+        raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
+    refinement = _refine_option(refine)
+
+    library = open_library(db)
+    params = with_mirror(DEFAULT, not no_mirror)
+    tpl, ids = labelled_exemplars(library, template)
+    skeleton = library.skeleton(tpl)
+    k = None if all_exemplars else (-1 if top_k is None else top_k)
+    with Matcher(library, params, workers=workers, refine=refinement) as matcher:
+        job = _Job(library, matcher, ids, skeleton, k, seed)
+        if batch:
+            queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
+            _batch(job, queries, results, background, as_json)
+        else:
+            _single(job, images[0], mask, background, box, top, as_json, out, explain)
+
+
+@dataclass
+class _Job:
+    """What every query of one command shares: the matcher and the exemplars to rank."""
+
+    library: object
+    matcher: object
+    ids: list[int]
+    skeleton: object
+    top_k: int | None
+    seed: int
+
+    def run(self, image, name, **foreground):
+        from gbdb.report import run_match
+
+        return run_match(
+            self.library,
+            self.matcher,
+            image,
+            self.ids,
+            self.skeleton,
+            name=name,
+            top_k=self.top_k,
+            seed=self.seed,
+            **foreground,
+        )
+
+
+def _single(job: _Job, image_path, mask, background, box, top, as_json, out, explain) -> None:
+    from gbdb import draw, imageio
+    from gbdb.report import explain_picture, format_match, match_document, result_picture
+
+    image = imageio.load_image(image_path)
+    m = imageio.load_mask(mask, image.shape[:2]) if mask is not None else None
+    plate = imageio.load_image(background) if background is not None else None
+    run = job.run(image, str(image_path), mask=m, background=plate, bbox=box)
+    doc = match_document(run, top_n=top)
+    if out is not None:
+        draw.save_png(out, result_picture(run))
+    if explain is not None and run.best is not None:
+        draw.save_png(explain, explain_picture(run, job.matcher))
+    if as_json:
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    typer.echo(format_match(doc))
+    if out is not None:
+        typer.echo(f"wrote {out}")
+    if explain is not None:
+        typer.echo(f"wrote {explain}" if run.best is not None else "nothing to explain: no match")
+
+
+def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None:
+    from gbdb import imageio
+    from gbdb.report import coco_result, match_document
+
+    plate = imageio.load_image(background) if background is not None else None
+    entries, docs, skipped = [], [], []
+    bar = Progress("matching", len(queries), min_items=2)
+    try:
+        for n, q in enumerate(queries):
+            try:
+                image = imageio.load_image(q.image_file)
+                run = job.run(
+                    image,
+                    q.name,
+                    mask=q.mask(image.shape),
+                    background=plate if q.uses_plate else None,
+                    bbox=q.bbox,
+                )
+            except (InputError, NotFoundError) as exc:
+                # One bad image must not lose the others' results: note it and go on.
+                skipped.append((q.name, str(exc)))
+                bar(n + 1, len(queries))
+                continue
+            entry = coco_result(run, q.image_id)
+            if entry is None:
+                skipped.append((q.name, "no exemplar matched"))
+            else:
+                entries.append(entry)
+            if as_json:
+                docs.append(match_document(run, top_n=0))
+            bar(n + 1, len(queries))
+    finally:
+        bar.close()
+    from gbdb.store.library import write_atomic
+
+    try:
+        write_atomic(results, (json.dumps(entries, indent=1) + "\n").encode())
+    except OSError as exc:
+        raise GbdbError(f"{results}: cannot write ({exc.strerror})") from None
+    if as_json:
+        typer.echo(json.dumps(docs, indent=2))
+        return
+    for name, reason in skipped:
+        typer.echo(f"skipped {name}: {reason}")
+    typer.echo(
+        f"wrote {len(entries)} keypoint results for {len(queries)} queries to {results} "
+        f"(template {job.skeleton.name}: {', '.join(job.skeleton.joints)})"
+    )
