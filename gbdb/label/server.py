@@ -342,7 +342,10 @@ class LabelHandler(BaseHTTPRequestHandler):
 
 def serve_in_thread(server: LabelServer) -> threading.Thread:
     """Run ``server`` on a background thread (tests); stop it with ``stop(server, thread)``."""
-    thread = threading.Thread(target=server.serve_forever, name="gbdb-label", daemon=True)
+    # A short poll keeps shutdown() quick; the CLI's serve_forever keeps the default.
+    thread = threading.Thread(
+        target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="gbdb-label", daemon=True
+    )
     thread.start()
     return thread
 

@@ -1,0 +1,378 @@
+"""The label server over raw HTTP: token, origins, paths, saves, conflicts, suggestions, shutdown."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import snapshot
+from label_support import (
+    build_template,
+    copy_library,
+    fake_suggest,
+    make_library,
+    request,
+    request_json,
+    running,
+)
+
+from gbdb.formats import rle
+from gbdb.formats.labels import JointLabel, joints_array
+from gbdb.partmasks import default_part_masks
+
+
+@pytest.fixture(scope="module")
+def template(tmp_path_factory):
+    root = tmp_path_factory.mktemp("label-server") / "db"
+    return root, build_template(root, n=3, labelled=(1,))
+
+
+@pytest.fixture
+def lib_figs(template, tmp_path):
+    root, figs = template
+    lib = copy_library(root, tmp_path / "db")
+    yield lib, figs
+    lib.db.dispose()
+
+
+@pytest.fixture
+def server(lib_figs):
+    lib, figs = lib_figs
+    with running(lib, suggest=fake_suggest(figs)) as srv:
+        yield srv
+
+
+def joints_doc(fig_joints, names, version, **extra):
+    return {
+        "format": "gbdb-labels",
+        "version": 1,
+        "joints": [
+            {"name": n, "visibility": "visible", "x": float(x), "y": float(y)}
+            for n, (x, y) in zip(names, fig_joints, strict=True)
+        ],
+        "expected_version": version,
+        **extra,
+    }
+
+
+NAMES = (
+    "head neck left_shoulder left_elbow left_wrist right_shoulder right_elbow right_wrist "
+    "left_hip left_knee left_ankle right_hip right_knee right_ankle"
+).split()
+
+
+# -- the token -----------------------------------------------------------------------------------
+def test_request_without_token_is_refused_and_with_it_succeeds(server):
+    status, body = request_json(server, "GET", "/api/exemplars", token=False)
+    assert status == 401 and "token" in body["error"]
+    status, body = request_json(server, "GET", "/api/exemplars")
+    assert status == 200 and body["total"] == 3 and body["labelled"] == 1
+    status, _ = request_json(
+        server, "GET", "/api/exemplars", token=False, headers={"X-Gbdb-Token": "x" * 43}
+    )
+    assert status == 401
+
+
+def test_token_url_sets_a_cookie_that_then_works_alone(server):
+    status, headers, _ = request(server, "GET", f"/?token={server.token}", token=False)
+    assert status == 303 and headers["Location"] == "/"
+    cookie = headers["Set-Cookie"]
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    pair = cookie.split(";")[0]
+    status, headers, page = request(server, "GET", "/", token=False, headers={"Cookie": pair})
+    assert status == 200 and b"gbdb label" in page
+    assert headers["Content-Type"].startswith("text/html")
+    status, _, _ = request(server, "GET", f"/?token={'y' * 43}", token=False)
+    assert status == 401
+    status, _, _ = request(server, "GET", "/", token=False, headers={"Cookie": "gbdb_token_1=nope"})
+    assert status == 401
+
+
+def test_static_files_and_their_types(server):
+    for name, kind in [("label.js", "text/javascript"), ("label.css", "text/css")]:
+        status, headers, body = request(server, "GET", f"/static/{name}")
+        assert status == 200 and headers["Content-Type"].startswith(kind) and body
+        assert headers["X-Content-Type-Options"] == "nosniff"
+        assert "script-src 'self'" in headers["Content-Security-Policy"]
+
+
+# -- origins -------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "headers",
+    [
+        {"Origin": "http://evil.example"},
+        {"Origin": "null"},
+        {"Sec-Fetch-Site": "cross-site"},
+        {"Sec-Fetch-Site": "same-site"},
+        {"Host": "evil.example"},
+        {"Host": "rebound.example:1234"},
+    ],
+    ids=lambda h: next(iter(h.items()))[1],
+)
+def test_requests_from_other_origins_are_refused_even_with_the_token(server, headers):
+    status, body = request_json(server, "GET", "/api/exemplars", headers=headers)
+    assert status == 403, body
+    status, body = request_json(
+        server, "PUT", "/api/exemplars/1/labels", body={"joints": []}, headers=headers
+    )
+    assert status == 403
+
+
+def test_the_page_own_origin_is_accepted(server):
+    own = {"Origin": f"http://127.0.0.1:{server.port}", "Sec-Fetch-Site": "same-origin"}
+    assert request_json(server, "GET", "/api/exemplars", headers=own)[0] == 200
+    local = {"Host": f"localhost:{server.port}", "Origin": f"http://localhost:{server.port}"}
+    assert request_json(server, "GET", "/api/exemplars", headers=local)[0] == 200
+
+
+def test_a_form_post_of_another_type_is_refused(server):
+    status, _, _ = request(
+        server,
+        "PUT",
+        "/api/exemplars/1/labels",
+        body=b"joints=1",
+        headers={"Content-Type": "application/x-www-form-urlencoded"},
+    )
+    assert status == 415
+
+
+# -- paths ---------------------------------------------------------------------------------------
+def test_image_is_served_by_id_and_path_traversal_gets_404(server, lib_figs):
+    lib, _ = lib_figs
+    status, headers, body = request(server, "GET", "/api/exemplars/1/image")
+    assert status == 200 and headers["Content-Type"] == "image/png"
+    assert body == lib.get(1).image_file.read_bytes()
+    for path in [
+        "/api/exemplars/1/image/../../../catalog.sqlite",
+        "/api/exemplars/../../../../etc/passwd",
+        "/api/exemplars/1/%2e%2e%2f%2e%2e%2fcatalog.sqlite",
+        "/api/exemplars/%2e%2e%2f1/image",
+        "/api/exemplars/1%2f..%2f..%2fimage",
+        "/static/../server.py",
+        "/static/%2e%2e%2fserver.py",
+        "/static/..%2f..%2fapi.py",
+        "/static/%2e%2e/%2e%2e/store/library.py",
+        "/../../../../etc/passwd",
+        "/%2e%2e%2f%2e%2e%2fetc%2fpasswd",
+        "/api/exemplars/01/image",
+        "/api/exemplars/1.png/image",
+        "/api/exemplars/-1/image",
+    ]:
+        status, _, body = request(server, "GET", path)
+        assert status == 404, path
+        assert b"root:" not in body and b"SQLite" not in body
+
+
+def test_exemplars_outside_the_run_are_not_reachable(lib_figs):
+    lib, figs = lib_figs
+    with running(lib, ids=[1, 3]) as srv:
+        assert request_json(srv, "GET", "/api/exemplars")[1]["total"] == 2
+        for path in ["/api/exemplars/2", "/api/exemplars/2/image", "/api/exemplars/9"]:
+            assert request_json(srv, "GET", path)[0] == 404
+        status, _ = request_json(
+            srv, "PUT", "/api/exemplars/2/labels", body={"expected_version": 1}
+        )
+        assert status == 404
+
+
+def test_wrong_method_is_405(server):
+    assert request_json(server, "POST", "/api/exemplars/1", body={})[0] == 405
+
+
+# -- reading -------------------------------------------------------------------------------------
+def test_exemplar_has_template_labels_and_every_part_mask(server, lib_figs):
+    lib, figs = lib_figs
+    status, ex = request_json(server, "GET", "/api/exemplars/2")
+    assert status == 200
+    assert ex["id"] == 2 and ex["index"] == 1 and ex["count"] == 3
+    assert "image" not in ex  # no server path in what the page gets
+    assert ex["skeleton"]["joints"] == NAMES
+    assert [j["name"] for j in ex["joints"]] == NAMES
+    info = lib.get(2)
+    want = lib.part_masks(info)
+    assert set(ex["part_masks"]) == set(want)
+    for part, m in want.items():
+        np.testing.assert_array_equal(rle.decode(ex["part_masks"][part], m.shape), m)
+
+
+def test_default_masks_for_unsaved_joints(server, lib_figs):
+    lib, figs = lib_figs
+    joints = [
+        {"name": n, "visibility": "visible", "x": float(x), "y": float(y)}
+        for n, (x, y) in zip(NAMES, figs[0].joints, strict=True)
+    ]
+    status, body = request_json(
+        server, "POST", "/api/exemplars/1/default-masks", body={"joints": joints}
+    )
+    assert status == 200
+    info = lib.get(1)
+    skel = lib.skeleton(info.template)
+    xy, _ = joints_array([JointLabel(**j) for j in joints], skel)
+    want = default_part_masks(skel, xy, lib.load_mask(info), info.bbox[3])
+    assert set(body["part_masks"]) == set(want) and len(want) == 9
+    for part, m in want.items():
+        np.testing.assert_array_equal(rle.decode(body["part_masks"][part]), m)
+    status, body = request_json(
+        server,
+        "POST",
+        "/api/exemplars/1/default-masks",
+        body={"joints": [{"name": "tail", "x": 1, "y": 1}]},
+    )
+    assert status == 400 and "tail" in body["error"]
+
+
+# -- saving --------------------------------------------------------------------------------------
+def test_save_updates_joints_and_masks_and_bumps_the_version(server, lib_figs):
+    lib, figs = lib_figs
+    torso = np.zeros((320, 240), bool)
+    torso[100:150, 100:140] = True
+    doc = joints_doc(figs[0].joints, NAMES, 1, part_masks={"torso": rle.encode(torso)})
+    status, ex = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
+    assert status == 200, ex
+    assert ex["version"] == 2 and ex["edited_parts"] == ["torso"]
+    info = lib.get(1)
+    assert info.version == 2 and [j.name for j in info.joints] == NAMES
+    np.testing.assert_allclose([j.x for j in info.joints], figs[0].joints[:, 0])
+    np.testing.assert_array_equal(lib.part_masks(info)["torso"], torso)
+    # A null mask resets the part to its default.
+    doc = joints_doc(figs[0].joints, NAMES, 2, part_masks={"torso": None})
+    status, ex = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
+    assert status == 200 and ex["edited_parts"] == [] and lib.get(1).edited_parts == []
+
+
+def test_stale_save_gets_409_with_the_current_version_and_changes_nothing(
+    server, lib_figs, tmp_path
+):
+    lib, figs = lib_figs
+    first = joints_doc(figs[0].joints, NAMES, 1)
+    assert request_json(server, "PUT", "/api/exemplars/1/labels", body=first)[0] == 200
+    before = snapshot(tmp_path / "db")
+    second = joints_doc(figs[0].joints[::-1], NAMES, 1)  # another page that started at version 1
+    status, body = request_json(server, "PUT", "/api/exemplars/1/labels", body=second)
+    assert status == 409 and body["current_version"] == 2
+    assert "changed by someone else" in body["error"]
+    assert snapshot(tmp_path / "db") == before
+    # Overwriting means saving again from the version the 409 named.
+    second["expected_version"] = body["current_version"]
+    assert request_json(server, "PUT", "/api/exemplars/1/labels", body=second)[0] == 200
+    assert lib.get(1).joints[0].x == pytest.approx(figs[0].joints[-1, 0])
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"joints": [{"name": "tail", "x": 1, "y": 1}]}, "unknown joint 'tail'"),
+        ({"joints": [{"name": "head", "x": 500, "y": 1}]}, "outside the 240 x 320 image"),
+        ({"joints": [{"name": "head", "visibility": "hidden", "x": 1, "y": 1}]}, "visibility"),
+        ({"part_masks": {"torso": rle.encode(np.zeros((10, 10), bool))}}, "does not match"),
+        ({"part_masks": {"wing": None}}, "no part 'wing'"),
+        ({"expected_version": None}, "expected_version"),
+        ({"format": "other"}, "format"),
+    ],
+    ids=[
+        "unknown-joint",
+        "outside",
+        "visibility",
+        "mask-size",
+        "unknown-part",
+        "no-version",
+        "format",
+    ],
+)
+def test_invalid_saves_are_refused_with_a_message_and_change_nothing(
+    server, tmp_path, change, message
+):
+    before = snapshot(tmp_path / "db")
+    doc = {"format": "gbdb-labels", "version": 1, "joints": [], "expected_version": 1, **change}
+    status, body = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
+    assert status in (400, 404), body
+    assert message in body["error"] and "\n" not in body["error"]
+    assert snapshot(tmp_path / "db") == before
+
+
+def test_body_that_is_not_json_is_400(server):
+    status, body = request_json(server, "PUT", "/api/exemplars/1/labels", body=b"{not json")
+    assert status == 400 and "JSON" in body["error"]
+
+
+# -- suggestions ---------------------------------------------------------------------------------
+def test_suggestion_from_the_given_matcher(server, lib_figs):
+    lib, figs = lib_figs
+    status, body = request_json(server, "GET", "/api/exemplars/1/suggestion")
+    assert status == 200
+    s = body["suggestion"]
+    assert s["exemplar"] == 2 and s["confidence"] == pytest.approx(0.72)
+    assert set(s["joints"]) == set(NAMES)
+    assert s["joints"]["head"]["x"] == pytest.approx(figs[0].joints[0, 0] + 4)
+
+
+def test_suggestion_answers_503_when_the_matcher_is_missing(lib_figs, monkeypatch):
+    lib, _ = lib_figs
+    monkeypatch.setitem(sys.modules, "gbdb.matching.suggest", None)  # import now fails
+    with running(lib) as srv:
+        status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
+    assert status == 503 and body == {"error": "suggestions need the matcher"}
+
+
+def test_suggestion_none_and_malformed_answers(lib_figs):
+    lib, _ = lib_figs
+    with running(lib, suggest=lambda library, i: None) as srv:
+        assert request_json(srv, "GET", "/api/exemplars/1/suggestion") == (
+            200,
+            {"suggestion": None},
+        )
+    with running(lib, suggest=lambda library, i: {"joints": {}}) as srv:
+        status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
+        assert status == 400 and "malformed" in body["error"]
+
+
+def test_suggestion_from_the_real_matcher_when_it_has_landed(tmp_path):
+    try:
+        from gbdb.matching import suggest as matcher
+    except ImportError:
+        matcher = None
+    if not hasattr(matcher, "suggest_joints"):
+        pytest.skip("gbdb.matching.suggest.suggest_joints has not landed yet")
+    lib, _ = make_library(tmp_path / "db", n=3, labelled=(1, 2))
+    try:
+        with running(lib) as srv:
+            status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
+        assert status == 200
+        s = body["suggestion"]
+        if s is not None:
+            assert s["exemplar"] in (2, 3) and 0 <= s["confidence"] <= 1
+            assert set(s["joints"]) <= set(NAMES)
+    finally:
+        lib.db.dispose()
+
+
+# -- shutdown ------------------------------------------------------------------------------------
+def test_stopping_waits_for_a_save_under_way(lib_figs, monkeypatch):
+    lib, figs = lib_figs
+    started = threading.Event()
+    original = lib.set_labels
+
+    def slow_set_labels(*a, **kw):
+        started.set()
+        time.sleep(0.4)  # the server is told to stop in the middle of this save
+        return original(*a, **kw)
+
+    monkeypatch.setattr(lib, "set_labels", slow_set_labels)
+    answers = []
+    with running(lib) as srv:
+        client = threading.Thread(
+            target=lambda: answers.append(
+                request_json(
+                    srv, "PUT", "/api/exemplars/1/labels", body=joints_doc(figs[0].joints, NAMES, 1)
+                )
+            )
+        )
+        client.start()
+        assert started.wait(5)
+    # running() has shut the server down and joined its threads: the save is complete.
+    client.join(5)
+    assert answers and answers[0][0] == 200
+    assert lib.get(1).version == 2 and len(lib.get(1).joints) == 14
