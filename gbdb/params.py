@@ -118,6 +118,19 @@ class MatchParams:
     #: Fewer matched points than this and a part's RANSAC fails (two fix a similarity exactly,
     #: so a third is the least that can vote).
     ransac_min_points: int = 3
+    #: Refinement (section 3.3.2, gbdb.matching.refine): IQP solver of the per-part problems
+    #: ("" for iqp_method).
+    refine_iqp_method: str = ""
+    #: Refinement: most query points of a seeded region whose rotated descriptor costs are
+    #: computed per exemplar point (the region's first ones in index order past this).
+    refine_pool: int = 160
+    #: Refinement: how many trial angles per part, those of the lowest lower bound (descriptor
+    #: and consistency terms alone), get the full IQP; 0 for all of them.
+    refine_keep_trials: int = 4
+    #: Refinement: besides its seeded region, a point of a limb may match within the seed radius
+    #: of where the limb turned by the trial angle about its joint puts it (the seeded regions
+    #: follow the exemplar's pose and lose a limb turned far from it).
+    refine_articulated: bool = True
 
 
 @dataclass(frozen=True)
