@@ -17,7 +17,8 @@ def register(app: typer.Typer) -> None:
     app.command("match")(match)
 
 
-def _refine_option(value: str) -> str | None:
+def refine_option(value: str) -> str | None:
+    """The refinement named by ``--refine`` (auto: chains when installed) for the Matcher."""
     from gbdb.report import available_refinement
 
     if value == "auto":
@@ -114,7 +115,7 @@ def match(
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
         raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
-    refinement = _refine_option(refine)
+    refinement = refine_option(refine)
 
     library = open_library(db)
     params = with_mirror(DEFAULT, not no_mirror)

@@ -1,0 +1,185 @@
+"""``gbdb eval``: the paper's evaluation protocol on a labelled database."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+from gbdb.cli.common import DbOption, Progress, open_library
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(evaluate_command)
+
+
+def _sequences(values: list[str] | None) -> list[str] | None:
+    # Repeated (--queries a --queries b) or comma-separated (--queries a,b): both read naturally.
+    if not values:
+        return None
+    out = [s.strip() for v in values for s in v.split(",") if s.strip()]
+    return out or None
+
+
+def evaluate_command(
+    db: DbOption = None,
+    per_sequence: Annotated[
+        int, typer.Option("--per-sequence", help="Exemplar frames per other sequence.")
+    ] = 8,
+    sequences: Annotated[int, typer.Option(help="Other sequences drawn per query.")] = 7,
+    all_others: Annotated[
+        bool,
+        typer.Option("--all", help="Every image of another sequence is an exemplar (PARSE)."),
+    ] = False,
+    queries: Annotated[
+        list[str] | None,
+        typer.Option(help="Only queries of these sequences (repeat, or comma-separated)."),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the exemplar draw and the matching.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    foreground: Annotated[
+        str,
+        typer.Option(
+            help="Query foreground: mask (the stored silhouette), grabcut (from the person's "
+            "box enlarged by 10 %) or none."
+        ),
+    ] = "mask",
+    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
+    top_k: Annotated[
+        int | None,
+        typer.Option("--top-k", help="Exemplars kept by the prefilter [default: the parameters']."),
+    ] = None,
+    all_exemplars: Annotated[
+        bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
+    ] = False,
+    max_queries: Annotated[
+        int | None, typer.Option("--max-queries", help="Stop after this many queries.")
+    ] = None,
+    side_swap: Annotated[
+        bool | None,
+        typer.Option(
+            "--side-swap/--no-side-swap",
+            help="Score each image under the better of its two side assignments "
+            "[default: on for templates whose sides are not left/right].",
+            show_default=False,
+        ),
+    ] = None,
+    no_mirror: Annotated[
+        bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
+    ] = False,
+    refine: Annotated[
+        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
+    ] = "auto",
+) -> None:
+    """Run the evaluation protocol of Chen et al. and print the error table.
+
+    Each labelled exemplar in turn is the query, matched against min(per-sequence, length)
+    frames of each of --sequences seeded random other sequences (never its own). The table
+    gives per joint group the mean and standard deviation of the error in pixels (the paper's
+    Table 1), the mean as a percentage of the person's height, PCK at 0.05 and 0.1 of the
+    height, and a bootstrap 95 % interval of the mean.
+
+    Example: gbdb eval --db tud-db --per-sequence 8 --sequences 7 --max-queries 20
+    """
+    from gbdb.cli.match import refine_option
+
+    from gbdb.evaluate import FOREGROUNDS, EvalConfig, evaluate
+    from gbdb.params import DEFAULT
+    from gbdb.report import with_mirror
+
+    if foreground not in FOREGROUNDS:
+        raise typer.BadParameter(
+            f"{foreground!r} is not one of {', '.join(FOREGROUNDS)}", param_hint="--foreground"
+        )
+    for name, value in (("--per-sequence", per_sequence), ("--sequences", sequences)):
+        if value < 1:
+            raise typer.BadParameter("must be at least 1", param_hint=name)
+    if workers < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--workers")
+    if max_queries is not None and max_queries < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--max-queries")
+    if top_k is not None and all_exemplars:
+        raise typer.BadParameter("give --top-k or --all-exemplars, not both")
+    if top_k is not None and top_k < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--top-k")
+    cfg = EvalConfig(
+        per_sequence=per_sequence,
+        sequences=sequences,
+        all_others=all_others,
+        queries=_sequences(queries),
+        seed=seed,
+        side_swap=side_swap,
+        foreground=foreground,
+        top_k=None if all_exemplars else (-1 if top_k is None else top_k),
+        workers=workers,
+        refine=refine_option(refine),
+        max_queries=max_queries,
+    )
+    params = with_mirror(DEFAULT, not no_mirror)
+    library = open_library(db)
+    bar = _LazyProgress("evaluating")
+    try:
+        report = evaluate(library, cfg, params, progress=bar)
+    finally:
+        bar.close()
+    if as_json:
+        typer.echo(json.dumps(report.to_dict(), indent=2))
+        return
+    typer.echo(format_report(report))
+
+
+class _LazyProgress:
+    """A progress bar that opens on the first report, when the number of queries is known."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.bar: Progress | None = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = Progress(self.label, total, min_items=2)
+        self.bar(done, total)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def format_report(report) -> str:
+    """The evaluation's text: what was run, the table, and how it was scored."""
+    import numpy as np
+
+    from gbdb.evaluate import format_table
+
+    cfg = report.config
+    n = len(report.outcomes)
+    counts = [len(o.exemplar_ids) for o in report.outcomes]
+    failed = [o for o in report.outcomes if o.best_exemplar is None]
+    if cfg.all_others:
+        protocol = "every image of another sequence is an exemplar (--all)"
+    else:
+        protocol = (
+            f"up to {cfg.per_sequence} frames from each of {cfg.sequences} random other "
+            f"sequences (seed {cfg.seed})"
+        )
+    lines = [
+        f"queries: {n}; exemplars per query: {protocol}",
+        f"exemplars per query, as drawn: mean {np.mean(counts):.1f} "
+        f"(min {min(counts)}, max {max(counts)})"
+        if counts
+        else "exemplars per query: none",
+        f"query foreground: {cfg.foreground}; refinement: {cfg.refine or 'none'}; "
+        f"{report.seconds:.1f} s ({report.seconds / max(n, 1):.2f} s per query)",
+    ]
+    if cfg.side_swap:
+        swapped = sum(o.swapped for o in report.outcomes)
+        lines.append(
+            "side-swap scoring: each image scored under the better of its two side "
+            f"assignments (the template's sides are not left/right); swapped in {swapped} of {n}"
+        )
+    lines.append("")
+    lines.append(format_table(report))
+    lines.append("(errors in pixels; % H: of the person's height; PCK: share within 0.05 / 0.1 H)")
+    for o in failed:
+        lines.append(f"query {o.query_id}: not scored ({o.reason})")
+    return "\n".join(lines)

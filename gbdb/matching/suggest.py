@@ -1,0 +1,90 @@
+"""Joint suggestions for the label page: match an exemplar against the other labelled ones.
+
+An exemplar being labelled already has its image and silhouette in the database, so it can be
+matched like any query: the best of the other labelled exemplars of its template is deformed onto
+it, and its transferred joints are a first guess the labeller corrects. The exemplar never
+matches itself (that would only hand back its own labels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gbdb.matching.query import prepare_query
+from gbdb.matching.retrieve import Matcher
+from gbdb.params import DEFAULT, Params
+
+
+def suggest_joints(
+    library,
+    exemplar_id: int,
+    *,
+    params: Params = DEFAULT,
+    top_k: int | None = -1,
+    refine: str | None = None,
+    seed: int = 0,
+) -> dict | None:
+    """Joints for an exemplar, transferred from the best match among the other labelled ones.
+
+    Parameters
+    ----------
+    library : gbdb.store.library.Library
+    exemplar_id : the exemplar to suggest joints for (labelled or not)
+    params : matcher settings
+    top_k : exemplars kept by the prefilter; -1 for ``params.match.prefilter_top_k``, None for
+        all of them
+    refine : the refinement to run (``"chains"``) or None, as for
+        :class:`~gbdb.matching.retrieve.Matcher`
+    seed : base seed of the sampling and RANSAC (equal seeds give equal suggestions)
+
+    Returns
+    -------
+    dict or None
+        ``{"exemplar": id of the best match, "cost": float, "confidence": mean joint
+        confidence, "mirrored": bool, "joints": {name: {"x", "y", "confidence"}}}`` with the
+        joints in template order (a joint the matched exemplar lacks is left out). None when no
+        other exemplar of the template is labelled, or none could be matched.
+
+    Raises
+    ------
+    NotFoundError
+        No exemplar ``exemplar_id``.
+    InputError
+        The exemplar's silhouette is empty or its image has no edges.
+    """
+    info = library.get(exemplar_id)
+    others = [
+        i.id
+        for i in library.list()
+        if i.labelled and i.template == info.template and i.id != info.id
+    ]
+    if not others:
+        return None
+    skel = library.skeleton(info.template)
+    image = library.load_image(info)
+    mask = library.load_mask(info)
+    query = prepare_query(image, mask=mask, params=params, rng=seed)
+    # One process: the label page asks for one suggestion at a time, and a pool's start-up
+    # would cost more than the matches themselves.
+    with Matcher(library, params, workers=1, refine=refine) as matcher:
+        best = matcher.rank(query, others, top_k=top_k, seed=seed).best
+    if best is None:
+        return None
+    joints = {}
+    placed = []
+    for k, name in enumerate(skel.joints):
+        x, y = (float(v) for v in best.joints[k])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            continue
+        c = float(best.confidence[k])
+        placed.append(c)
+        joints[name] = {"x": x, "y": y, "confidence": c}
+    return {
+        "exemplar": int(best.exemplar_id),
+        "cost": float(best.cost),
+        "confidence": float(np.mean(placed)) if placed else 0.0,
+        "mirrored": bool(best.mirrored),
+        "joints": joints,
+    }
