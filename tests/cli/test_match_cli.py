@@ -1,0 +1,190 @@
+"""``gbdb match``: one query (text, JSON, pictures), bad queries, and batches (COCO results)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from gbdb.cli.app import main
+from PIL import Image
+
+from gbdb.demo import build_demo_database
+from gbdb.imageio import encode_png, load_image
+
+#: Commands this file's subjects add; tests/cli/test_cli_commands.py lists the others.
+COMMANDS = [["match"], ["eval"]]
+
+#: Quick settings: in this process, no refinement, few full matches.
+FAST = ["--workers", "1", "--refine", "none", "--top-k", "4"]
+
+
+def run(capsys, *args) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def demo_db(tmp_path_factory):
+    """Six labelled walkers, and a held-out one as image and mask files."""
+    root = tmp_path_factory.mktemp("match-cli")
+    lib, _, held = build_demo_database(root / "db", n=6)
+    lib.db.dispose()
+    (root / "q.png").write_bytes(encode_png(held.image))
+    (root / "q-mask.png").write_bytes(encode_png(held.mask))
+    return root, held
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
+def test_help_has_an_example(capsys, command):
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0, f"gbdb {' '.join(command)} is missing"
+    assert "Example:" in out
+    assert len(out.split("Example:")[0].strip()) > 20
+
+
+def test_match_prints_foreground_best_joints_and_runners_up(capsys, demo_db):
+    root, _ = demo_db
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--top", "2", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    assert "foreground: the given mask" in out
+    assert "best: exemplar" in out and "cost" in out
+    for joint in ("head", "left_wrist", "right_ankle"):
+        assert joint in out
+    assert "runners-up:" in out
+    assert out.split("runners-up:")[1].count("exemplar") == 2
+
+
+def test_match_json_is_documented_shape_and_near_the_truth(capsys, demo_db):
+    root, held = demo_db
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--json", "--top", "3", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["foreground"] == "mask" and doc["template"] == "default14"
+    assert doc["exemplars_considered"] == 6 and doc["fully_matched"] == 4
+    assert len(doc["runners_up"]) == 3
+    best = doc["best"]
+    assert set(best) >= {"exemplar", "cost", "mirrored", "joints", "part_rotations_deg"}
+    costs = [best["cost"]] + [r["cost"] for r in doc["runners_up"]]
+    assert costs == sorted(costs)
+    xy = np.array([[j["x"], j["y"]] for j in best["joints"].values()])
+    assert list(best["joints"]) == [
+        "head", "neck", "left_shoulder", "left_elbow", "left_wrist", "right_shoulder",
+        "right_elbow", "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip",
+        "right_knee", "right_ankle",
+    ]  # fmt: skip
+    # Near the person, not only well-formed: within a fifth of its height on average.
+    assert np.linalg.norm(xy - held.joints, axis=1).mean() < 0.2 * held.bbox[3]
+    assert all(0 <= j["confidence"] <= 1 for j in best["joints"].values())
+    assert {"query", "ranking", "total"} <= set(doc["timings_ms"])
+
+
+def test_out_and_explain_pictures(capsys, demo_db, tmp_path):
+    root, held = demo_db
+    out_png, explain_png = tmp_path / "result.png", tmp_path / "corr.png"
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--out", out_png, "--explain", explain_png, *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    h, w = held.image.shape[:2]
+    result = load_image(out_png)
+    assert result.shape == (2 * h, 2 * w, 3)
+    # Red joints and green limbs drawn over the query.
+    red = (result[..., 0] > 200) & (result[..., 1] < 60) & (result[..., 2] < 60)
+    green = (result[..., 1] > 180) & (result[..., 0] < 80) & (result[..., 2] < 90)
+    assert red.sum() > 50 and green.sum() > 50
+    with Image.open(explain_png) as pic:
+        assert pic.size[0] > 2 * 2 * w and pic.size[1] > 2 * h
+    assert f"wrote {out_png}" in out and f"wrote {explain_png}" in out
+
+
+def test_empty_foreground_and_no_edges_say_so(capsys, demo_db, tmp_path):
+    root, held = demo_db
+    empty = tmp_path / "empty-mask.png"
+    empty.write_bytes(encode_png(np.zeros(held.mask.shape, bool)))
+    code, _, err = run(capsys, "match", root / "q.png", "--mask", empty, "--db", root / "db", *FAST)
+    assert code == 1 and "empty" in err and err.startswith("gbdb: error:")
+    flat = tmp_path / "flat.png"
+    flat.write_bytes(encode_png(np.full(held.image.shape, 128, np.uint8)))
+    code, _, err = run(capsys, "match", flat, "--db", root / "db", *FAST)
+    assert code == 1 and "no edges" in err
+
+
+def test_usage_errors(capsys, demo_db):
+    root, _ = demo_db
+    q, m = root / "q.png", root / "q-mask.png"
+    db = ["--db", root / "db"]
+    assert run(capsys, "match", q, "--mask", m, "--bbox", "1,2,3,4", *db)[0] == 2
+    assert run(capsys, "match", q, q, *db)[0] == 2  # several images need --results
+    assert run(capsys, "match", q, "--top-k", "3", "--all-exemplars", *db)[0] == 2
+    assert run(capsys, "match", *db)[0] == 2
+
+
+def test_empty_database_says_there_is_nothing_to_match(capsys, demo_db, tmp_path):
+    root, _ = demo_db
+    assert run(capsys, "init", "--db", tmp_path / "empty")[0] == 0
+    code, _, err = run(capsys, "match", root / "q.png", "--db", tmp_path / "empty", *FAST)
+    assert code == 1 and "no labelled exemplars" in err
+
+
+def test_batch_of_images_writes_coco_results(capsys, demo_db, tmp_path):
+    root, held = demo_db
+    a, b = tmp_path / "000017.png", tmp_path / "other.png"
+    a.write_bytes(encode_png(held.image))
+    b.write_bytes(encode_png(np.fliplr(held.image).copy()))
+    results = tmp_path / "results.json"
+    x, y, w, h = held.bbox
+    code, out, err = run(
+        capsys, "match", a, b, "--bbox", f"{x - 5},{y - 5},{w + 10},{h + 10}",
+        "--results", results, "--db", root / "db", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    got = json.loads(results.read_text())
+    assert [r["image_id"] for r in got] == [17, "other.png"]
+    for r in got:
+        assert r["category_id"] == 1 and len(r["keypoints"]) == 3 * 14
+        assert 0 <= r["score"] <= 1
+    assert "wrote 2 keypoint results for 2 queries" in out
+
+
+def test_batch_from_a_coco_file_keeps_its_image_ids(capsys, demo_db, tmp_path):
+    root, held = demo_db
+    (tmp_path / "img").mkdir()
+    (tmp_path / "img" / "a.png").write_bytes(encode_png(held.image))
+    (tmp_path / "img" / "a-mask.png").write_bytes(encode_png(held.mask))
+    x, y, w, h = held.bbox
+    coco = {
+        "images": [
+            {"id": 401, "file_name": "img/a.png", "width": 240, "height": 320},
+            {"id": 402, "file_name": "img/a.png", "width": 240, "height": 320},
+            {"id": 403, "file_name": "img/missing.png", "width": 240, "height": 320},
+        ],
+        "annotations": [
+            {"id": 1, "image_id": 401, "category_id": 1, "mask_file": "img/a-mask.png"},
+            {"id": 2, "image_id": 402, "category_id": 1, "bbox": [x - 8, y - 8, w + 16, h + 16]},
+            {"id": 3, "image_id": 403, "category_id": 1, "bbox": [x, y, w, h]},
+        ],
+        "categories": [{"id": 1, "name": "person", "keypoints": ["a"]}],
+    }
+    coco_file = tmp_path / "people.json"
+    coco_file.write_text(json.dumps(coco))
+    results = tmp_path / "out" / "results.json"
+    code, out, err = run(
+        capsys, "match", "--coco", coco_file, "--results", results, "--db", root / "db", *FAST
+    )
+    assert code == 0, err
+    got = json.loads(results.read_text())
+    assert [r["image_id"] for r in got] == [401, 402]
+    # The mask and GrabCut from the box find the same person: the joints agree roughly.
+    k1 = np.array(got[0]["keypoints"], float).reshape(-1, 3)[:, :2]
+    k2 = np.array(got[1]["keypoints"], float).reshape(-1, 3)[:, :2]
+    assert np.linalg.norm(k1 - k2, axis=1).mean() < 0.2 * h
+    assert "skipped img/missing.png (annotation 3)" in out
