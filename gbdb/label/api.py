@@ -126,6 +126,7 @@ def _clean_suggestion(raw: dict, info: ExemplarInfo, joint_names: tuple[str, ...
         "exemplar": int(raw["exemplar"]),
         "cost": None if raw.get("cost") is None else _finite(raw["cost"], "cost"),
         "confidence": _finite(raw.get("confidence", 0.0), "confidence"),
+        "mirrored": bool(raw.get("mirrored", False)),
         "joints": joints,
     }
 
@@ -255,17 +256,16 @@ class LabelSession:
         """
         info = self._info(exemplar_id)
         key = (info.id, info.version)
+        # One match at a time: each takes seconds of every core, and a user flicking through
+        # exemplars would otherwise start one per page. Answers are kept per version.
         with self._suggest_lock:
-            if key in self._suggestions:
-                return {"suggestion": self._suggestions[key]}
-        raw = self.suggest(self.library, info.id)
-        if raw is None:
-            cleaned = None
-        else:
-            try:
-                cleaned = _clean_suggestion(raw, info, self.library.skeleton(info.template).joints)
-            except (KeyError, TypeError, AttributeError) as exc:
-                raise InputError(f"suggestion: malformed answer from the matcher ({exc})") from None
-        with self._suggest_lock:
-            self._suggestions[key] = cleaned
-        return {"suggestion": cleaned}
+            if key not in self._suggestions:
+                raw = self.suggest(self.library, info.id)
+                self._suggestions[key] = None if raw is None else self._clean(raw, info)
+            return {"suggestion": self._suggestions[key]}
+
+    def _clean(self, raw: object, info: ExemplarInfo) -> dict:
+        try:
+            return _clean_suggestion(raw, info, self.library.skeleton(info.template).joints)
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise InputError(f"suggestion: malformed answer from the matcher ({exc})") from None

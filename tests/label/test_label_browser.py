@@ -204,6 +204,53 @@ def test_click_toggle_mirror_undo_paint_and_save(lib_figs, page_on):
         assert lib.get(1).edited_parts == []
 
 
+def test_mirror_moves_edited_masks_to_the_other_side(lib_figs, page_on):
+    lib, figs = lib_figs
+    with running(lib, suggest=lambda library, i: None) as server:
+        page = page_on(server, 2)  # the labelled walker
+        page.locator("li[data-part='left_thigh']").click()
+        page.mouse.move(*client_xy(page, 10, 300))
+        page.mouse.down()
+        page.mouse.move(*client_xy(page, 40, 300), steps=6)
+        page.mouse.up()
+        painted = snap(page)["maskPixels"]["left_thigh"]
+        right_default = snap(page)["maskPixels"]["right_thigh"]
+        page.keyboard.press("m")
+        s = snap(page)
+        assert s["maskStates"]["right_thigh"] == "painted"
+        assert s["maskStates"]["left_thigh"] == "default"
+        assert s["maskPixels"]["right_thigh"] == painted
+        # The left thigh follows the (mirrored) joints again once the server has answered.
+        page.wait_for_function(
+            f"() => gbdbLabel.snapshot().maskPixels.left_thigh === {right_default}"
+        )
+        save(page)
+        info = lib.get(2)
+        assert info.edited_parts == ["right_thigh"]
+        assert lib.part_masks(info)["right_thigh"][300, 15:35].all()
+
+
+def test_v_on_a_joint_not_placed_marks_it_absent_and_moves_on(lib_figs, page_on):
+    lib, figs = lib_figs
+    with running(lib, suggest=lambda library, i: None) as server:
+        page = page_on(server, 1)
+        page.keyboard.press("v")
+        s = snap(page)
+        assert s["joints"]["head"] == {"visibility": "absent", "x": None, "y": None}
+        assert s["current"] == "neck"
+        click_image(page, *figs[0].joints[1])
+        save(page)
+        assert [j.to_dict() for j in lib.get(1).joints] == [
+            {"name": "head", "visibility": "absent"},
+            {
+                "name": "neck",
+                "visibility": "visible",
+                "x": pytest.approx(figs[0].joints[1, 0], abs=0.6),
+                "y": pytest.approx(figs[0].joints[1, 1], abs=0.6),
+            },
+        ]
+
+
 def test_stale_save_offers_overwrite_and_reload(lib_figs, page_on):
     lib, figs = lib_figs
     with running(lib, suggest=lambda library, i: None) as server:

@@ -342,9 +342,11 @@ def test_suggestion_from_the_real_matcher_when_it_has_landed(tmp_path):
             status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
         assert status == 200
         s = body["suggestion"]
-        if s is not None:
-            assert s["exemplar"] in (2, 3) and 0 <= s["confidence"] <= 1
-            assert set(s["joints"]) <= set(NAMES)
+        assert s is not None, "the walkers 2 and 3 are labelled: one of them should match"
+        assert s["exemplar"] in (2, 3) and 0 <= s["confidence"] <= 1
+        assert s["joints"] and set(s["joints"]) <= set(NAMES)
+        for j in s["joints"].values():
+            assert 0 <= j["x"] <= 240 and 0 <= j["y"] <= 320
     finally:
         lib.db.dispose()
 

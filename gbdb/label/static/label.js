@@ -347,7 +347,8 @@ async function loadSuggestion(ex) {
         joints: ex.skeleton.joints.map((name) => s.joints[name] || null),
       };
       note =
-        `From exemplar ${s.exemplar}, confidence ${percent(s.confidence)}. ` +
+        `From exemplar ${s.exemplar}${s.mirrored ? " (mirrored)" : ""}, ` +
+        `confidence ${percent(s.confidence)}. ` +
         "Press Enter to accept, or click to place joints yourself.";
     } else {
       note = "The matcher found no labelled exemplar to suggest from.";
@@ -410,10 +411,10 @@ function showConflict(err) {
 
 async function go(delta) {
   const index = state.index + delta;
+  if (state.history.dirty && !(await save())) return; // saved even at the ends of the list
   if (index < 0 || index >= state.list.length) {
     return setMessage(delta > 0 ? "this is the last exemplar" : "this is the first exemplar");
   }
-  if (state.history.dirty && !(await save())) return;
   try {
     await loadExemplar(index);
   } catch (err) {
