@@ -6,7 +6,7 @@ import json
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library
+from gbdb.cli.common import DbOption, open_library
 
 
 def register(app: typer.Typer) -> None:
@@ -81,7 +81,7 @@ def evaluate_command(
 
     Example: gbdb eval --db tud-db --per-sequence 8 --sequences 7 --max-queries 20
     """
-    from gbdb.cli.match import refine_option
+    from gbdb.cli.match import StderrProgress, refine_option
 
     from gbdb.evaluate import FOREGROUNDS, EvalConfig, evaluate
     from gbdb.params import DEFAULT
@@ -117,7 +117,7 @@ def evaluate_command(
     )
     params = with_mirror(DEFAULT, not no_mirror)
     library = open_library(db)
-    bar = _LazyProgress("evaluating")
+    bar = StderrProgress("evaluating")
     try:
         report = evaluate(library, cfg, params, progress=bar)
     finally:
@@ -126,23 +126,6 @@ def evaluate_command(
         typer.echo(json.dumps(report.to_dict(), indent=2))
         return
     typer.echo(format_report(report))
-
-
-class _LazyProgress:
-    """A progress bar that opens on the first report, when the number of queries is known."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.bar: Progress | None = None
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is None:
-            self.bar = Progress(self.label, total, min_items=2)
-        self.bar(done, total)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def format_report(report) -> str:

@@ -3,18 +3,46 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+from gbdb.cli.common import DbOption, open_library, parse_bbox
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
 
 
 def register(app: typer.Typer) -> None:
     app.command("match")(match)
+
+
+class StderrProgress:
+    """A progress bar on stderr, opened at the first report (when the total is known).
+
+    On stderr so that ``--json`` output on stdout stays parseable; quiet for fewer than
+    ``min_items`` items. (``gbdb.cli.common.Progress`` writes to stdout.)
+    """
+
+    def __init__(self, label: str, min_items: int = 2) -> None:
+        self.label = label
+        self.min_items = min_items
+        self.bar = None
+        self.done = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None and total >= self.min_items:
+            self.bar = typer.progressbar(length=total, label=self.label, file=sys.stderr)
+            self.bar.__enter__()
+        if self.bar is not None:
+            self.bar.update(done - self.done)
+        self.done = done
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
 
 
 def refine_option(value: str) -> str | None:
@@ -187,7 +215,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
 
     plate = imageio.load_image(background) if background is not None else None
     entries, docs, skipped = [], [], []
-    bar = Progress("matching", len(queries), min_items=2)
+    bar = StderrProgress("matching")
     try:
         for n, q in enumerate(queries):
             try:

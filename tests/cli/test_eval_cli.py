@@ -1,0 +1,68 @@
+"""``gbdb eval``: the protocol's table, its JSON, and how it was scored."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from gbdb.cli.app import main
+
+from gbdb.demo import build_demo_database
+
+FAST = ["--workers", "1", "--refine", "none", "--top-k", "3", "--max-queries", "2"]
+
+
+def run(capsys, *args) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    # Six walkers in two sequences: each query draws from the other sequence only.
+    lib, _, _ = build_demo_database(tmp_path_factory.mktemp("eval-cli") / "db", n=6)
+    lib.db.dispose()
+    return lib.db.root
+
+
+def test_eval_prints_exemplar_count_and_the_table(capsys, db):
+    code, out, err = run(
+        capsys, "eval", "--db", db, "--per-sequence", "2", "--sequences", "1", *FAST
+    )
+    assert code == 0, err
+    assert "queries: 2" in out
+    assert "exemplars per query, as drawn: mean 2.0" in out
+    for group in ("head", "wrist", "ankle", "mean"):
+        assert any(line.startswith(group) for line in out.splitlines()), group
+    assert "PCK.05" in out and "95% CI" in out
+    # default14 names true sides: no side-swap scoring unless asked.
+    assert "side-swap" not in out
+
+
+def test_eval_json_and_side_swap_on_request(capsys, db):
+    code, out, err = run(capsys, "eval", "--db", db, "--all", "--side-swap", "--json", *FAST)
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["queries"] == 2 and report["side_swap"] is True
+    # --all: every image of the other sequence (3 of the 6) is an exemplar.
+    assert report["mean_exemplars"] == 3.0
+    rows = {r["group"]: r for r in report["table"]}
+    assert rows["mean"]["n"] == 2 * 14 and rows["mean"]["mean"] >= 0
+    code, out, _ = run(capsys, "eval", "--db", db, "--all", "--side-swap", *FAST)
+    assert "side-swap scoring" in out
+
+
+def test_eval_queries_of_named_sequences(capsys, db):
+    code, out, err = run(capsys, "eval", "--db", db, "--queries", "walker-1", "--json", *FAST)
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["queries"] == 2
+    code, _, err = run(capsys, "eval", "--db", db, "--queries", "nowhere", *FAST)
+    assert code == 1 and "nowhere" in err
+
+
+def test_eval_usage_errors(capsys, db):
+    assert run(capsys, "eval", "--db", db, "--foreground", "magic")[0] == 2
+    assert run(capsys, "eval", "--db", db, "--per-sequence", "0")[0] == 2
+    assert run(capsys, "eval", "--db", db, "--top-k", "2", "--all-exemplars")[0] == 2
