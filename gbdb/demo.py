@@ -135,6 +135,7 @@ def run_demo(
     workers: int = 1,
     params: Params = DEFAULT,
     refine: str | None = None,
+    top_k: int | None = -1,
 ) -> DemoResult:
     """Build the demo database, match the held-out walker, score it and draw the pictures.
 
@@ -147,6 +148,7 @@ def run_demo(
     workers : processes for the full matches (1: this process, quickest for a few exemplars)
     params : matcher settings
     refine : the refinement to run (see :class:`~gbdb.matching.retrieve.Matcher`)
+    top_k : exemplars kept by the prefilter (-1: the parameters' default, None: all)
 
     Returns
     -------
@@ -166,6 +168,7 @@ def run_demo(
             skel,
             name="held-out walker (not in the database)",
             mask=held.mask,
+            top_k=top_k,
         )
         t2 = time.perf_counter()
         out_dir.mkdir(parents=True, exist_ok=True)
