@@ -119,11 +119,9 @@ class MatchParams:
     #: so a third is the least that can vote).
     ransac_min_points: int = 3
     #: Refinement (section 3.3.2, gbdb.matching.refine): IQP solver of the per-part problems
-    #: ("" for iqp_method).
-    refine_iqp_method: str = ""
-    #: Refinement: most query points of a seeded region whose rotated descriptor costs are
-    #: computed per exemplar point (the region's first ones in index order past this).
-    refine_pool: int = 160
+    #: ("" for iqp_method). ICM runs all parts and trial angles of a depth in one stacked pass;
+    #: IPFP runs problem by problem, several times slower for no measured gain.
+    refine_iqp_method: str = "icm"
     #: Refinement: how many trial angles per part, those of the lowest lower bound (descriptor
     #: and consistency terms alone), get the full IQP; 0 for all of them.
     refine_keep_trials: int = 4

@@ -47,6 +47,7 @@ References
 from __future__ import annotations
 
 import math
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -54,7 +55,7 @@ import numpy as np
 
 from gbdb import imageio
 from gbdb.errors import InputError
-from gbdb.features import ChannelStack, gb_costs, prepare_rotations, rotated_descriptors
+from gbdb.features import ChannelStack, prepare_rotations, rotated_descriptors
 from gbdb.matching import iqp
 from gbdb.matching.costs import distortion_xy
 from gbdb.params import MatchParams, Params, descriptor_hash
@@ -271,43 +272,16 @@ def chain_cost(
     )
 
 
-def _pools(region: np.ndarray, limit: int) -> np.ndarray:
-    """The members of each row of a region mask as indices, padded with -1.
+def _top(costs: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The m cheapest columns per (angle, point): query indices (-1 none) and their costs.
 
     Parameters
     ----------
-    region : (..., M) bool
-    limit : int
-        Most members kept per row (the first ones in index order).
+    costs : (T, n, M) float, inf outside the regions
 
     Returns
     -------
-    (..., K) int64, K = min(largest row count, limit), at least 1
-    """
-    shape = region.shape[:-1]
-    flat = region.reshape(-1, region.shape[-1])
-    counts = flat.sum(axis=1)
-    k = int(min(max(counts.max(initial=1), 1), limit))
-    row, col = np.nonzero(flat)  # row-major: each row's members in index order
-    start = np.r_[0, np.cumsum(counts)[:-1]]
-    slot = np.arange(len(row)) - start[row]
-    keep = slot < k
-    out = np.full((len(flat), k), -1, np.int64)
-    out[row[keep], slot[keep]] = col[keep]
-    return out.reshape(*shape, k)
-
-
-def _top(costs: np.ndarray, pool: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """The m cheapest pool entries per (angle, point): query indices (-1 none) and costs.
-
-    Parameters
-    ----------
-    costs : (T, n, K) float, inf for padding
-    pool : (T, n, K) int
-
-    Returns
-    -------
-    cand : (T, n, m) int, unary : (T, n, m) float64 (inf where none)
+    cand : (T, n, m) int, unary : (T, n, m) float64 (inf where none), cheapest first
     """
     t, n, k = costs.shape
     if k > m:
@@ -316,14 +290,20 @@ def _top(costs: np.ndarray, pool: np.ndarray, m: int) -> tuple[np.ndarray, np.nd
         idx = np.broadcast_to(np.arange(k), (t, n, k))
     c = np.take_along_axis(costs, idx, axis=2)
     order = np.argsort(c, axis=2, kind="stable")
-    idx = np.take_along_axis(idx, order, axis=2)
+    cand = np.take_along_axis(idx, order, axis=2)
     c = np.take_along_axis(c, order, axis=2).astype(np.float64)
-    cand = np.take_along_axis(pool, idx, axis=2)
     cand = np.where(np.isfinite(c), cand, -1)
     if k < m:
         cand = np.pad(cand, ((0, 0), (0, 0), (0, m - k)), constant_values=-1)
         c = np.pad(c, ((0, 0), (0, 0), (0, m - k)), constant_values=np.inf)
     return cand, c
+
+
+def _unit(d: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (zero rows stay zero), float32: the normalised L2 of
+    ``gbdb.matching.match.cost_matrix``, so rotated costs compare with the global step's."""
+    d = np.asarray(d, np.float32)
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
 
 
 def _local_edges(edges: np.ndarray, rows: np.ndarray, n_points: int) -> np.ndarray:
@@ -363,9 +343,15 @@ def refine_chains(ctx: dict) -> tuple[np.ndarray, np.ndarray, dict[str, float], 
 
 
 def refine_details(
-    ctx: dict,
+    ctx: dict, timings: dict[str, float] | None = None
 ) -> tuple[np.ndarray, np.ndarray, dict[str, float], iqp.IQPResult, dict[str, PartMatch]]:
-    """:func:`refine_chains` with the per-part outcomes (trial costs) for tests and reports."""
+    """:func:`refine_chains` with the per-part outcomes (trial costs) for tests and reports.
+
+    ``timings``, when given, receives seconds spent on the root ("root"), the exemplar's channel
+    stack ("rotations"), the trials' candidates and terms ("trials"), their IQPs ("solve") and
+    the final cost ("cost").
+    """
+    clock = _Clock(timings)
     query, exemplar, params = ctx["query"], ctx["exemplar"], ctx["params"]
     mp: MatchParams = params.match
     costs = np.asarray(ctx["costs"])
@@ -387,6 +373,7 @@ def refine_details(
     point_parts = np.asarray(exemplar.point_parts, np.int64)
     method = mp.refine_iqp_method or mp.iqp_method
     edges = iqp.neighbour_graph(e_xy, k=mp.n_neighbours, radius=mp.neighbour_radius)
+    unit_query = _unit(query.features.descriptors)
     es = max(float(exemplar.features.scale), 1e-6)
     qs = max(float(query.features.scale), 1e-6)
     # The seed radius of the matcher, in normalised query units.
@@ -422,6 +409,7 @@ def refine_details(
             mp,
         )
         res = iqp.solve_iqp(problem, method, init=labels_in[rows])
+        clock("root")
         _store(details, root, 0.0, rows, cand_in[rows], res, problem, {0.0: res.cost})
         labels_out[rows] = res.labels
         unary_out[rows] = problem.unary[np.arange(len(rows)), res.labels]
@@ -444,7 +432,9 @@ def refine_details(
         if not jobs:
             continue
         if stack is None:
+            clock("root")
             stack = exemplar_rotations(exemplar, params)
+            clock("rotations")
         problems, spans = [], []
         q_matched = q_xy[cand_out[rows_all, labels_out].clip(0)]
         for name, rows, thetas in jobs:
@@ -467,7 +457,7 @@ def refine_details(
             cand_t, unary_t, extra_t, local, bound = _trials(
                 stack,
                 exemplar.features.xy,
-                query.features.descriptors,
+                unit_query,
                 rows,
                 thetas,
                 allowed,
@@ -514,7 +504,9 @@ def refine_details(
                 )
             )
             problems += [b[0] for b in built]
+        clock("trials")
         results = iqp.solve_many(problems, method)
+        clock("solve")
         for start, name, rows, built, bounds in spans:
             mine = results[start : start + len(built)]
             trials = {b[2]: float(r.cost) for b, r in zip(built, mine, strict=True)}
@@ -533,7 +525,23 @@ def refine_details(
     result = chain_cost(e_xy, q_xy[chosen], unary_out, point_theta, edges, mp)
     result = iqp.IQPResult(**{**result.__dict__, "labels": labels_out})
     rotations = {name: float(d.theta) for name, d in details.items()}
+    clock("cost")
     return labels_out, cand_out, rotations, result, details
+
+
+class _Clock:
+    """Adds the time since its last call to ``timings[key]`` (nothing when timings is None)."""
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def __call__(self, key: str) -> None:
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[key] = self.timings.get(key, 0.0) + now - self.last
+        self.last = now
 
 
 def _articulated(
@@ -629,7 +637,7 @@ def _store(details, name, theta, rows, cand, res, problem, trials, bounds=None) 
 def _trials(
     stack: ChannelStack,
     exemplar_xy: np.ndarray,
-    query_desc: np.ndarray,
+    unit_query: np.ndarray,
     rows: np.ndarray,
     thetas: np.ndarray,
     allowed: np.ndarray,
@@ -667,20 +675,26 @@ def _trials(
     n_b, n = len(rows), len(e_xy)
     n_t = len(thetas)
     rotated = rotated_descriptors(stack, exemplar_xy[rows], thetas)  # (T, n_b, D)
+    # Only the query points some row of the part may take (its seeded regions, and the discs
+    # around the turned positions): the costs below are computed for those columns alone.
     region = np.broadcast_to(allowed[rows], (n_t, n_b, len(q_xy)))
     if predicted is not None:
-        d2 = ((predicted[:, :, None, :] - q_xy[None, None, :, :]) ** 2).sum(axis=3)
-        region = region | (d2 <= radius * radius)
-    pool = _pools(region, mp.refine_pool)  # (T, n_b, K)
-    k = pool.shape[2]
-    # Every (angle, point) row has a pool of its own: one gb_costs call over all of them.
-    gbc = gb_costs(
-        np.ascontiguousarray(rotated).reshape(1, n_t * n_b, -1),
-        query_desc,
-        pool.reshape(n_t * n_b, k),
-        normalised=True,
-    ).reshape(n_t, n_b, k)
-    cand, unary = _top(gbc, pool, m)  # (T, n_b, m)
+        # Components apart: a sum over a last axis of length 2 is many times slower.
+        dx = predicted[..., 0, None] - q_xy[:, 0]
+        dy = predicted[..., 1, None] - q_xy[:, 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        region = region | (dx <= radius * radius)  # (T, n_b, M)
+    cols = np.flatnonzero(region.any(axis=(0, 1)))
+    region = region[:, :, cols]
+    # GBC_theta of every point at every angle against those query points: one matrix product
+    # (gathering each row's own region first would copy more than it saves).
+    dense = _unit(np.ascontiguousarray(rotated).reshape(n_t * n_b, -1)) @ unit_query[cols].T
+    gbc = np.sqrt(np.maximum(2.0 - 2.0 * dense, 0.0)).reshape(n_t, n_b, len(cols))
+    gbc[~region] = np.inf
+    cand, unary = _top(gbc, m)  # (T, n_b, m), indices into cols
+    cand = np.where(cand >= 0, cols[np.maximum(cand, 0)], -1)
     local = _local_edges(edges, rows, n)
     # Edges to points of ancestors already matched: the consistency term Cs, fixed per
     # candidate because the other end is fixed.

@@ -1,0 +1,204 @@
+"""Figures for the chain-wise refinement with per-part rotation (Chen et al. 3.3.2).
+
+Run from the repository root (one core: OpenCV and BLAS are pinned to one thread)::
+
+    python benchmarks/bench_refine.py                      # pairs: time and error
+    python benchmarks/bench_refine.py --pairs 60 --set match.rotation_window_deg=60
+    python benchmarks/bench_refine.py --eval 100 --workers 2   # the protocol, both ways
+
+``--pairs``: random (query, exemplar) pairs of people from different sequences of
+``tud/tud-arms.json`` (TUD Pedestrians, Andriluka, Roth, Schiele, CVPR 2008; arms relabelled by a
+third party), each exemplar matched plain and mirrored and the lower cost kept, as the ranking
+would; every pair is matched with ``refine=None`` and with ``refine=refine_chains``. It prints
+the mean joint error per joint group (side-swap invariant: TUD's ``_a``/``_b`` are arbitrary),
+the median time per match in total and of the refinement with its parts, and the angles found.
+
+``--eval``: the evaluation protocol (``gbdb.evaluate``) on that many queries, without and with
+refinement. ``--data tud-dev`` uses the tud-dev images of sequences outside tud-arms (the tuning
+split). The database is imported into a temporary folder unless ``--db`` names one.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Pin every thread pool before numpy and OpenCV load their libraries.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import math  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from gbdb.evaluate import EvalConfig, evaluate, format_table, joint_groups, score_joints  # noqa: E402
+from gbdb.formats.coco import import_coco  # noqa: E402
+from gbdb.formats.labels import joints_array  # noqa: E402
+from gbdb.matching import refine as R  # noqa: E402
+from gbdb.matching.match import match_exemplar  # noqa: E402
+from gbdb.matching.query import prepare_query  # noqa: E402
+from gbdb.matching.retrieve import ExemplarSource  # noqa: E402
+from gbdb.params import DEFAULT, Params  # noqa: E402
+from gbdb.store.database import init_database  # noqa: E402
+from gbdb.store.library import Library  # noqa: E402
+
+cv2.setNumThreads(1)
+
+TUD = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tud"
+
+
+def with_settings(settings: list[str]) -> Params:
+    """Params with ``section.field=value`` overrides (values parsed as Python literals)."""
+    import ast
+
+    params = DEFAULT
+    for item in settings:
+        key, _, text = item.partition("=")
+        section, _, name = key.partition(".")
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            value = text
+        part = dataclasses.replace(getattr(params, section), **{name: value})
+        params = dataclasses.replace(params, **{section: part})
+    return params
+
+
+def open_library(data: str, db: str | None) -> Library:
+    root = Path(db) if db else Path(tempfile.mkdtemp(prefix="gbdb-bench-refine-")) / "db"
+    fresh = not (root.exists() and any(root.iterdir()))
+    library = Library(init_database(root))
+    if fresh:
+        t = time.perf_counter()
+        import_coco(library, TUD / f"{data}.json")
+        print(f"imported {data} into {root} in {time.perf_counter() - t:.0f} s")
+    return library
+
+
+def tuning_ids(library: Library) -> list[int]:
+    """tud-dev images whose sequences are not in tud-arms (the split to tune on)."""
+    import json
+
+    meta = json.loads((TUD / "tud-arms.json").read_text())
+    arms = {im.get("sequence") for im in meta["images"]}
+    return [i.id for i in library.list() if i.labelled and i.sequence not in arms]
+
+
+def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) -> None:
+    infos = [i for i in library.list() if i.labelled and (ids is None or i.id in ids)]
+    everyone = [i for i in library.list() if i.labelled]
+    skel = library.skeleton(infos[0].template)
+    source = ExemplarSource(library)
+    rng = np.random.default_rng(seed)
+    errors: dict[str, list[np.ndarray]] = {"none": [], "chains": []}
+    totals: dict[str, list[float]] = {"none": [], "chains": []}
+    parts: dict[str, list[float]] = {}
+    angles: dict[str, list[float]] = {}
+    queries = {}
+    for k in range(n_pairs):
+        while True:
+            q = infos[rng.integers(len(infos))]
+            e = everyone[rng.integers(len(everyone))]
+            if q.sequence != e.sequence:
+                break
+        if q.id not in queries:
+            queries[q.id] = prepare_query(library.load_image(q), mask=library.load_mask(q))
+        query = queries[q.id]
+        truth, vis = joints_array(q.joints, skel)
+        truth = np.where((vis > 0)[:, None], truth, np.nan)
+        for name, refine in (("none", None), ("chains", R.refine_chains)):
+            results = []
+            for mirrored in (False, True):
+                ex = source.get(e.id, mirrored)
+                if refine is None:
+                    r = match_exemplar(query, ex, params, rng=k)
+                else:
+                    timings: dict[str, float] = {}
+
+                    def hook(ctx, timings=timings):
+                        labels, cand, rot, res, _ = R.refine_details(ctx, timings)
+                        return labels, cand, rot, res
+
+                    r = match_exemplar(query, ex, params, rng=k, refine=hook)
+                    for key, v in timings.items():
+                        parts.setdefault(key, []).append(v)
+                    parts.setdefault("refinement", []).append(r.timings["refinement"])
+                totals[name].append(r.timings["total"])
+                results.append(r)
+            best = min(results, key=lambda r: r.cost)
+            errors[name].append(score_joints(best.joints, truth, skel, not skel.true_sides)[0])
+            if refine is not None:
+                for part, theta in best.part_rotations.items():
+                    angles.setdefault(part, []).append(math.degrees(theta))
+    groups = joint_groups(skel)
+    print(f"{n_pairs} pairs, {len(queries)} queries; px, side-swap invariant")
+    print(f"{'refine':<8}" + "".join(f"{g:>9}" for g in groups) + f"{'mean':>9}")
+    for name, errs in errors.items():
+        e = np.array(errs)
+        cells = "".join(f"{np.nanmean(e[:, cols]):>9.2f}" for cols in groups.values())
+        print(f"{name:<8}{cells}{np.nanmean(e):>9.2f}")
+    diff = np.nanmean(np.array(errors["chains"]) - np.array(errors["none"]), axis=1)
+    print(
+        f"per pair: refinement better by > 0.5 px in {(diff < -0.5).sum()}, worse in "
+        f"{(diff > 0.5).sum()} of {len(diff)}"
+    )
+    print("median ms per match (each side):")
+    for name, t in totals.items():
+        print(f"  total, refine={name:<7} {1e3 * statistics.median(t):7.1f}")
+    for key, t in parts.items():
+        print(f"  {key:<22} {1e3 * statistics.median(t):7.1f}")
+    print("angles found (best side), mean |deg| and share non-zero:")
+    for part, a in angles.items():
+        a = np.abs(a)
+        print(f"  {part:<14} {a.mean():6.1f} {np.mean(a > 0):6.2f}")
+
+
+def bench_eval(library, params, n_queries, workers, ids) -> None:
+    if ids is not None:
+        ids = ids[:: max(1, len(ids) // n_queries)][:n_queries]
+    for refine in (None, "chains"):
+        cfg = EvalConfig(
+            refine=refine,
+            workers=workers,
+            max_queries=None if ids else n_queries,
+            query_ids=ids,
+        )
+        t = time.perf_counter()
+        report = evaluate(library, cfg, params)
+        seconds = [o.seconds for o in report.outcomes]
+        print(
+            f"\nrefine={refine}: {len(report.outcomes)} queries in {time.perf_counter() - t:.0f} s, "
+            f"median {statistics.median(seconds):.2f} s per query ({workers} workers)"
+        )
+        print(format_table(report))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=40, help="pairs to match (0: none)")
+    ap.add_argument("--eval", type=int, default=0, help="queries of the protocol (0: none)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--data", default="tud-arms", choices=("tud-arms", "tud-dev"))
+    ap.add_argument("--db", default=None, help="database folder (imported if empty)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], help="e.g. match.refine_pool=96")
+    args = ap.parse_args()
+    params = with_settings(args.set)
+    library = open_library(args.data, args.db)
+    ids = tuning_ids(library) if args.data == "tud-dev" else None
+    print(f"load average at start: {os.getloadavg()[0]:.1f}")
+    if args.pairs:
+        bench_pairs(library, params, args.pairs, args.seed, ids)
+    if args.eval:
+        bench_eval(library, params, args.eval, args.workers, ids)
+    print(f"load average at end: {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
