@@ -347,15 +347,14 @@ async function loadSuggestion(ex) {
         joints: ex.skeleton.joints.map((name) => s.joints[name] || null),
       };
       note =
-        `From exemplar ${s.exemplar}${s.mirrored ? " (mirrored)" : ""}, ` +
-        `confidence ${percent(s.confidence)}. ` +
-        "Press Enter to accept, or click to place joints yourself.";
+        `from exemplar ${s.exemplar}${s.mirrored ? " (mirrored)" : ""} · ` +
+        `confidence ${percent(s.confidence)} · Enter accepts it`;
     } else {
-      note = "The matcher found no labelled exemplar to suggest from.";
+      note = "no labelled exemplar to suggest joints from";
     }
   } catch (err) {
     if (ex !== state.ex) return;
-    note = err.status === 503 ? "Suggestions need the matcher (not installed)." : err.message;
+    note = err.status === 503 ? "suggestions need the matcher (not installed)" : err.message;
   }
   state.suggestionNote = note;
   refresh();

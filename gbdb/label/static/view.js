@@ -7,6 +7,7 @@ export const VIEW = {
   minScale: 0.1,
   maxScale: 40,
   fitMargin: 24, // screen pixels around the image when fitted
+  fitMarginTop: 56, // and above it, a band kept free for the suggestion banner
   jointRadius: 6,
   currentRadius: 11,
   hitRadius: 10, // how close a press must be to grab a placed joint
@@ -43,10 +44,10 @@ export class View {
   fit() {
     if (!this.image) return;
     const w = this.cssWidth - 2 * VIEW.fitMargin;
-    const h = this.cssHeight - 2 * VIEW.fitMargin;
+    const h = this.cssHeight - VIEW.fitMarginTop - VIEW.fitMargin;
     this.scale = Math.max(VIEW.minScale, Math.min(w / this.image.width, h / this.image.height));
     this.ox = (this.cssWidth - this.scale * this.image.width) / 2;
-    this.oy = (this.cssHeight - this.scale * this.image.height) / 2;
+    this.oy = VIEW.fitMarginTop + (h - this.scale * this.image.height) / 2;
   }
 
   // Canvas-relative CSS pixels <-> image pixels.
