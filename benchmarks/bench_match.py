@@ -1,0 +1,199 @@
+"""Figures for the matcher: one query against one exemplar, and one query against the protocol's
+exemplars on both cores.
+
+Run from the repository root::
+
+    python benchmarks/bench_match.py                      # both parts, the commands' pipeline
+    python benchmarks/bench_match.py --only pair --refine none
+    python benchmarks/bench_match.py --only query --queries 8 --db /tmp/tud-db
+
+``pair``: 30 (query, exemplar) pairs of ``tud-arms.json`` (query i against exemplar i mod n of the
+protocol's draw for it), median time of each stage of ``match_exemplar`` (``MatchResult.timings``),
+with the query's features and the exemplar already loaded; OpenCV and BLAS pinned to one thread.
+Target: at most 100 ms median (150 ms with the refinement, issue 5).
+
+``query``: the protocol's draw for each query (``select_exemplars`` with ``EvalConfig()``: 8
+frames of 7 other sequences, about 45 exemplars), wall time of ``prepare_query`` plus
+``Matcher.rank`` at the default prefilter K, mirrored exemplars on, in a pool of two workers
+(each pinned to one thread) that is kept across queries. The first query, which starts the pool
+and fills the workers' exemplar caches, is reported apart. Interpreter start-up is not counted.
+Target: at most 3 s.
+
+Data: TUD Pedestrians, ``../shared/data/tud/tud-arms.json`` beside the checkout (Andriluka, Roth,
+Schiele, CVPR 2008; arms relabelled), imported into a temporary database with
+``gbdb.formats.coco.import_coco`` (or ``--db`` to reuse one). The latest figures are in
+``benchmarks/README.md`` ("Matching speed").
+"""
+
+from __future__ import annotations
+
+import os
+
+# Pin every thread pool before numpy and OpenCV load their libraries (the pool's workers pin
+# themselves in their initialiser).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+cv2.setNumThreads(1)
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+STAGES = ("costs", "seeding", "correspondence", "refinement", "deformation", "total")
+
+
+def open_tud(db_dir: Path):
+    """A library holding tud-arms.json: imported into ``db_dir`` unless it already is."""
+    from gbdb.formats.coco import import_coco
+    from gbdb.store.database import init_database
+    from gbdb.store.library import Library
+
+    lib = Library(init_database(db_dir))
+    if lib.count() == 0:
+        src = DATA / "tud" / "tud-arms.json"
+        if not src.is_file():
+            sys.exit(f"bench_match: the TUD data is not at {src.resolve()}")
+        t = time.perf_counter()
+        report = import_coco(lib, src)
+        print(
+            f"imported {len(report.added)} exemplars of tud-arms.json in "
+            f"{time.perf_counter() - t:.1f} s ({len(report.refused)} refused)"
+        )
+    return lib
+
+
+def protocol_draws(lib, n: int):
+    """The first ``n`` labelled exemplars as queries, each with the protocol's exemplar ids."""
+    from gbdb.evaluate import EvalConfig, select_exemplars
+
+    cfg = EvalConfig()
+    infos = [i for i in lib.list() if i.labelled]
+    out = []
+    for q in infos[:n]:
+        # The same draw as gbdb.evaluate.evaluate makes for this query.
+        rng = np.random.default_rng([cfg.seed, q.id])
+        out.append((q, select_exemplars(q, infos, cfg, rng)))
+    return out
+
+
+def _ms(values) -> str:
+    return f"{1000 * statistics.median(values):7.1f}"
+
+
+def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
+    """Median stage times of match_exemplar over ``n_pairs`` query-exemplar pairs."""
+    from gbdb.matching.match import match_exemplar
+    from gbdb.matching.query import prepare_query
+    from gbdb.matching.retrieve import ExemplarSource, _refiner
+
+    refine_fn = _refiner(refine)
+    prep, load, cpu, stages = [], [], [], {s: [] for s in STAGES}
+    failures = 0
+    for k, (q, ex_ids) in enumerate(protocol_draws(lib, n_pairs)):
+        # A fresh source (no cache) so the load is timed cold, and a different exemplar of the
+        # draw for each query so that the pairs are not all alike.
+        source = ExemplarSource(lib)
+        t = time.perf_counter()
+        query = prepare_query(lib.load_image(q), mask=lib.load_mask(q))
+        prep.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        exemplar = source.get(ex_ids[k % len(ex_ids)], mirrored)
+        load.append(time.perf_counter() - t)
+        c = time.process_time()
+        res = match_exemplar(query, exemplar, rng=0, refine=refine_fn)
+        cpu.append(time.process_time() - c)
+        if not res.ok:
+            failures += 1
+            continue
+        for s in STAGES:
+            stages[s].append(res.timings.get(s, 0.0))
+    side = "mirrored" if mirrored else "as stored"
+    print(f"\none query against one exemplar ({side}), refinement: {refine or 'none'}")
+    print(f"  pairs: {len(stages['total'])} (failed: {failures})")
+    print(f"  query features (prepare_query, not in the total): {_ms(prep)} ms median")
+    print(f"  exemplar load (catalog + HDF5{', mirror' if mirrored else ''}): {_ms(load)} ms")
+    for s in STAGES:
+        if any(stages[s]):
+            lo, hi = (1000 * np.percentile(stages[s], p) for p in (10, 90))
+            print(f"  {s:<15} {_ms(stages[s])} ms median  (10-90 %: {lo:.1f}-{hi:.1f})")
+    # CPU time of this (single-threaded) process: what the wall time would be on an idle
+    # core, nearly; other developers' jobs share the machine.
+    print(f"  {'total, CPU time':<15} {_ms(cpu)} ms median")
+
+
+def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) -> None:
+    """Wall time of prepare_query + rank against the protocol's exemplars, pool kept."""
+    from gbdb.matching.query import prepare_query
+    from gbdb.matching.retrieve import Matcher
+
+    draws = protocol_draws(lib, n_queries + 1)
+    walls, counts, matched = [], [], []
+    print(
+        f"\none query against the protocol's exemplars: {workers} worker(s), "
+        f"refinement: {refine or 'none'}, prefilter K: {'default' if top_k == -1 else top_k}"
+    )
+    with Matcher(lib, workers=workers, refine=refine) as matcher:
+        for k, (q, ex_ids) in enumerate(draws):
+            image, mask = lib.load_image(q), lib.load_mask(q)
+            t0 = time.perf_counter()
+            query = prepare_query(image, mask=mask)
+            t1 = time.perf_counter()
+            ranking = matcher.rank(query, ex_ids, top_k=top_k)
+            t2 = time.perf_counter()
+            if k == 0:
+                print(
+                    f"  first query (pool start and cold caches): {t2 - t0:.2f} s "
+                    f"({len(ex_ids)} exemplars, {len(ranking.fully_matched)} fully matched)"
+                )
+                continue
+            walls.append(t2 - t0)
+            counts.append(len(ex_ids))
+            matched.append(len(ranking.fully_matched))
+            print(
+                f"  query {q.id:>3}: {t2 - t0:5.2f} s (features {1000 * (t1 - t0):.0f} ms), "
+                f"{len(ex_ids)} exemplars, {len(ranking.fully_matched)} fully matched"
+            )
+    if walls:
+        print(
+            f"  median {statistics.median(walls):.2f} s, max {max(walls):.2f} s over "
+            f"{len(walls)} queries (mean {np.mean(counts):.1f} exemplars, "
+            f"{np.mean(matched):.1f} fully matched)"
+        )
+
+
+def main(argv: list[str] | None = None) -> None:
+    from gbdb.report import available_refinement
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="pair,query", help="pair, query or both")
+    ap.add_argument("--pairs", type=int, default=30)
+    ap.add_argument("--queries", type=int, default=6, help="timed queries after the first")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--top-k", type=int, default=-1, help="prefilter K (-1: the default)")
+    ap.add_argument("--refine", default="auto", help="auto (chains when built), chains, none")
+    ap.add_argument("--mirrored", action="store_true", help="pairs: the mirrored exemplar")
+    ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
+    args = ap.parse_args(argv)
+    refine = {"auto": available_refinement(), "none": None}.get(args.refine, args.refine)
+    load = os.getloadavg()[0]
+    print(f"load average {load:.1f} on {os.cpu_count()} cores")
+    with tempfile.TemporaryDirectory(prefix="bench-match-") as tmp:
+        lib = open_tud(args.db or Path(tmp) / "db")
+        parts = set(args.only.split(","))
+        if "pair" in parts:
+            bench_pair(lib, args.pairs, refine, args.mirrored)
+        if "query" in parts:
+            bench_query(lib, args.queries, refine, args.workers, args.top_k)
+        lib.db.dispose()
+
+
+if __name__ == "__main__":  # the pool spawns interpreters that import this file
+    main()
