@@ -294,8 +294,8 @@ def format_match(doc: dict) -> str:
     if doc["runners_up"]:
         lines.append("runners-up:")
         for r in doc["runners_up"]:
-            side = ", mirrored" if r["mirrored"] else ""
-            lines.append(f"  exemplar {r['exemplar']:>5}{side:<10} cost {r['cost']:.4f}")
+            side = "mirrored" if r["mirrored"] else ""
+            lines.append(f"  exemplar {r['exemplar']:>5}  cost {r['cost']:.4f}  {side}".rstrip())
     t = doc["timings_ms"]
     lines.append(
         f"time: {t['total']:.0f} ms (query {t['query']:.0f} ms, ranking {t['ranking']:.0f} ms)"

@@ -116,6 +116,11 @@ def test_empty_foreground_and_no_edges_say_so(capsys, demo_db, tmp_path):
     flat.write_bytes(encode_png(np.full(held.image.shape, 128, np.uint8)))
     code, _, err = run(capsys, "match", flat, "--db", root / "db", *FAST)
     assert code == 1 and "no edges" in err
+    # A background plate identical to the query leaves nothing in front of it.
+    code, _, err = run(
+        capsys, "match", root / "q.png", "--background", root / "q.png", "--db", root / "db", *FAST
+    )
+    assert code == 1 and "foreground (background) is empty" in err
 
 
 def test_usage_errors(capsys, demo_db):
