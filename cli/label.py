@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 import webbrowser
 from pathlib import Path
@@ -71,11 +73,24 @@ def _label_from_options(lib, exemplar_id: int, joints: list[str], labels: Path |
 
 
 def _open_browser(url: str) -> bool:
-    """Open ``url`` if this machine has a browser to open it in (not on a bare server)."""
+    """Open ``url`` if this machine has a graphical browser to open it in.
+
+    On a server without a display, webbrowser would fall back to a console browser (lynx, w3m)
+    that takes over the very terminal the address and ctrl-c belong to: those are skipped.
+    """
+    desktop = sys.platform in ("darwin", "win32") or any(
+        os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY")
+    )
+    if not desktop:
+        return False
     try:
         browser = webbrowser.get()
     except webbrowser.Error:
         return False
+    if isinstance(browser, webbrowser.GenericBrowser) and not isinstance(
+        browser, webbrowser.BackgroundBrowser
+    ):
+        return False  # runs in the foreground: a console browser
     try:
         return bool(browser.open(url))
     except Exception:  # a broken browser launcher must not stop the server

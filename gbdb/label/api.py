@@ -16,6 +16,7 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 
+from gbdb import imageio
 from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.formats import rle
 from gbdb.formats.labels import (
@@ -205,7 +206,11 @@ class LabelSession:
         path = info.image_file.resolve()
         if not path.is_relative_to(root) or not path.is_file():
             raise NotFoundError(f"exemplar {exemplar_id}: image file is missing")
-        return path.read_bytes(), IMAGE_TYPES.get(path.suffix.lower(), "application/octet-stream")
+        kind = IMAGE_TYPES.get(path.suffix.lower())
+        if kind is None:
+            # Stored as given (TIFF, BMP, ...): not every browser shows those, so send a PNG.
+            return imageio.encode_png(self.library.load_image(info)), "image/png"
+        return path.read_bytes(), kind
 
     def default_masks(self, exemplar_id: int, body: object) -> dict:
         """The part masks that (unsaved) joints and the silhouette imply, for live defaults."""

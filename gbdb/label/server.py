@@ -163,7 +163,8 @@ class LabelServer(ThreadingHTTPServer):
         if is_loopback(self.host):
             names |= {"127.0.0.1", "localhost", "::1"}
         names = {f"[{n}]" if ":" in n else n for n in names}
-        return {f"{n}:{self.port}" for n in names}
+        allowed = {f"{n}:{self.port}" for n in names}
+        return allowed | names if self.port == 80 else allowed  # Host may omit the default port
 
     @property
     def url(self) -> str:

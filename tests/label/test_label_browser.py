@@ -3,10 +3,10 @@ database, so that a key that does nothing fails its own assertion."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from label_support import build_template, chromium, copy_library, fake_suggest, running
 
+from gbdb import imageio
 from gbdb.errors import InputError
 
 pytestmark = pytest.mark.browser
@@ -410,5 +410,7 @@ def test_the_page_is_legible_at_1280_by_800(lib_figs, page_on):
         assert last["y"] + last["height"] <= page.locator("#status").bounding_box()["y"]
         view = page.locator("#view").bounding_box()
         assert view["width"] > 800 and view["height"] > 600
-        pixels = np.frombuffer(page.locator("#view").screenshot(), np.uint8)
-        assert pixels.size > 0
+        # The canvas shows the picture: not blank, and as large as the stage allows.
+        shot = imageio.decode_image(page.locator("#view").screenshot())
+        assert shot.std() > 20
+        assert page.evaluate("gbdbLabel.snapshot().scale") > 1.5

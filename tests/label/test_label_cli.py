@@ -303,3 +303,37 @@ def test_port_in_use_is_a_clear_error(capsys, db):
         port = busy.getsockname()[1]
         code, _, err = run(capsys, "label", "--db", db, "--port", port, "--no-browser")
     assert code == 1 and f"cannot serve on 127.0.0.1:{port}" in err
+
+
+def test_no_browser_is_opened_without_a_display(monkeypatch):
+    from gbdb.cli import label as label_cli
+
+    opened = []
+    monkeypatch.setattr(label_cli.sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(label_cli.webbrowser, "get", lambda: opened.append("get"))
+    assert label_cli._open_browser("http://127.0.0.1:1/") is False
+    assert opened == []  # not even looked for: a console browser would take the terminal
+
+
+def test_a_console_browser_is_not_started(monkeypatch):
+    import webbrowser
+
+    from gbdb.cli import label as label_cli
+
+    monkeypatch.setenv("DISPLAY", ":0")
+    console = webbrowser.GenericBrowser("lynx")
+    monkeypatch.setattr(console, "open", lambda url: pytest.fail("lynx was started"))
+    monkeypatch.setattr(label_cli.webbrowser, "get", lambda: console)
+    assert label_cli._open_browser("http://127.0.0.1:1/") is False
+
+    class Desktop(webbrowser.BackgroundBrowser):
+        def open(self, url, new=0, autoraise=True):
+            opened.append(url)
+            return True
+
+    opened = []
+    monkeypatch.setattr(label_cli.webbrowser, "get", lambda: Desktop("firefox"))
+    assert label_cli._open_browser("http://127.0.0.1:1/") is True
+    assert opened == ["http://127.0.0.1:1/"]

@@ -74,6 +74,14 @@ def test_request_without_token_is_refused_and_with_it_succeeds(server):
         server, "GET", "/api/exemplars", token=False, headers={"X-Gbdb-Token": "x" * 43}
     )
     assert status == 401
+    # Every route needs it, the page and its files included.
+    for path in ["/", "/static/label.js", "/api/exemplars/1", "/api/exemplars/1/image"]:
+        assert request(server, "GET", path, token=False)[0] == 401, path
+        assert request(server, "GET", path)[0] == 200, path
+    status, _ = request_json(
+        server, "PUT", "/api/exemplars/1/labels", token=False, body={"expected_version": 1}
+    )
+    assert status == 401
 
 
 def test_token_url_sets_a_cookie_that_then_works_alone(server):
@@ -164,6 +172,22 @@ def test_image_is_served_by_id_and_path_traversal_gets_404(server, lib_figs):
         status, _, body = request(server, "GET", path)
         assert status == 404, path
         assert b"root:" not in body and b"SQLite" not in body
+
+
+def test_an_image_stored_in_another_format_is_served_as_png(lib_figs):
+    import cv2
+
+    from gbdb import imageio
+
+    lib, figs = lib_figs
+    ok, bmp = cv2.imencode(".bmp", figs[0].image[:, :, ::-1])
+    assert ok
+    info = lib.add_exemplar(bmp.tobytes(), mask=figs[0].mask, sequence="bmp")
+    assert info.image_file.suffix == ".img"
+    with running(lib, ids=[info.id]) as srv:
+        status, headers, body = request(srv, "GET", f"/api/exemplars/{info.id}/image")
+    assert status == 200 and headers["Content-Type"] == "image/png"
+    np.testing.assert_array_equal(imageio.decode_image(body), figs[0].image)
 
 
 def test_exemplars_outside_the_run_are_not_reachable(lib_figs):

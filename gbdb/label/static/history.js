@@ -2,9 +2,19 @@
 // of the parts it touched, so that undo restores exactly what the user saw. The saved position
 // tells whether the current state differs from what is in the database.
 
+// Mask steps keep two copies of a part's mask: on a large image that is megabytes a stroke, so
+// the oldest steps are dropped past a memory budget as well as past a count.
+const LIMITS = { steps: 200, bytes: 256 * 1024 * 1024 };
+
+function stepBytes(step) {
+  let n = 0;
+  for (const m of step.masks || []) n += m.before.data.length + m.after.data.length;
+  return n;
+}
+
 export class History {
-  constructor(limit = 200) {
-    this.limit = limit;
+  constructor(limits = LIMITS) {
+    this.limits = limits;
     this.clear();
   }
 
@@ -14,13 +24,22 @@ export class History {
     this.savedAt = 0;
   }
 
+  get bytes() {
+    let n = 0;
+    for (const step of this.done.concat(this.undone)) n += stepBytes(step);
+    return n;
+  }
+
   // step: {joints: [before, after] | undefined, masks: [{part, before, after}] | undefined,
   //        current: [before, after]}
   push(step) {
     if (this.done.length < this.savedAt) this.savedAt = -1; // the saved state is gone for good
     this.done.push(step);
     this.undone = [];
-    if (this.done.length > this.limit) {
+    while (
+      this.done.length > 1 &&
+      (this.done.length > this.limits.steps || this.bytes > this.limits.bytes)
+    ) {
       this.done.shift();
       this.savedAt -= 1;
     }
