@@ -11,6 +11,7 @@ from PIL import Image
 
 from gbdb.demo import build_demo_database
 from gbdb.imageio import encode_png, load_image
+from gbdb.skeleton import load_template
 
 #: Commands this file's subjects add; tests/cli/test_cli_commands.py lists the others.
 COMMANDS = [["match"], ["eval"]]
@@ -193,3 +194,64 @@ def test_batch_from_a_coco_file_keeps_its_image_ids(capsys, demo_db, tmp_path):
     k2 = np.array(got[1]["keypoints"], float).reshape(-1, 3)[:, :2]
     assert np.linalg.norm(k1 - k2, axis=1).mean() < 0.2 * h
     assert "skipped img/missing.png (annotation 3)" in out
+
+
+def _tud_subset(shared_data, sequences, per_sequence, out):
+    """A COCO file of some tud-arms.json people, with absolute image and mask paths."""
+    src = json.loads((shared_data / "tud" / "tud-arms.json").read_text())
+    base = shared_data / "tud"
+    images = {im["id"]: im for im in src["images"]}
+    taken: dict[str, int] = {}
+    keep_images, keep_anns = [], []
+    for ann in src["annotations"]:
+        im = images[ann["image_id"]]
+        seq = im["sequence"]
+        if seq not in sequences or taken.get(seq, 0) >= per_sequence:
+            continue
+        taken[seq] = taken.get(seq, 0) + 1
+        keep_images.append({**im, "file_name": str(base / im["file_name"])})
+        keep_anns.append({**ann, "mask_file": str(base / ann["mask_file"])})
+    out.write_text(
+        json.dumps(
+            {"images": keep_images, "annotations": keep_anns, "categories": src["categories"]}
+        )
+    )
+    return keep_images, keep_anns
+
+
+def test_real_tud_people_match_and_batch(capsys, shared_data, tmp_path):
+    """Real photographs: exemplars from three TUD sequences, queries from a fourth."""
+    db = tmp_path / "db"
+    _tud_subset(shared_data, {"IFWN-sequence-037", "IFWN-sequence-047", "IFWN-sequence-049"}, 4,
+                tmp_path / "ex.json")  # fmt: skip
+    assert run(capsys, "init", "--db", db)[0] == 0
+    code, _, err = run(capsys, "import", "coco", tmp_path / "ex.json", "--db", db)
+    assert code == 0, err
+    images, anns = _tud_subset(shared_data, {"IFWN-sequence-051"}, 2, tmp_path / "q.json")
+    results = tmp_path / "results.json"
+    code, out, err = run(
+        capsys, "match", "--coco", tmp_path / "q.json", "--results", results, "--db", db, *FAST
+    )
+    assert code == 0, err
+    got = json.loads(results.read_text())
+    assert [r["image_id"] for r in got] == [im["id"] for im in images]
+    for r, ann in zip(got, anns, strict=True):
+        est = np.array(r["keypoints"], float).reshape(-1, 3)[:, :2]
+        truth = np.array(ann["keypoints"], float).reshape(-1, 3)[:, :2]
+        # tud13's sides are _a/_b, consistent only within the data set: the better assignment.
+        swap = load_template("tud13").mirror_permutation()
+        err_px = min(
+            np.linalg.norm(est - truth, axis=1).mean(),
+            np.linalg.norm(est[swap] - truth, axis=1).mean(),
+        )
+        # Loose (12 exemplars only): nonsense fails; the accuracy is measured by gbdb eval.
+        assert err_px < 0.2 * ann["bbox"][3], f"image {r['image_id']}: {err_px:.1f} px"
+    # One of them alone, as a user would: the mask is named and used.
+    code, out, err = run(
+        capsys, "match", images[0]["file_name"], "--mask", anns[0]["mask_file"], "--db", db,
+        "--json", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["foreground"] == "mask" and doc["template"] == "tud13"
+    assert doc["exemplars_considered"] == 12
