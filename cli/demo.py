@@ -24,6 +24,9 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
     workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
+    refine: Annotated[
+        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
+    ] = "auto",
 ) -> None:
     """Build a small database of synthetic walkers, match a held-out walker, show the result.
 
@@ -33,15 +36,16 @@ def demo(
 
     Example: gbdb demo --out demo-out
     """
+    from gbdb.cli.match import refine_option
+
     from gbdb.demo import format_demo, run_demo
-    from gbdb.report import available_refinement
 
     if n < 2:
         raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--n")
     with tempfile.TemporaryDirectory(prefix="gbdb-demo-") as tmp:
         path = db or Path(tmp) / "db"
         result = run_demo(
-            path, out, n, rng=seed, workers=max(1, workers), refine=available_refinement()
+            path, out, n, rng=seed, workers=max(1, workers), refine=refine_option(refine)
         )
     if as_json:
         typer.echo(json.dumps(result.document, indent=2))

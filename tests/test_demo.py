@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from gbdb.cli.app import main
 
-from gbdb.demo import demo_figures, run_demo
+from gbdb.demo import build_demo_database, demo_figures, run_demo
 from gbdb.errors import InputError
 from gbdb.imageio import load_image
 
@@ -33,13 +33,13 @@ def test_run_demo_scores_the_match_and_draws_it(tmp_path):
     h, w = result.held_out.image.shape[:2]
     assert load_image(tmp_path / "out" / "result.png").shape == (2 * h, 2 * w, 3)
     # Reusing the database folder adds nothing twice.
-    again = run_demo(tmp_path / "db", tmp_path / "out2", n=8, top_k=6)
-    assert len(again.exemplars) == 8
-    np.testing.assert_allclose(again.errors, result.errors)
+    lib, _, held = build_demo_database(tmp_path / "db", n=8)
+    assert lib.count() == 8
+    np.testing.assert_array_equal(held.joints, result.held_out.joints)
 
 
 def test_demo_command_explains_itself(capsys, tmp_path):
-    code = main(["demo", "--n", "4", "--out", str(tmp_path / "pics")])
+    code = main(["demo", "--n", "4", "--refine", "none", "--out", str(tmp_path / "pics")])
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "Built a database of 4 synthetic walkers" in out

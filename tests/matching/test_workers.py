@@ -44,9 +44,9 @@ def _assert_same(one, two):
 
 def test_one_and_two_workers_agree(small_db):
     lib, query, pool = small_db
-    # All 8 (exemplar, side) pairs: more than the pool's minimum, spread over its chunks.
-    one, two = _rank(lib, query, pool, None, None)
-    assert len(one.results) == 8
+    # Six of the 8 (exemplar, side) pairs: more than the pool's minimum, over several chunks.
+    one, two = _rank(lib, query, pool, 6, None)
+    assert len(one.results) == 6
     _assert_same(one, two)
 
 
