@@ -159,7 +159,7 @@ class LabelServer(ThreadingHTTPServer):
         """``Host`` header values that name this server; None accepts any (a wildcard bind)."""
         if is_wildcard(self.host):
             return None
-        names = {self.host}
+        names = {self.host, self.server_address[0]}  # the name given and what it resolved to
         if is_loopback(self.host):
             names |= {"127.0.0.1", "localhost", "::1"}
         names = {f"[{n}]" if ":" in n else n for n in names}

@@ -253,12 +253,20 @@ def test_save_updates_joints_and_masks_and_bumps_the_version(server, lib_figs):
     lib, figs = lib_figs
     torso = np.zeros((320, 240), bool)
     torso[100:150, 100:140] = True
+    assert (lib.load_features(lib.get(1))[1] == -1).all()  # no joints yet, no parts
     doc = joints_doc(figs[0].joints, NAMES, 1, part_masks={"torso": rle.encode(torso)})
     status, ex = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
     assert status == 200, ex
     assert ex["version"] == 2 and ex["edited_parts"] == ["torso"]
     info = lib.get(1)
     assert info.version == 2 and [j.name for j in info.joints] == NAMES
+    # The sample points are labelled by part now (they had no part without joints).
+    feats, point_parts = lib.load_features(info)
+    assert (point_parts >= 0).mean() > 0.9
+    torso_index = lib.skeleton(info.template).part_names.index("torso")
+    rc = np.floor(feats.xy[:, ::-1]).astype(int)
+    inside = torso[rc[:, 0].clip(0, 319), rc[:, 1].clip(0, 239)]
+    assert inside.any() and (point_parts[inside] == torso_index).any()
     np.testing.assert_allclose([j.x for j in info.joints], figs[0].joints[:, 0])
     np.testing.assert_array_equal(lib.part_masks(info)["torso"], torso)
     # A null mask resets the part to its default.
