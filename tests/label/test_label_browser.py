@@ -208,6 +208,9 @@ def test_mirror_moves_edited_masks_to_the_other_side(lib_figs, page_on):
     lib, figs = lib_figs
     with running(lib, suggest=lambda library, i: None) as server:
         page = page_on(server, 2)  # the labelled walker
+        # The masks the page decoded are the library's, pixel for pixel in count.
+        want = {p: int(m.sum()) for p, m in lib.part_masks(lib.get(2)).items()}
+        assert snap(page)["maskPixels"] == want and min(want.values()) > 100
         page.locator("li[data-part='left_thigh']").click()
         page.mouse.move(*client_xy(page, 10, 300))
         page.mouse.down()
