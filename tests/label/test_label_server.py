@@ -372,7 +372,7 @@ def test_suggestion_from_the_real_matcher_when_it_has_landed(tmp_path):
     try:
         with running(lib) as srv:
             status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
-        assert status == 200
+        assert status == 200, body
         s = body["suggestion"]
         assert s is not None, "the walkers 2 and 3 are labelled: one of them should match"
         assert s["exemplar"] in (2, 3) and 0 <= s["confidence"] <= 1
