@@ -129,13 +129,30 @@ def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
     print(f"  {'total, CPU time':<15} {_ms(cpu)} ms median")
 
 
+def _cpu_of(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far, from /proc (Linux)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _worker_cpu(matcher) -> dict[int, float]:
+    # The pool's processes are private to concurrent.futures; a benchmark may peek, the
+    # library must not. Empty when there is no pool (one worker).
+    pool = getattr(matcher, "_pool", None)
+    procs = getattr(pool, "_processes", None) or {}
+    return {pid: _cpu_of(pid) for pid in procs}
+
+
 def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) -> None:
     """Wall time of prepare_query + rank against the protocol's exemplars, pool kept."""
     from gbdb.matching.query import prepare_query
     from gbdb.matching.retrieve import Matcher
 
     draws = protocol_draws(lib, n_queries + 1)
-    walls, counts, matched = [], [], []
+    walls, counts, matched, idle = [], [], [], []
     print(
         f"\none query against the protocol's exemplars: {workers} worker(s), "
         f"refinement: {refine or 'none'}, prefilter K: {'default' if top_k == -1 else top_k}"
@@ -143,11 +160,20 @@ def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) ->
     with Matcher(lib, workers=workers, refine=refine) as matcher:
         for k, (q, ex_ids) in enumerate(draws):
             image, mask = lib.load_image(q), lib.load_mask(q)
+            before = _worker_cpu(matcher)
+            c0 = time.process_time()
             t0 = time.perf_counter()
             query = prepare_query(image, mask=mask)
             t1 = time.perf_counter()
             ranking = matcher.rank(query, ex_ids, top_k=top_k)
             t2 = time.perf_counter()
+            main_cpu = time.process_time() - c0
+            after = _worker_cpu(matcher)
+            # Other developers' jobs share these two cores, so wall times swing with the load.
+            # The critical path on an idle machine: this process's CPU (features, prefilter,
+            # sending the query) plus the busier worker's CPU (they run side by side).
+            busiest = max((after[p] - before.get(p, 0.0) for p in after), default=0.0)
+            critical = main_cpu + busiest
             if k == 0:
                 print(
                     f"  first query (pool start and cold caches): {t2 - t0:.2f} s "
@@ -155,17 +181,21 @@ def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) ->
                 )
                 continue
             walls.append(t2 - t0)
+            idle.append(critical)
             counts.append(len(ex_ids))
             matched.append(len(ranking.fully_matched))
             print(
-                f"  query {q.id:>3}: {t2 - t0:5.2f} s (features {1000 * (t1 - t0):.0f} ms), "
-                f"{len(ex_ids)} exemplars, {len(ranking.fully_matched)} fully matched"
+                f"  query {q.id:>3}: {t2 - t0:5.2f} s wall, CPU critical path {critical:.2f} s "
+                f"(main {main_cpu:.2f}, busier worker {busiest:.2f}; features "
+                f"{1000 * (t1 - t0):.0f} ms), {len(ex_ids)} exemplars, "
+                f"{len(ranking.fully_matched)} fully matched"
             )
     if walls:
         print(
-            f"  median {statistics.median(walls):.2f} s, max {max(walls):.2f} s over "
-            f"{len(walls)} queries (mean {np.mean(counts):.1f} exemplars, "
-            f"{np.mean(matched):.1f} fully matched)"
+            f"  median {statistics.median(walls):.2f} s wall (max {max(walls):.2f}), CPU critical "
+            f"path median {statistics.median(idle):.2f} s, over {len(walls)} queries "
+            f"(mean {np.mean(counts):.1f} exemplars, {np.mean(matched):.1f} fully matched; "
+            f"load average now {os.getloadavg()[0]:.1f})"
         )
 
 
