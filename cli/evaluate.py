@@ -8,6 +8,11 @@ from typing import Annotated
 import typer
 from gbdb.cli.common import DbOption, open_library
 
+from gbdb.params import DEFAULT as _PARAMS
+
+#: The prefilter's default K, for the help text.
+DEFAULT_K = _PARAMS.match.prefilter_top_k
+
 
 def register(app: typer.Typer) -> None:
     app.command("eval")(evaluate_command)
@@ -47,7 +52,7 @@ def evaluate_command(
     workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
     top_k: Annotated[
         int | None,
-        typer.Option("--top-k", help="Exemplars kept by the prefilter [default: the parameters']."),
+        typer.Option("--top-k", help=f"Exemplars kept by the prefilter (default {DEFAULT_K})."),
     ] = None,
     all_exemplars: Annotated[
         bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
@@ -60,7 +65,7 @@ def evaluate_command(
         typer.Option(
             "--side-swap/--no-side-swap",
             help="Score each image under the better of its two side assignments "
-            "[default: on for templates whose sides are not left/right].",
+            "(default: on for templates whose sides are not left/right).",
             show_default=False,
         ),
     ] = None,

@@ -12,6 +12,10 @@ import typer
 from gbdb.cli.common import DbOption, open_library, parse_bbox
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
+from gbdb.params import DEFAULT as _PARAMS
+
+#: The prefilter's default K, for the help text.
+DEFAULT_K = _PARAMS.match.prefilter_top_k
 
 
 def register(app: typer.Typer) -> None:
@@ -85,7 +89,7 @@ def match(
     workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
     top_k: Annotated[
         int | None,
-        typer.Option("--top-k", help="Exemplars kept by the prefilter [default: the parameters']."),
+        typer.Option("--top-k", help=f"Exemplars kept by the prefilter (default {DEFAULT_K})."),
     ] = None,
     all_exemplars: Annotated[
         bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
