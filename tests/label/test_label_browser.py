@@ -281,6 +281,27 @@ def test_stale_save_offers_overwrite_and_reload(lib_figs, page_on):
         assert lib.get(1).joints == []
 
 
+def test_two_pages_on_one_exemplar_nobody_loses_work_silently(lib_figs, page_on):
+    lib, figs = lib_figs
+    head = figs[0].joints[0]
+    with running(lib, suggest=lambda library, i: None) as server:
+        first = page_on(server, 1)
+        second = page_on(server, 1)
+        click_image(first, *head)
+        save(first)
+        assert lib.get(1).version == 2
+        click_image(second, head[0] + 10, head[1] + 10)
+        second.keyboard.press("s")
+        second.wait_for_selector("#conflict[open]")
+        # The first page's save is intact while the second decides.
+        assert db_joints(lib, 1)["head"].x == pytest.approx(head[0], abs=0.6)
+        second.locator("#conflict-reload").click()
+        second.wait_for_function("() => gbdbLabel.snapshot().version === 2")
+        s = snap(second)
+        assert not s["dirty"] and s["joints"]["head"]["x"] == pytest.approx(head[0], abs=0.6)
+        assert lib.get(1).version == 2
+
+
 def test_suggestion_is_shown_accepted_with_enter_and_saved(lib_figs, page_on):
     lib, figs = lib_figs
     with running(lib, suggest=fake_suggest(figs, source=2, confidence=0.72)) as server:
