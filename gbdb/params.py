@@ -102,6 +102,12 @@ class MatchParams:
     ransac_step: float = 0.1
     ransac_trials: int = 50
     prefilter_top_k: int = 20
+    #: Ranking score of a match: match cost + rank_dist_weight * distortion cost
+    #: - rank_confidence_weight * mean joint confidence. The deformation's confidence (how many
+    #: matched points each part's transform explains) ranks exemplars better than the IQP cost
+    #: alone (tuned on the tud-dev split outside tud-arms: 10.4 -> 7.9 px).
+    rank_dist_weight: float = 0.25
+    rank_confidence_weight: float = 0.4
     mirror: bool = True
     #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
     #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px

@@ -99,6 +99,8 @@ class MatchResult:
     ok: bool
     reason: str = ""
     cost: float = float("inf")
+    #: What results are ranked by (lower is better); see MatchParams.rank_*.
+    score: float = float("inf")
     match_cost: float = float("nan")
     dist_cost: float = float("nan")
     joints: np.ndarray | None = None
@@ -344,4 +346,10 @@ def match_exemplar(
     res.part_rotations = part_rotations
     res.part_ok = deformed.part_ok
     res.timings = timings
+    conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
+    res.score = float(
+        result.match_cost
+        + mp.rank_dist_weight * result.dist_cost
+        - mp.rank_confidence_weight * (float(conf.mean()) if conf.size else 0.0)
+    )
     return res

@@ -1,9 +1,8 @@
 """Rank a database's exemplars against a query: a cheap prefilter, then the full match of the
 top K in a process pool.
 
-The prefilter compares where each person's edge points lie, in coordinates normalised by the
-person's centroid and scale: a coarse picture of the silhouette's outline, read from the stored
-points without opening an image. Results are independent of the number of workers: every
+The prefilter scores each exemplar by how well its descriptors find any counterpart in the
+query (the mean best-match cost), from the stored descriptors without opening an image. Results are independent of the number of workers: every
 exemplar's match has its own seed.
 """
 
@@ -17,12 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from gbdb.formats.labels import joints_array
-from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
+from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
 from gbdb.params import DEFAULT, Params
-
-#: Shape-code grid: cells across and down, and the half-extent in units of the person's scale.
-GRID = (8, 14)
-EXTENT = (2.2, 3.9)
 
 
 @dataclass
@@ -45,34 +40,6 @@ class Ranking:
     @property
     def best(self) -> MatchResult | None:
         return self.results[0] if self.results and self.results[0].ok else None
-
-
-def shape_code(xy: np.ndarray, scale: float) -> np.ndarray:
-    """A normalised occupancy histogram of points about their centroid.
-
-    Parameters
-    ----------
-    xy : (N, 2), scale : the person's scale (sqrt of silhouette area)
-
-    Returns
-    -------
-    (GRID[1] * GRID[0],) float32 summing to 1 (zeros for no points)
-    """
-    if len(xy) == 0:
-        return np.zeros(GRID[0] * GRID[1], np.float32)
-    p = (np.asarray(xy, np.float64) - np.median(xy, axis=0)) / max(scale, 1e-6)
-    hist, _, _ = np.histogram2d(
-        p[:, 1],
-        p[:, 0],
-        bins=(GRID[1], GRID[0]),
-        range=((-EXTENT[1], EXTENT[1]), (-EXTENT[0], EXTENT[0])),
-    )
-    # A little blur so a limb one cell over is near, not far.
-    k = np.array([0.25, 0.5, 0.25])
-    hist = np.apply_along_axis(lambda r: np.convolve(r, k, mode="same"), 0, hist)
-    hist = np.apply_along_axis(lambda r: np.convolve(r, k, mode="same"), 1, hist)
-    s = hist.sum()
-    return (hist / s if s > 0 else hist).astype(np.float32).ravel()
 
 
 def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
@@ -259,17 +226,26 @@ class Matcher:
     def prefilter(
         self, query: Query, exemplar_ids: list[int], top_k: int | None
     ) -> list[tuple[int, bool, float]]:
-        """Exemplar (and mirrored) candidates by shape distance, closest first."""
-        qcode = shape_code(query.features.xy, query.features.scale)
+        """Exemplar (and mirrored) candidates by a coarse descriptor distance, closest first.
+
+        The distance is the mean, over the exemplar's points, of the cost of its best query
+        point: one matrix product per exemplar, about a fiftieth of a full match. (A histogram
+        of point positions was tried first and ranked far worse: it cannot tell which way a
+        person faces.)
+        """
+        q_unit = unit_rows(query.features.descriptors)
         scored = []
         for eid in exemplar_ids:
             sides = (False, True) if self.params.match.mirror else (False,)
             for mirrored in sides:
                 ex = self.source.get(eid, mirrored)
-                d = float(np.abs(shape_code(ex.features.xy, ex.features.scale) - qcode).sum())
-                scored.append((eid, mirrored, d))
+                if ex.features.empty:
+                    continue
+                sim = unit_rows(ex.features.descriptors) @ q_unit.T
+                best = np.sqrt(np.maximum(2.0 - 2.0 * sim.max(axis=1), 0.0))
+                scored.append((eid, mirrored, float(best.mean())))
         scored.sort(key=lambda s: (s[2], s[0], s[1]))
-        if top_k is not None and query.foreground != "none":
+        if top_k is not None:
             scored = scored[: max(1, top_k)]
         return scored
 
@@ -287,7 +263,7 @@ class Matcher:
         ----------
         exemplar_ids : the exemplars to consider (labelled ones)
         top_k : how many pass the prefilter; -1 for ``params.match.prefilter_top_k``, None for
-            all (and with no foreground the prefilter cannot judge shape, so all are matched).
+            all.
         """
         if top_k == -1:
             top_k = self.params.match.prefilter_top_k
@@ -305,7 +281,7 @@ class Matcher:
                 for item, r in zip(chunk, fut.result(), strict=True):
                     got[item] = r
             results = [got[it] for it in items]
-        results.sort(key=lambda r: (not r.ok, r.cost, r.exemplar_id, r.mirrored))
+        results.sort(key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
         return Ranking(
             results=results, considered=len(exemplar_ids), prefilter=pre, fully_matched=items
         )
