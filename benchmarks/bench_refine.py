@@ -9,7 +9,9 @@ Run from the repository root (one core: OpenCV and BLAS are pinned to one thread
 ``--pairs``: random (query, exemplar) pairs of people from different sequences of
 ``tud/tud-arms.json`` (TUD Pedestrians, Andriluka, Roth, Schiele, CVPR 2008; arms relabelled by a
 third party), each exemplar matched plain and mirrored and the lower cost kept, as the ranking
-would; every pair is matched with ``refine=None`` and with ``refine=refine_chains``. It prints
+would; every pair is matched with ``refine=None``, with ``refine=refine_chains``, and with the
+refinement not given the global IQP's labels ("no-global", what it would do if match_exemplar
+skipped that IQP when refining). It prints
 the mean joint error per joint group (side-swap invariant: TUD's ``_a``/``_b`` are arbitrary),
 the median time per match in total and of the refinement with its parts, and the angles found.
 
@@ -96,8 +98,11 @@ def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) 
     skel = library.skeleton(infos[0].template)
     source = ExemplarSource(library)
     rng = np.random.default_rng(seed)
-    errors: dict[str, list[np.ndarray]] = {"none": [], "chains": []}
-    totals: dict[str, list[float]] = {"none": [], "chains": []}
+    variants = ("none", "chains", "no-global")
+    errors: dict[str, list[np.ndarray]] = {v: [] for v in variants}
+    totals: dict[str, list[float]] = {v: [] for v in variants}
+    cpu: dict[str, list[float]] = {v: [] for v in variants}
+    corr: list[float] = []
     parts: dict[str, list[float]] = {}
     angles: dict[str, list[float]] = {}
     queries = {}
@@ -112,28 +117,36 @@ def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) 
         query = queries[q.id]
         truth, vis = joints_array(q.joints, skel)
         truth = np.where((vis > 0)[:, None], truth, np.nan)
-        for name, refine in (("none", None), ("chains", R.refine_chains)):
+        for name in variants:
             results = []
             for mirrored in (False, True):
                 ex = source.get(e.id, mirrored)
-                if refine is None:
-                    r = match_exemplar(query, ex, params, rng=k)
-                else:
-                    timings: dict[str, float] = {}
+                timings: dict[str, float] = {}
 
-                    def hook(ctx, timings=timings):
-                        labels, cand, rot, res, _ = R.refine_details(ctx, timings)
-                        return labels, cand, rot, res
+                def hook(ctx, timings=timings, name=name):
+                    if name == "no-global":
+                        # What the refinement gives when the global IQP's labels are not
+                        # there (the proposed hook change: skip that IQP when refining).
+                        ctx = {**ctx, "labels": None}
+                    labels, cand, rot, res, _ = R.refine_details(ctx, timings)
+                    return labels, cand, rot, res
 
-                    r = match_exemplar(query, ex, params, rng=k, refine=hook)
+                c0 = time.process_time()
+                r = match_exemplar(
+                    query, ex, params, rng=k, refine=None if name == "none" else hook
+                )
+                cpu[name].append(time.process_time() - c0)
+                if name == "chains":
                     for key, v in timings.items():
                         parts.setdefault(key, []).append(v)
                     parts.setdefault("refinement", []).append(r.timings["refinement"])
+                if name == "none":
+                    corr.append(r.timings["correspondence"])
                 totals[name].append(r.timings["total"])
                 results.append(r)
             best = min(results, key=lambda r: r.cost)
             errors[name].append(score_joints(best.joints, truth, skel, not skel.true_sides)[0])
-            if refine is not None:
+            if name == "chains":
                 for part, theta in best.part_rotations.items():
                     angles.setdefault(part, []).append(math.degrees(theta))
     groups = joint_groups(skel)
@@ -144,13 +157,20 @@ def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) 
         cells = "".join(f"{np.nanmean(e[:, cols]):>9.2f}" for cols in groups.values())
         print(f"{name:<8}{cells}{np.nanmean(e):>9.2f}")
     diff = np.nanmean(np.array(errors["chains"]) - np.array(errors["none"]), axis=1)
+    # Pairs with no scorable joint give all-NaN rows; count only the others.
+    diff = diff[np.isfinite(diff)]
     print(
-        f"per pair: refinement better by > 0.5 px in {(diff < -0.5).sum()}, worse in "
+        f"per pair: chains better by > 0.5 px in {(diff < -0.5).sum()}, worse in "
         f"{(diff > 0.5).sum()} of {len(diff)}"
     )
-    print("median ms per match (each side):")
+    print("median ms per match (each side), wall and CPU:")
     for name, t in totals.items():
-        print(f"  total, refine={name:<7} {1e3 * statistics.median(t):7.1f}")
+        print(
+            f"  total, {name:<18} {1e3 * statistics.median(t):7.1f} "
+            f"{1e3 * statistics.median(cpu[name]):7.1f}"
+        )
+    print(f"  global IQP step (none)    {1e3 * statistics.median(corr):7.1f}")
+    print("  of the refinement (chains):")
     for key, t in parts.items():
         print(f"  {key:<22} {1e3 * statistics.median(t):7.1f}")
     print("angles found (best side), mean |deg| and share non-zero:")

@@ -272,31 +272,44 @@ def chain_cost(
     )
 
 
-def _top(costs: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """The m cheapest columns per (angle, point): query indices (-1 none) and their costs.
+def _top(cosine: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The m best columns per (angle, point) by cosine: indices (-1 none) and their costs.
 
     Parameters
     ----------
-    costs : (T, n, M) float, inf outside the regions
+    cosine : (T, n, K) float32
+        Cosines between unit descriptors, -inf outside the regions.
 
     Returns
     -------
-    cand : (T, n, m) int, unary : (T, n, m) float64 (inf where none), cheapest first
+    cand : (T, n, m) int
+    unary : (T, n, m) float64
+        Normalised L2 costs ``sqrt(2 - 2 cos)``, cheapest first, inf where none.
     """
-    t, n, k = costs.shape
+    t, n, k = cosine.shape
+    neg = np.negative(cosine)
     if k > m:
-        idx = np.argpartition(costs, m - 1, axis=2)[:, :, :m]
+        idx = np.argpartition(neg, m - 1, axis=2)[:, :, :m]
     else:
         idx = np.broadcast_to(np.arange(k), (t, n, k))
-    c = np.take_along_axis(costs, idx, axis=2)
+    c = np.take_along_axis(neg, idx, axis=2)
     order = np.argsort(c, axis=2, kind="stable")
     cand = np.take_along_axis(idx, order, axis=2)
     c = np.take_along_axis(c, order, axis=2).astype(np.float64)
-    cand = np.where(np.isfinite(c), cand, -1)
+    ok = np.isfinite(c)
+    cost = np.where(ok, np.sqrt(np.maximum(2.0 + 2.0 * np.where(ok, c, 0.0), 0.0)), np.inf)
+    cand = np.where(ok, cand, -1)
     if k < m:
         cand = np.pad(cand, ((0, 0), (0, 0), (0, m - k)), constant_values=-1)
-        c = np.pad(c, ((0, 0), (0, 0), (0, m - k)), constant_values=np.inf)
-    return cand, c
+        cost = np.pad(cost, ((0, 0), (0, 0), (0, m - k)), constant_values=np.inf)
+    return cand, cost
+
+
+def _unit_rotated(stack: ChannelStack, xy: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """Rotated descriptors scaled to unit length, (T, N, D) float32 C-contiguous."""
+    rotated = np.ascontiguousarray(rotated_descriptors(stack, xy, thetas))
+    norm = np.linalg.norm(rotated, axis=2, keepdims=True)
+    return rotated / np.maximum(norm, 1e-6)
 
 
 def _unit(d: np.ndarray) -> np.ndarray:
@@ -437,7 +450,17 @@ def refine_details(
             clock("rotations")
         problems, spans = [], []
         q_matched = q_xy[cand_out[rows_all, labels_out].clip(0)]
+        # The rotated descriptors of every point of this depth at every angle any of its parts
+        # tries, in one read: its cost is mostly the bilinear reads, the same for any number of
+        # angles on the grid.
+        grid = np.unique(np.concatenate([thetas for _, _, thetas in jobs]))
+        depth_rows = np.concatenate([rows for _, rows, _ in jobs])
+        unit_rotated = _unit_rotated(stack, exemplar.features.xy[depth_rows], grid)
+        offset = 0
         for name, rows, thetas in jobs:
+            sel = np.searchsorted(grid, thetas)
+            mine = unit_rotated[sel, offset : offset + len(rows)]
+            offset += len(rows)
             before = np.isin(point_parts, [index[a] for a in _ancestors(skel, name)]) & matched
             predicted = None
             if mp.refine_articulated:
@@ -455,8 +478,7 @@ def refine_details(
                     part_theta,
                 )
             cand_t, unary_t, extra_t, local, bound = _trials(
-                stack,
-                exemplar.features.xy,
+                mine,
                 unit_query,
                 rows,
                 thetas,
@@ -635,8 +657,7 @@ def _store(details, name, theta, rows, cand, res, problem, trials, bounds=None) 
 
 
 def _trials(
-    stack: ChannelStack,
-    exemplar_xy: np.ndarray,
+    unit_rotated: np.ndarray,
     unit_query: np.ndarray,
     rows: np.ndarray,
     thetas: np.ndarray,
@@ -658,6 +679,15 @@ def _trials(
     points of its seeded region and, when ``predicted`` is given, those within ``radius`` of
     where the part turned by that angle about its joint puts it.
 
+    Parameters
+    ----------
+    unit_rotated : (T, n_b, D) float32
+        The part's unit descriptors at each trial angle.
+    unit_query : (M, D) float32
+        The query's unit descriptors.
+    rows : (n_b,) int
+        The part's exemplar points; the other arrays are the refinement's context.
+
     Returns
     -------
     cand : (T, n_b, m) int
@@ -674,7 +704,6 @@ def _trials(
     """
     n_b, n = len(rows), len(e_xy)
     n_t = len(thetas)
-    rotated = rotated_descriptors(stack, exemplar_xy[rows], thetas)  # (T, n_b, D)
     # Only the query points some row of the part may take (its seeded regions, and the discs
     # around the turned positions): the costs below are computed for those columns alone.
     region = np.broadcast_to(allowed[rows], (n_t, n_b, len(q_xy)))
@@ -690,10 +719,11 @@ def _trials(
     region = region[:, :, cols]
     # GBC_theta of every point at every angle against those query points: one matrix product
     # (gathering each row's own region first would copy more than it saves).
-    dense = _unit(np.ascontiguousarray(rotated).reshape(n_t * n_b, -1)) @ unit_query[cols].T
-    gbc = np.sqrt(np.maximum(2.0 - 2.0 * dense, 0.0)).reshape(n_t, n_b, len(cols))
-    gbc[~region] = np.inf
-    cand, unary = _top(gbc, m)  # (T, n_b, m), indices into cols
+    # On unit descriptors the cost sqrt(2 - 2 cos) falls as the cosine rises: candidates are
+    # ranked by cosine, and only the chosen ones pay for the square root.
+    cosine = (unit_rotated.reshape(n_t * n_b, -1) @ unit_query[cols].T).reshape(n_t, n_b, -1)
+    np.copyto(cosine, -np.inf, where=~region)
+    cand, unary = _top(cosine, m)  # (T, n_b, m), indices into cols
     cand = np.where(cand >= 0, cols[np.maximum(cand, 0)], -1)
     local = _local_edges(edges, rows, n)
     # Edges to points of ancestors already matched: the consistency term Cs, fixed per
