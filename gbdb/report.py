@@ -328,7 +328,7 @@ def explain_picture(
     pairs (all 250 make a solid band that hides what goes where), RANSAC inliers bright and
     outliers faint. The exemplar is shown as it was matched (flipped when the mirrored exemplar
     won), with its labelled skeleton; the query with the transferred one. Each part's rotation,
-    when the matcher found one, is written in degrees beside the part in the query.
+    when the matcher found one, is written (part name and degrees) beside the part in the query.
 
     Parameters
     ----------
@@ -390,6 +390,7 @@ def _label_rotations(canvas, run, best, scale: int, offset_x: int, offset_y: int
     import cv2
 
     skel = run.skeleton
+    placed: list[tuple[float, float]] = []
     for part_name, theta in best.part_rotations.items():
         if part_name not in skel.part_names or abs(math.degrees(theta)) < 0.5:
             continue  # unknown to the template, or unturned: nothing worth a label
@@ -399,16 +400,17 @@ def _label_rotations(canvas, run, best, scale: int, offset_x: int, offset_y: int
         if not len(xy):
             continue
         cx, cy = xy.mean(axis=0) * scale
-        cv2.putText(
-            canvas,
-            f"{math.degrees(theta):+.0f}",
-            (int(cx + offset_x + 6), int(cy + offset_y)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
-            (200, 0, 200),
-            1,
-            cv2.LINE_AA,
-        )
+        # Paired limbs often overlap in a side view: move a label down past the ones placed.
+        while any(abs(cy - py) < 14 and abs(cx - px) < 120 for px, py in placed):
+            cy += 14
+        placed.append((cx, cy))
+        at = (int(cx + offset_x + 6), int(cy + offset_y))
+        text = f"{part_name} {math.degrees(theta):+.0f} deg"
+        # White under magenta: readable on any background.
+        for colour, thick in (((255, 255, 255), 3), ((200, 0, 200), 1)):
+            cv2.putText(
+                canvas, text, at, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, thick, cv2.LINE_AA
+            )
 
 
 # -- COCO keypoint results ------------------------------------------------------------------------
