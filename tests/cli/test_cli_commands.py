@@ -21,6 +21,9 @@ EXPECTED_COMMANDS = [
     ["reindex"],
     ["db", "upgrade"],
     ["demo"],
+    ["match"],
+    ["eval"],
+    ["label"],
 ]
 
 

@@ -1,0 +1,62 @@
+"""End-to-end accuracy on the shared TUD data: a small protocol run with a bound a little above
+what the matcher reaches, so a regression fails. The full figures are in benchmarks/README.md."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
+
+#: Mean joint error (px) on the 12 queries below, measured at 2026-12-13 and rounded up with a
+#: margin; see ACCURACY_MEASURED.
+ACCURACY_BOUND = 10.0
+
+
+@pytest.fixture(scope="module")
+def arms_library(shared_data, tmp_path_factory):
+    from gbdb.formats.coco import import_coco
+    from gbdb.store.database import init_database
+    from gbdb.store.library import Library
+
+    root = tmp_path_factory.mktemp("arms") / "db"
+    lib = Library(init_database(root, url=f"sqlite:///{root.parent}/catalog.sqlite"))
+    report = import_coco(lib, shared_data / "tud" / "tud-arms.json")
+    assert len(report.added) == 100
+    yield lib
+    lib.db.dispose()
+
+
+def small_eval(lib, **kw):
+    from gbdb.evaluate import EvalConfig, evaluate
+
+    infos = lib.list()
+    # one query from each of 12 sequences, the protocol's exemplars for each
+    by_seq = {}
+    for i in infos:
+        by_seq.setdefault(i.sequence, i.id)
+    ids = sorted(by_seq.values())[:12]
+    return evaluate(lib, EvalConfig(query_ids=ids, workers=2, **kw))
+
+
+def test_small_protocol_run_stays_accurate(arms_library):
+    report = small_eval(arms_library)
+    assert len(report.outcomes) == 12
+    assert all(len(o.exemplar_ids) >= 30 for o in report.outcomes), "7 sequences x up to 8 frames"
+    mean = report.mean_error()
+    print(f"mean error on 12 tud-arms queries: {mean:.2f} px")
+    assert mean <= ACCURACY_BOUND
+    rows = {r["group"]: r for r in report.table()}
+    assert rows["head"]["mean"] < rows["wrist"]["mean"], "heads are easier than wrists"
+    assert 0.0 <= rows["mean"]["pck10"] <= 1.0
+
+
+def test_no_query_matches_its_own_sequence(arms_library):
+    from gbdb.evaluate import EvalConfig, select_exemplars
+
+    infos = arms_library.list()
+    seq = {i.id: i.sequence for i in infos}
+    for q in infos[::10]:
+        ids = select_exemplars(q, infos, EvalConfig(), np.random.default_rng([0, q.id]))
+        assert ids and all(seq[i] != q.sequence for i in ids)
+        assert len({seq[i] for i in ids}) == 7
