@@ -233,7 +233,10 @@ def format_demo(result: DemoResult) -> str:
         lines.append("No exemplar could be matched.")
         return "\n".join(lines)
     side = " (mirrored)" if best["mirrored"] else ""
-    lines.append(f"Best exemplar: {best['exemplar']}{side}, cost {best['cost']:.3f}.")
+    lines.append(
+        f"Best exemplar: {best['exemplar']}{side}, ranking score {best['score']:.3f} "
+        f"(lower is better; matching cost {best['cost']:.3f})."
+    )
     lines.append("")
     height = result.held_out.bbox[3]
     lines.append(f"{'joint':<16} {'error px':>8}  confidence")

@@ -186,6 +186,7 @@ def result_dict(result: MatchResult, skeleton: Skeleton, *, with_joints: bool = 
     out: dict = {
         "exemplar": int(result.exemplar_id),
         "ok": bool(result.ok),
+        "score": _num(result.score, 5) if result.ok else None,
         "cost": _num(result.cost, 5) if result.ok else None,
         "mirrored": bool(result.mirrored),
     }
@@ -278,8 +279,8 @@ def format_match(doc: dict) -> str:
         return "\n".join(lines)
     side = ", mirrored" if best["mirrored"] else ""
     lines.append(
-        f"best: exemplar {best['exemplar']}{side}, cost {best['cost']:.4f} "
-        f"(mean joint confidence {best['mean_confidence']:.2f})"
+        f"best: exemplar {best['exemplar']}{side}, score {best['score']:.4f} "
+        f"(matching cost {best['cost']:.4f}, mean joint confidence {best['mean_confidence']:.2f})"
     )
     width = max(len(n) for n in best["joints"])
     lines.append(f"  {'joint':<{width}} {'x':>8} {'y':>8}  confidence")
@@ -295,7 +296,10 @@ def format_match(doc: dict) -> str:
         lines.append("runners-up:")
         for r in doc["runners_up"]:
             side = "mirrored" if r["mirrored"] else ""
-            lines.append(f"  exemplar {r['exemplar']:>5}  cost {r['cost']:.4f}  {side}".rstrip())
+            lines.append(
+                f"  exemplar {r['exemplar']:>5}  score {r['score']:.4f}  cost {r['cost']:.4f}  "
+                f"{side}".rstrip()
+            )
     t = doc["timings_ms"]
     lines.append(
         f"time: {t['total']:.0f} ms (query {t['query']:.0f} ms, ranking {t['ranking']:.0f} ms)"
@@ -376,7 +380,7 @@ def explain_picture(
         skeleton=run.skeleton,
         captions=(
             f"exemplar {best.exemplar_id}{side}",
-            f"query: cost {best.cost:.3f}, {int(np.sum(best.inliers))}/{n} inliers",
+            f"query: score {best.score:.3f}, {int(np.sum(best.inliers))}/{n} inliers",
         ),
     )
     if best.part_rotations:

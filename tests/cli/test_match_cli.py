@@ -72,9 +72,9 @@ def test_match_json_is_documented_shape_and_near_the_truth(capsys, demo_db):
     assert doc["exemplars_considered"] == 6 and doc["fully_matched"] == 4
     assert len(doc["runners_up"]) == 3
     best = doc["best"]
-    assert set(best) >= {"exemplar", "cost", "mirrored", "joints", "part_rotations_deg"}
-    costs = [best["cost"]] + [r["cost"] for r in doc["runners_up"]]
-    assert costs == sorted(costs)
+    assert set(best) >= {"exemplar", "score", "cost", "mirrored", "joints", "part_rotations_deg"}
+    scores = [best["score"]] + [r["score"] for r in doc["runners_up"]]
+    assert scores == sorted(scores)
     xy = np.array([[j["x"], j["y"]] for j in best["joints"].values()])
     assert list(best["joints"]) == [
         "head", "neck", "left_shoulder", "left_elbow", "left_wrist", "right_shoulder",
