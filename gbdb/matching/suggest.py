@@ -4,17 +4,52 @@ An exemplar being labelled already has its image and silhouette in the database,
 matched like any query: the best of the other labelled exemplars of its template is deformed onto
 it, and its transferred joints are a first guess the labeller corrects. The exemplar never
 matches itself (that would only hand back its own labels).
+
+The exemplars loaded for one suggestion are kept for the next (per library): loading them
+(catalog row, descriptor file, mirrored copy) costs about as much as the matches themselves. An
+exemplar is loaded again once its version, update time or descriptors change, so a suggestion
+never uses joints older than the last save.
 """
 
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 
 import numpy as np
 
 from gbdb.matching.query import prepare_query
-from gbdb.matching.retrieve import Matcher
+from gbdb.matching.retrieve import ExemplarSource, Matcher
 from gbdb.params import DEFAULT, Params
+
+
+class CurrentSource(ExemplarSource):
+    """An exemplar cache kept between suggestions that forgets an exemplar once it changes."""
+
+    def __init__(self, library) -> None:
+        super().__init__(library)
+        self._stamps: dict[int, tuple] = {}
+
+    def sync(self, infos) -> None:
+        """Drop cached exemplars whose catalog entry changed since they were loaded.
+
+        Parameters
+        ----------
+        infos : iterable of ExemplarInfo, fresh from the catalog
+        """
+        for info in infos:
+            stamp = (info.version, info.updated_at, tuple(info.descriptor_hashes))
+            if self._stamps.get(info.id) != stamp:
+                for mirrored in (False, True):
+                    self._cache.pop((info.id, mirrored), None)
+                self._stamps[info.id] = stamp
+
+
+_SOURCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# The label server answers requests on threads; one suggestion at a time per process keeps the
+# shared caches consistent (and two matches at once would only share the same cores).
+_LOCK = threading.Lock()
 
 
 def suggest_joints(
@@ -54,22 +89,8 @@ def suggest_joints(
     InputError
         The exemplar's silhouette is empty or its image has no edges.
     """
-    info = library.get(exemplar_id)
-    others = [
-        i.id
-        for i in library.list()
-        if i.labelled and i.template == info.template and i.id != info.id
-    ]
-    if not others:
-        return None
-    skel = library.skeleton(info.template)
-    image = library.load_image(info)
-    mask = library.load_mask(info)
-    query = prepare_query(image, mask=mask, params=params, rng=seed)
-    # One process: the label page asks for one suggestion at a time, and a pool's start-up
-    # would cost more than the matches themselves.
-    with Matcher(library, params, workers=1, refine=refine) as matcher:
-        best = matcher.rank(query, others, top_k=top_k, seed=seed).best
+    with _LOCK:
+        best, skel = _best_match(library, exemplar_id, params, top_k, refine, seed)
     if best is None:
         return None
     joints = {}
@@ -88,3 +109,24 @@ def suggest_joints(
         "mirrored": bool(best.mirrored),
         "joints": joints,
     }
+
+
+def _best_match(library, exemplar_id, params, top_k, refine, seed):
+    info = library.get(exemplar_id)
+    infos = library.list()
+    others = [i.id for i in infos if i.labelled and i.template == info.template and i.id != info.id]
+    if not others:
+        return None, None
+    skel = library.skeleton(info.template)
+    image = library.load_image(info)
+    mask = library.load_mask(info)
+    query = prepare_query(image, mask=mask, params=params, rng=seed)
+    source = _SOURCES.get(library)
+    if source is None:
+        source = _SOURCES[library] = CurrentSource(library)
+    source.sync(infos)
+    # One process: the label page asks for one suggestion at a time, and a pool's start-up
+    # would cost more than the matches themselves.
+    with Matcher(library, params, workers=1, refine=refine) as matcher:
+        matcher.source = source
+        return matcher.rank(query, others, top_k=top_k, seed=seed).best, skel

@@ -71,3 +71,22 @@ def test_none_without_another_labelled_exemplar(tmp_path, walkers):
     assert suggest_joints(lib, only.id) is None
     with pytest.raises(NotFoundError):
         suggest_joints(lib, 999)
+
+
+def test_a_saved_edit_is_seen_by_the_next_suggestion(tmp_path):
+    from gbdb.formats.labels import JointLabel
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    lib, _, held_out = build_demo_database(tmp_path / "db", n=3)
+    bare = lib.add_exemplar(encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image)
+    first = suggest_joints(lib, bare.id, top_k=2)
+    # Move every joint of the exemplar it borrowed from by 6 px to the right and save.
+    donor = lib.get(first["exemplar"])
+    moved = [JointLabel(j.name, j.visibility, j.x + 6, j.y) for j in donor.joints]
+    lib.set_joints(donor.id, moved)
+    again = suggest_joints(lib, bare.id, top_k=2)
+    # The kept exemplars were refreshed: the same answer as a library opened afresh.
+    fresh = suggest_joints(Library(open_database(tmp_path / "db")), bare.id, top_k=2)
+    assert again == fresh
+    assert again != first
