@@ -39,8 +39,10 @@ BASE = synth.Pose(
     right_shin=-0.2,
     view=0.8,
 )
-#: The knee bends by this much more in the query than in the exemplar.
-SHIN_TURN = math.radians(-45.0)
+#: The knee bends by this much more in the query than in the exemplar: within what the seeded
+#: regions hold, and a turn so far that they lose the shin.
+SHIN_TURN = math.radians(-30.0)
+FAR_TURN = math.radians(-45.0)
 
 
 def with_params(**kw) -> Params:
@@ -68,15 +70,18 @@ def make_exemplar(figure, tmp_path, skeleton=SKELETON, *, mirrored=False) -> Exe
     )
 
 
-@pytest.fixture(scope="module")
-def turned_shin(tmp_path_factory):
-    """(exemplar, query, query figure): the query's left shin turned by SHIN_TURN."""
-    tmp = tmp_path_factory.mktemp("refine")
+def shin_pair(tmp, turn):
+    """(exemplar, query, query figure): the query's left shin turned by ``turn``."""
     exemplar_fig = synth.render_figure(BASE, rng=1, height=220)
-    query_pose = dataclasses.replace(BASE, left_shin=BASE.left_shin + SHIN_TURN)
+    query_pose = dataclasses.replace(BASE, left_shin=BASE.left_shin + turn)
     query_fig = synth.render_figure(query_pose, rng=1, height=220)
     query = prepare_query(query_fig.image, mask=query_fig.mask)
     return make_exemplar(exemplar_fig, tmp), query, query_fig
+
+
+@pytest.fixture(scope="module")
+def turned_shin(tmp_path_factory):
+    return shin_pair(tmp_path_factory.mktemp("refine"), SHIN_TURN)
 
 
 def expected_rotation(pose_change: float, facing: int = 1) -> float:
@@ -127,12 +132,42 @@ def test_finds_the_turned_shin_and_its_joints(turned_shin):
 
 
 def test_window_zero_does_not_find_the_rotation(turned_shin):
-    exemplar, query, truth = turned_shin
-    params = with_params(rotation_window_deg=0.0)
-    refined = match_exemplar(query, exemplar, params, refine=R.refine_chains)
+    exemplar, query, _ = turned_shin
+    refined = match_exemplar(
+        query, exemplar, with_params(rotation_window_deg=0.0), refine=R.refine_chains
+    )
     assert set(refined.part_rotations.values()) == {0.0}
-    turned = match_exemplar(query, exemplar, refine=R.refine_chains)
-    assert joint_error(refined, truth, "left_ankle") > 2 * joint_error(turned, truth, "left_ankle")
+
+
+@pytest.fixture(scope="module")
+def far_turned_shin(tmp_path_factory):
+    return shin_pair(tmp_path_factory.mktemp("refine_far"), FAR_TURN)
+
+
+def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
+    # Turned 45 degrees the shin leaves its seeded regions; with the regions of the turned limb
+    # (about the knee placed by the thigh's matches) the refinement follows it, and only with
+    # the rotation searched (window 0, the control, keeps the ankle where it was).
+    exemplar, query, truth = far_turned_shin
+    plain = match_exemplar(query, exemplar, refine=None)
+    params = with_params(refine_articulated=True)
+    refined = match_exemplar(query, exemplar, params, refine=R.refine_chains)
+    want = expected_rotation(FAR_TURN)
+    got = refined.part_rotations["left_shin"]
+    assert abs(math.remainder(got - want, 2 * math.pi)) <= STEP + 1e-9, math.degrees(got)
+    before, after = (
+        joint_error(plain, truth, "left_ankle"),
+        joint_error(refined, truth, "left_ankle"),
+    )
+    assert after < 0.2 * before and after < 5.0, (before, after)
+    still = match_exemplar(
+        query,
+        exemplar,
+        with_params(refine_articulated=True, rotation_window_deg=0.0),
+        refine=R.refine_chains,
+    )
+    assert set(still.part_rotations.values()) == {0.0}
+    assert joint_error(still, truth, "left_ankle") > 0.5 * before
 
 
 def test_chains_follow_the_template_not_names(turned_shin):
