@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
-import typer
+# gbdb's matrices are small: one BLAS thread is faster than two fighting over two cores (measured:
+# `gbdb match --workers 1` 13.6 s with OpenBLAS's default threads, 6.9 s with one). Set before
+# numpy loads; the user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from gbdb.errors import GbdbError
+import typer  # noqa: E402
+
+from gbdb.errors import GbdbError  # noqa: E402
 
 app = typer.Typer(
     name="gbdb",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -54,7 +55,8 @@ class Progress:
     def __init__(self, label: str, total: int, min_items: int = 5):
         self.bar = None
         if total >= min_items:
-            self.bar = typer.progressbar(length=total, label=label, file=None)
+            # stderr, so a command's --json output on stdout stays clean
+            self.bar = typer.progressbar(length=total, label=label, file=sys.stderr)
             self.bar.__enter__()
         self.done = 0
 

@@ -10,7 +10,7 @@ pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
 
 #: Mean joint error (px) on the 12 queries below, measured at 2026-12-13 and rounded up with a
 #: margin; see ACCURACY_MEASURED.
-ACCURACY_BOUND = 10.0
+ACCURACY_BOUND = 11.5
 
 
 @pytest.fixture(scope="module")

@@ -33,6 +33,8 @@ from gbdb.skeleton import Skeleton
 
 #: Seeds whose offsets predict where an exemplar point lies in the query.
 N_PREDICTING_SEEDS = 5
+#: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]).
+MIN_COST_SCALE = 0.05
 
 
 @dataclass
@@ -329,6 +331,9 @@ def match_exemplar(
         params=mp,
         rng=rng,
         tol=mp.ransac_tol * qs,
+        # Match quality is judged against the match's own typical cost, floored so that a near
+        # perfect match (costs near zero, e.g. the same image) is not judged against nothing.
+        cost_scale=max(float(np.median(point_costs)), MIN_COST_SCALE),
     )
     timings["deformation"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import random
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -109,11 +110,22 @@ def test_random_kills_during_a_bulk_add(tmp_path):
             text=True,
             env=env,
         )
-        time.sleep(rng.uniform(0.7, 2.0))
+        # Wait until the process is adding (its first report), however long its start-up takes
+        # on a busy machine, then kill it a random moment later: in the middle of some add.
+        out = ""
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+            if ready:
+                out += proc.stdout.readline()
+                if "added exemplar" in out:
+                    break
+        time.sleep(rng.uniform(0.0, 0.25))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
-        out, _ = proc.communicate()
+        rest, _ = proc.communicate()
+        out += rest
         reported |= {int(m) for m in re.findall(r"added exemplar (\d+)", out)}
         ids, had_work = consistent(db)
         left_work += had_work
