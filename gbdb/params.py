@@ -131,10 +131,22 @@ class MatchParams:
     #: Refinement: how many trial angles per part, those of the lowest lower bound (descriptor
     #: and consistency terms alone), get the full IQP; 0 for all of them.
     refine_keep_trials: int = 4
-    #: Refinement: besides its seeded region, a point of a limb may match within the seed radius
-    #: of where the limb turned by the trial angle about its joint puts it (the seeded regions
-    #: follow the exemplar's pose and lose a limb turned far from it).
-    refine_articulated: bool = True
+    #: Refinement: besides its seeded region, a point of a limb may also match within the seed
+    #: radius of where the limb turned by the trial angle about its joint puts it. The seeded
+    #: regions follow the exemplar's pose and lose a limb turned far from it (a synthetic shin
+    #: turned 45 degrees); on 30 tud-dev queries they lowered the mean (12.6 px against 13.7
+    #: off) only through a few failed queries, and raised the median per query (7.2 against
+    #: 6.7): the extra regions let wrong angles reach the other leg. Off until tuned further.
+    refine_articulated: bool = False
+    #: Refinement: the consistency term of a part counts its edges to the matched points of its
+    #: ancestors only ("ancestors", the paper's independent chains) or to every other point at
+    #: its current match ("all": siblings and other chains as the global IQP matched them).
+    refine_context: str = "ancestors"
+    #: Refinement: the cost terms a refined match is ranked by: "refined" (chain_cost of the
+    #: refined correspondence) or "global" (the global IQP's; the refinement then moves only
+    #: the correspondence the deformation uses). Turned limbs lower the cost of poor exemplars
+    #: too: on 30 tud-dev queries "global" gave 12.0 px, "refined" 13.7 (no refinement 14.2).
+    refine_rank_cost: str = "global"
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,9 @@ Pairs of points on different parts (the neighbour graph's edges across a joint) 
 the mean of the two parts' angles undone: a pair straddling a hinge turned by ``delta`` then
 keeps a residual of ``delta / 2`` on either side, the least any single angle leaves.
 
-The cost returned has the global IQP's form, ``alpha * C_match + (1 - alpha) * C_dist`` with
+Ranking. By default the match keeps the global IQP's cost terms (``refine_rank_cost``): turning
+limbs lowers the cost of a poor exemplar as much as a good one's, and on the tud-dev tuning split
+refined costs picked worse exemplars. The refined cost, when asked for, has the global IQP's form, ``alpha * C_match + (1 - alpha) * C_dist`` with
 means over points and over the edges of the same neighbour graph (:func:`chain_cost`), so refined
 matches are ranked on the same scale as unrefined ones; with every angle 0 the two agree.
 
@@ -349,7 +351,9 @@ def refine_chains(ctx: dict) -> tuple[np.ndarray, np.ndarray, dict[str, float], 
     part_rotations : dict of str to float
         Angle of every part that has points, radians (0 for the root).
     result : IQPResult
-        Cost terms of the refined correspondence (:func:`chain_cost`), labels included.
+        The labels, with the cost terms the match is ranked by: by default
+        (``refine_rank_cost="global"``) those of the global correspondence, else those of the
+        refined one (:func:`chain_cost`).
     """
     labels, cand, rotations, result, _ = refine_details(ctx)
     return labels, cand, rotations, result
@@ -461,7 +465,12 @@ def refine_details(
             sel = np.searchsorted(grid, thetas)
             mine = unit_rotated[sel, offset : offset + len(rows)]
             offset += len(rows)
-            before = np.isin(point_parts, [index[a] for a in _ancestors(skel, name)]) & matched
+            if mp.refine_context == "all":
+                # Every other point at its current match: ancestors refined, the rest as the
+                # global correspondence (or an earlier depth) left them.
+                before = point_parts != index[name]
+            else:
+                before = np.isin(point_parts, [index[a] for a in _ancestors(skel, name)]) & matched
             predicted = None
             if mp.refine_articulated:
                 predicted = _articulated(
@@ -546,6 +555,17 @@ def refine_details(
     chosen = cand_out[rows_all, labels_out]
     result = chain_cost(e_xy, q_xy[chosen], unary_out, point_theta, edges, mp)
     result = iqp.IQPResult(**{**result.__dict__, "labels": labels_out})
+    if mp.refine_rank_cost == "global" and ctx.get("result") is not None:
+        # Rank on the global correspondence's cost terms: turning limbs lowers the cost of a
+        # poor exemplar as much as of a good one, so refined costs rank worse (tud-dev).
+        g = ctx["result"]
+        result = iqp.IQPResult(
+            labels=labels_out,
+            cost=float(g.cost),
+            match_cost=float(g.match_cost),
+            dist_cost=float(g.dist_cost),
+            method="chains",
+        )
     rotations = {name: float(d.theta) for name, d in details.items()}
     clock("cost")
     return labels_out, cand_out, rotations, result, details
