@@ -33,11 +33,17 @@ Pairs of points on different parts (the neighbour graph's edges across a joint) 
 the mean of the two parts' angles undone: a pair straddling a hinge turned by ``delta`` then
 keeps a residual of ``delta / 2`` on either side, the least any single angle leaves.
 
+Speed. A lower bound of each trial's objective (every point's best descriptor plus consistency
+term alone) screens the angles: only the ``refine_keep_trials`` lowest get the IQP, which on TUD
+kept the winner of the full search in 125 of 128 parts. ``refine_articulated`` also lets a limb's
+points match where the limb turned about its joint puts them (off by default; see params).
+
 Ranking. By default the match keeps the global IQP's cost terms (``refine_rank_cost``): turning
 limbs lowers the cost of a poor exemplar as much as a good one's, and on the tud-dev tuning split
-refined costs picked worse exemplars. The refined cost, when asked for, has the global IQP's form, ``alpha * C_match + (1 - alpha) * C_dist`` with
-means over points and over the edges of the same neighbour graph (:func:`chain_cost`), so refined
-matches are ranked on the same scale as unrefined ones; with every angle 0 the two agree.
+refined costs picked worse exemplars. The refined cost, when asked for, has the global IQP's
+form, ``alpha * C_match + (1 - alpha) * C_dist`` with means over points and over the edges of the
+same neighbour graph (:func:`chain_cost`), so it is on the unrefined matches' scale; with every
+angle 0 the two agree.
 
 References
 ----------
