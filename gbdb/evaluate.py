@@ -44,7 +44,7 @@ class EvalConfig:
     foreground: str = "mask"
     top_k: int | None = -1
     workers: int = 1
-    refine: str | None = None
+    refine: str | None = "chains"
     max_queries: int | None = None
     query_ids: list[int] | None = None
 
