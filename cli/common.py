@@ -50,17 +50,23 @@ def parse_bbox(text: str | None) -> tuple[float, float, float, float] | None:
 
 
 class Progress:
-    """A progress bar on stderr for long loops, quiet for short ones or when not a terminal."""
+    """A progress bar on stderr for long loops.
 
-    def __init__(self, label: str, total: int, min_items: int = 5):
+    Created at the first update, when the total is known; nothing is drawn for short loops or
+    when stderr is not a terminal (logs and captured output stay one line per message).
+    """
+
+    def __init__(self, label: str, total: int = 0, min_items: int = 5):
+        self.label = label
+        self.min_items = min_items
         self.bar = None
-        if total >= min_items:
-            # stderr, so a command's --json output on stdout stays clean
-            self.bar = typer.progressbar(length=total, label=label, file=sys.stderr)
-            self.bar.__enter__()
         self.done = 0
 
     def __call__(self, done: int, total: int) -> None:
+        if self.bar is None and total >= self.min_items and sys.stderr.isatty():
+            # stderr, so a command's --json output on stdout stays clean
+            self.bar = typer.progressbar(length=total, label=self.label, file=sys.stderr)
+            self.bar.__enter__()
         if self.bar is not None:
             self.bar.update(done - self.done)
         self.done = done

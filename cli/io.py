@@ -32,7 +32,7 @@ def import_coco_cmd(
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
     """
     lib = open_library(db)
-    bar = Progress("importing", 10)
+    bar = Progress("importing")
     try:
         report = import_coco(lib, file, template=template, progress=bar)
     finally:

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, open_library, parse_bbox
+from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.params import DEFAULT as _PARAMS
@@ -22,31 +21,9 @@ def register(app: typer.Typer) -> None:
     app.command("match")(match)
 
 
-class StderrProgress:
-    """A progress bar on stderr, opened at the first report (when the total is known).
-
-    On stderr so that ``--json`` output on stdout stays parseable; quiet for fewer than
-    ``min_items`` items. (``gbdb.cli.common.Progress`` writes to stdout.)
-    """
-
-    def __init__(self, label: str, min_items: int = 2) -> None:
-        self.label = label
-        self.min_items = min_items
-        self.bar = None
-        self.done = 0
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is None and total >= self.min_items:
-            self.bar = typer.progressbar(length=total, label=self.label, file=sys.stderr)
-            self.bar.__enter__()
-        if self.bar is not None:
-            self.bar.update(done - self.done)
-        self.done = done
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-            self.bar = None
+def StderrProgress(label: str) -> Progress:  # noqa: N802 (kept as the name callers use)
+    """A progress bar on stderr, opened at the first report; see gbdb.cli.common.Progress."""
+    return Progress(label, min_items=2)
 
 
 def refine_option(value: str) -> str | None:
