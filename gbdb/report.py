@@ -480,26 +480,12 @@ class BatchQuery:
     def mask(self, shape: tuple[int, ...]) -> np.ndarray | None:
         """The silhouette, (H, W) bool, for an image of ``shape``; None without one."""
         from gbdb import imageio
-        from gbdb.formats import rle
-        from gbdb.formats.coco import polygon_mask
+        from gbdb.formats.coco import segmentation_mask
 
         hw = (int(shape[0]), int(shape[1]))
         if self.mask_file is not None:
             return imageio.load_mask(self.mask_file, hw)
-        seg = self.segmentation
-        if isinstance(seg, dict):
-            return rle.decode(seg, hw)
-        if isinstance(seg, list) and seg:
-            m = np.zeros(hw, bool)
-            for poly in seg:
-                try:
-                    pts = np.asarray(poly, float).reshape(-1, 2)
-                except ValueError:
-                    raise InputError(f"{self.name}: malformed polygon") from None
-                if len(pts) >= 3:
-                    m ^= polygon_mask(pts, hw)
-            return m
-        return None
+        return segmentation_mask(self.segmentation, hw, self.name)
 
 
 def image_queries(files, bbox: tuple[float, float, float, float] | None = None) -> list[BatchQuery]:

@@ -122,7 +122,11 @@ def choose_template(
 def _annotation_mask(ann: dict, base: Path, shape: tuple[int, int]) -> np.ndarray | None:
     if ann.get("mask_file"):
         return imageio.load_mask(base / ann["mask_file"], shape)
-    seg = ann.get("segmentation")
+    return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
+
+
+def segmentation_mask(seg, shape: tuple[int, int], what: str) -> np.ndarray | None:
+    """A COCO ``segmentation`` (RLE or polygons) as an (H, W) bool mask; None when absent."""
     if isinstance(seg, dict):
         return rle.decode(seg, shape)
     if isinstance(seg, list) and seg:
@@ -131,7 +135,7 @@ def _annotation_mask(ann: dict, base: Path, shape: tuple[int, int]) -> np.ndarra
             try:
                 pts = np.asarray(poly, float).reshape(-1, 2)
             except ValueError:
-                raise InputError(f"malformed polygon in annotation {ann.get('id')}") from None
+                raise InputError(f"malformed polygon in {what}") from None
             if len(pts) >= 3:
                 m ^= polygon_mask(pts, shape)
         return m

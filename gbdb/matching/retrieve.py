@@ -131,14 +131,10 @@ def _pin_threads() -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     import cv2
+    from threadpoolctl import threadpool_limits
 
     cv2.setNumThreads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except ImportError:
-        pass
+    threadpool_limits(1)
 
 
 def _init_worker(db_root: str, url: str | None, params: Params) -> None:
@@ -165,7 +161,20 @@ def _refiner(name: str | None):
     return refine.refine_chains
 
 
+def _one_blas_thread():
+    """One BLAS thread while matching: a multi-threaded matrix product sums in another order,
+    and the same match must give the same numbers in this process and in a worker."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
 def _match_items(source, query, items, params, seed, refine_name):
+    with _one_blas_thread():
+        return _match_items_unlimited(source, query, items, params, seed, refine_name)
+
+
+def _match_items_unlimited(source, query, items, params, seed, refine_name):
     refine = _refiner(refine_name)
     out = []
     for exemplar_id, mirrored in items:

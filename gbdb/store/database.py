@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from importlib import resources
@@ -47,7 +48,10 @@ def _migrations_config(connection=None):
     # Alembic is imported only to migrate: it costs half of the command line's start-up.
     from alembic.config import Config
 
-    cfg = Config()
+    # Alembic's default stdout is bound when it is first imported; pass the current one, or a
+    # process that imported it while stdout was redirected (a test, a captured CLI) later
+    # writes to a closed stream.
+    cfg = Config(stdout=sys.stdout)
     cfg.set_main_option("script_location", str(resources.files("gbdb.migrations")))
     if connection is not None:
         cfg.attributes["connection"] = connection
