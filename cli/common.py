@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from gbdb.params import DEFAULT
 from gbdb.store.database import Database, open_database, resolve_db_path
 from gbdb.store.library import Library
 
@@ -19,6 +20,26 @@ DbOption = Annotated[
         envvar="GBDB_DB",
         show_envvar=True,
     ),
+]
+
+
+# Options shared by the commands that run the matcher (match, eval).
+WorkersOption = Annotated[int, typer.Option(help="Processes for the full matches.")]
+TopKOption = Annotated[
+    int | None,
+    typer.Option(
+        "--top-k",
+        help=f"Exemplars kept by the prefilter (default {DEFAULT.match.prefilter_top_k}).",
+    ),
+]
+AllExemplarsOption = Annotated[
+    bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
+]
+NoMirrorOption = Annotated[
+    bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
+]
+RefineOption = Annotated[
+    str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
 ]
 
 

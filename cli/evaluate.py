@@ -6,12 +6,15 @@ import json
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, open_library
-
-from gbdb.params import DEFAULT as _PARAMS
-
-#: The prefilter's default K, for the help text.
-DEFAULT_K = _PARAMS.match.prefilter_top_k
+from gbdb.cli.common import (
+    AllExemplarsOption,
+    DbOption,
+    NoMirrorOption,
+    RefineOption,
+    TopKOption,
+    WorkersOption,
+    open_library,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -49,14 +52,9 @@ def evaluate_command(
             "box enlarged by 10 %) or none."
         ),
     ] = "mask",
-    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
-    top_k: Annotated[
-        int | None,
-        typer.Option("--top-k", help=f"Exemplars kept by the prefilter (default {DEFAULT_K})."),
-    ] = None,
-    all_exemplars: Annotated[
-        bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
-    ] = False,
+    workers: WorkersOption = 2,
+    top_k: TopKOption = None,
+    all_exemplars: AllExemplarsOption = False,
     max_queries: Annotated[
         int | None, typer.Option("--max-queries", help="Stop after this many queries.")
     ] = None,
@@ -69,12 +67,8 @@ def evaluate_command(
             show_default=False,
         ),
     ] = None,
-    no_mirror: Annotated[
-        bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
-    ] = False,
-    refine: Annotated[
-        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
-    ] = "auto",
+    no_mirror: NoMirrorOption = False,
+    refine: RefineOption = "auto",
 ) -> None:
     """Run the evaluation protocol of Chen et al. and print the error table.
 

@@ -8,13 +8,19 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+from gbdb.cli.common import (
+    AllExemplarsOption,
+    DbOption,
+    NoMirrorOption,
+    Progress,
+    RefineOption,
+    TopKOption,
+    WorkersOption,
+    open_library,
+    parse_bbox,
+)
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
-from gbdb.params import DEFAULT as _PARAMS
-
-#: The prefilter's default K, for the help text.
-DEFAULT_K = _PARAMS.match.prefilter_top_k
 
 
 def register(app: typer.Typer) -> None:
@@ -63,17 +69,10 @@ def match(
         Path | None,
         typer.Option(help="Picture of exemplar and query with the correspondences (PNG)."),
     ] = None,
-    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 2,
-    top_k: Annotated[
-        int | None,
-        typer.Option("--top-k", help=f"Exemplars kept by the prefilter (default {DEFAULT_K})."),
-    ] = None,
-    all_exemplars: Annotated[
-        bool, typer.Option("--all-exemplars", help="Fully match every exemplar (no prefilter).")
-    ] = False,
-    no_mirror: Annotated[
-        bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
-    ] = False,
+    workers: WorkersOption = 2,
+    top_k: TopKOption = None,
+    all_exemplars: AllExemplarsOption = False,
+    no_mirror: NoMirrorOption = False,
     template: Annotated[
         str | None, typer.Option(help="Template to match (when the database holds several).")
     ] = None,
@@ -85,9 +84,7 @@ def match(
         Path | None,
         typer.Option(help="Queries from a COCO file: its images, ids, boxes and masks."),
     ] = None,
-    refine: Annotated[
-        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
-    ] = "auto",
+    refine: RefineOption = "auto",
     seed: Annotated[int, typer.Option(help="Seed of the sampling and RANSAC.")] = 0,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.

@@ -288,7 +288,8 @@ def match_exemplar(
     d2 = ((pred[:, None, :] - q_xy[None, :, :]) ** 2).sum(axis=2)
     allowed = d2 <= radius**2
     # A point with too few query points in its region also gets its nearest ones.
-    nearest = np.argsort(d2, axis=1)[:, :3]
+    k_near = min(3, d2.shape[1])
+    nearest = np.argpartition(d2, k_near - 1, axis=1)[:, :k_near]
     np.put_along_axis(allowed, nearest, True, axis=1)
     cand = top_candidates(costs, allowed, m)
     problem = build_problem(e_xy, q_xy, costs, cand, params)

@@ -100,16 +100,23 @@ class ExemplarInfo:
     extra: dict | None
     original_name: str | None
     joints: list[JointLabel]
-    edited_parts: list[str]
+    #: The part masks the user edited: part name -> file.
+    part_mask_files: dict[str, Path]
     version: int
     created_at: dt.datetime
     updated_at: dt.datetime
     descriptor_hashes: list[str] = field(default_factory=list)
     n_points: int | None = None
+    #: The descriptor file for the library's current parameters, if there is one.
+    descriptor_file: Path | None = None
 
     @property
     def labelled(self) -> bool:
         return bool(self.joints)
+
+    @property
+    def edited_parts(self) -> list[str]:
+        return list(self.part_mask_files)
 
     def to_dict(self) -> dict:
         return {
@@ -273,12 +280,13 @@ class Library:
             extra=ex.extra,
             original_name=ex.image.original_name,
             joints=_labels_of(ex),
-            edited_parts=[p.part for p in ex.part_masks],
+            part_mask_files={p.part: self._abs(p.mask_file) for p in ex.part_masks},
             version=ex.version,
             created_at=ex.created_at,
             updated_at=ex.updated_at,
             descriptor_hashes=[d.param_hash for d in sets],
             n_points=current.n_points if current else None,
+            descriptor_file=self._abs(current.file) if current else None,
         )
 
     @staticmethod
@@ -291,15 +299,19 @@ class Library:
             selectinload(Exemplar.descriptor_sets),
         )
 
+    def _load(self, session, exemplar_id: int) -> Exemplar:
+        """An exemplar's row with everything _info needs; NotFoundError if there is none."""
+        ex = session.execute(
+            select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
+        ).scalar_one_or_none()
+        if ex is None:
+            raise NotFoundError(f"no exemplar {exemplar_id}")
+        return ex
+
     def get(self, exemplar_id: int) -> ExemplarInfo:
         """One exemplar; NotFoundError if there is none with that id."""
         with self.db.session() as s:
-            ex = s.execute(
-                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
-            ).scalar_one_or_none()
-            if ex is None:
-                raise NotFoundError(f"no exemplar {exemplar_id}")
-            return self._info(ex)
+            return self._info(self._load(s, exemplar_id))
 
     def list(
         self,
@@ -344,11 +356,13 @@ class Library:
         mask = self.load_mask(info) if mask is None else mask
         xy, _ = joints_array(info.joints, skel)
         out = default_part_masks(skel, xy, mask, person_height=info.bbox[3])
-        with self.db.session() as s:
-            rows = s.execute(select(PartMask).where(PartMask.exemplar_id == info.id)).scalars()
-            for row in rows:
-                out[row.part] = imageio.load_mask(self._abs(row.mask_file), mask.shape)
+        out.update(self.edited_masks(info))
         return out
+
+    def edited_masks(self, info: ExemplarInfo) -> dict[str, np.ndarray]:
+        """Only the part masks the user edited, part name -> (H, W) bool."""
+        shape = (info.height, info.width)
+        return {p: imageio.load_mask(f, shape) for p, f in info.part_mask_files.items()}
 
     # -- adding ------------------------------------------------------------------------------
     def add_exemplar(
@@ -595,10 +609,12 @@ class Library:
             else validate_joints(info.joints, skel, size)
         )
         new_files = {}
+        edited = self.edited_masks(info)
         for part, m in (part_masks or {}).items():
             skel.part(part)
             if m is None:
                 new_files[part] = None
+                edited.pop(part, None)
                 continue
             m = np.asarray(m)
             if m.shape != size:
@@ -606,15 +622,16 @@ class Library:
                     f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
                     f"image's {size[1]} x {size[0]}"
                 )
-            new_files[part] = self._content_file(imageio.encode_png(m.astype(bool)), ".png")
-        silhouette = self.load_mask(info)
-        current_set = self._current_set_file(info)
+            edited[part] = m.astype(bool)
+            new_files[part] = self._content_file(imageio.encode_png(edited[part]), ".png")
+        # Re-label the sample points by part (the descriptor file itself stays as it is), before
+        # the write transaction so that no file is read while the catalog is locked.
+        parts = None
+        if info.descriptor_file is not None:
+            xy = descriptor_store.read_features(info.descriptor_file).xy
+            parts = self._point_parts(xy, skel, new_joints, self.load_mask(info), info.bbox, edited)
         with self.db.write() as s:
-            ex = s.execute(
-                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
-            ).scalar_one_or_none()
-            if ex is None:
-                raise NotFoundError(f"no exemplar {exemplar_id}")
+            ex = self._load(s, exemplar_id)
             if expected_version is not None and ex.version != expected_version:
                 raise ConflictError(
                     f"exemplar {exemplar_id} was changed by someone else (version {ex.version}, "
@@ -636,16 +653,7 @@ class Library:
                     ex.part_masks.append(PartMask(part=part, mask_sha256=val[0], mask_file=val[1]))
             ex.version += 1
             ex.updated_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
-            s.flush()
-            # Re-label the sample points by part; the descriptor file itself stays as it is.
-            if current_set is not None:
-                edited = {}
-                for p in ex.part_masks:
-                    m = new_files.get(p.part)
-                    edited[p.part] = imageio.load_mask(self._abs(p.mask_file), size)
-                    del m
-                xy = descriptor_store.read_features(self._abs(current_set)).xy
-                parts = self._point_parts(xy, skel, new_joints, silhouette, info.bbox, edited)
+            if parts is not None:
                 for d in ex.descriptor_sets:
                     if d.param_hash == self.param_hash:
                         d.point_parts = parts
@@ -661,25 +669,11 @@ class Library:
         """Replace (or, with None, reset) edited part masks; see :meth:`set_labels`."""
         return self.set_labels(exemplar_id, part_masks=masks, **kw)
 
-    def _current_set_file(self, info: ExemplarInfo) -> str | None:
-        with self.db.session() as s:
-            return s.execute(
-                select(DescriptorSet.file).where(
-                    DescriptorSet.exemplar_id == info.id,
-                    DescriptorSet.param_hash == self.param_hash,
-                    DescriptorSet.status == "complete",
-                )
-            ).scalar_one_or_none()
-
     # -- removing ----------------------------------------------------------------------------
     def remove_exemplar(self, exemplar_id: int) -> None:
         """Remove an exemplar; its files go once no other row refers to them."""
         with self.db.write() as s:
-            ex = s.execute(
-                select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
-            ).scalar_one_or_none()
-            if ex is None:
-                raise NotFoundError(f"no exemplar {exemplar_id}")
+            ex = self._load(s, exemplar_id)
             files = [ex.mask_file] + [p.mask_file for p in ex.part_masks]
             files += [d.file for d in ex.descriptor_sets]
             img = ex.image
@@ -756,11 +750,7 @@ class Library:
         rel = f"descriptors/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
         descriptor_store.write_features(self._abs(rel), features)
         skel = self.skeleton(info.template)
-        edited = {
-            k: v
-            for k, v in self.part_masks(info, silhouette).items()
-            if k in set(info.edited_parts)
-        }
+        edited = self.edited_masks(info)
         parts = self._point_parts(features.xy, skel, info.joints, silhouette, info.bbox, edited)
         old_files = []
         with self.db.write() as s:
@@ -808,15 +798,11 @@ class Library:
             for label, path in (("image", info.image_file), ("mask", info.mask_file)):
                 if not path.is_file():
                     report.damaged.append(f"exemplar {info.id}: {label} file {path} is missing")
-            if self.param_hash in info.descriptor_hashes:
-                rel = self._current_set_file(info)
-                if rel is None or not self._abs(rel).is_file():
+            if info.descriptor_file is not None:
+                try:
+                    descriptor_store.read_features(info.descriptor_file)
+                except GbdbError:  # missing or damaged
                     report.missing_descriptors.append(info.id)
-                else:
-                    try:
-                        descriptor_store.read_features(self._abs(rel))
-                    except GbdbError:
-                        report.missing_descriptors.append(info.id)
         for sub in ("images", "descriptors"):
             base = self.db.root / sub
             if not base.is_dir():

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from tests_support import figure_joints
 
+from gbdb.demo import figure_joints
 from gbdb.formats import rle
 from gbdb.formats.coco import export_coco, import_coco
 from gbdb.formats.labels import JointLabel

@@ -9,9 +9,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from conftest import skip_or_fail
-from tests_support import figure_joints
 
 from gbdb import imageio, synth
+from gbdb.demo import figure_joints
 from gbdb.label.api import LabelSession
 from gbdb.label.server import LabelServer, serve_in_thread, stop
 from gbdb.store.database import init_database, open_database

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests_support import figure_joints
 
+from gbdb.demo import figure_joints
 from gbdb.errors import DuplicateError, InputError, NotFoundError
 from gbdb.formats.labels import JointLabel
 from gbdb.imageio import encode_png
