@@ -26,6 +26,7 @@ from gbdb.formats.labels import joints_array
 from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import Matcher
 from gbdb.params import DEFAULT, Params
+from gbdb.prior import mean_silhouette
 from gbdb.skeleton import Skeleton
 
 FOREGROUNDS = ("mask", "grabcut", "none")
@@ -228,6 +229,7 @@ def evaluate(
     infos = [i for i in library.list() if i.labelled]
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
+    byid = {i.id: i for i in infos}
     templates = sorted({i.template for i in infos})
     if len(templates) > 1:
         raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
@@ -272,7 +274,9 @@ def evaluate(
                         w * (1 + 2 * GRABCUT_MARGIN),
                         h * (1 + 2 * GRABCUT_MARGIN),
                     )
-                    query = prepare_query(image, bbox=grow, params=params)
+                    # The shape prior comes from this query's exemplars only, never itself.
+                    prior = mean_silhouette(library.load_mask(byid[e]) for e in ex_ids)
+                    query = prepare_query(image, bbox=grow, params=params, prior=prior)
                 else:
                     query = prepare_query(image, params=params)
                 ranking = matcher.rank(query, ex_ids, top_k=cfg.top_k, seed=cfg.seed)

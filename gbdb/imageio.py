@@ -167,14 +167,26 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
 
 
 def grabcut_mask(
-    image: np.ndarray, bbox: tuple[float, float, float, float], iterations: int = 5
+    image: np.ndarray,
+    bbox: tuple[float, float, float, float],
+    iterations: int = 5,
+    *,
+    prior: np.ndarray | None = None,
+    sure_foreground: np.ndarray | None = None,
 ) -> np.ndarray:
     """Estimate a person's silhouette from a box with OpenCV's GrabCut.
 
     Parameters
     ----------
     image : (H, W, 3) uint8 RGB
-    bbox : (x, y, w, h) in pixels; clipped to the image.
+    bbox : (x, y, w, h) in pixels; clipped to the image. Outside it is background.
+    prior : (H, W) float in [0, 1], optional
+        How likely each pixel is the person (``gbdb.prior.place_prior``): above
+        ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
+        as probable foreground and the rest of the box as probable background. Without a prior
+        the whole box starts as probable foreground.
+    sure_foreground : (H, W) bool, optional
+        Pixels known to be the person (the labelled limbs), fixed as foreground.
 
     Returns
     -------
@@ -185,6 +197,8 @@ def grabcut_mask(
     C. Rother, V. Kolmogorov, A. Blake. "GrabCut": interactive foreground extraction using
     iterated graph cuts. SIGGRAPH 2004.
     """
+    from gbdb.prior import PROBABLE_FOREGROUND, SURE_FOREGROUND
+
     h, w = image.shape[:2]
     x0 = int(np.clip(np.floor(bbox[0]), 0, w - 1))
     y0 = int(np.clip(np.floor(bbox[1]), 0, h - 1))
@@ -194,16 +208,25 @@ def grabcut_mask(
         raise InputError(f"box {bbox} is too small for GrabCut")
     bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     gc = np.full((h, w), cv2.GC_BGD, np.uint8)
-    gc[y0:y1, x0:x1] = cv2.GC_PR_FGD
-    bgd = np.zeros((1, 65), np.float64)
-    fgd = np.zeros((1, 65), np.float64)
-    rect = (x0, y0, x1 - x0, y1 - y0)
+    inside = np.zeros((h, w), bool)
+    inside[y0:y1, x0:x1] = True
+    if prior is None:
+        gc[inside] = cv2.GC_PR_FGD
+    else:
+        gc[inside] = cv2.GC_PR_BGD
+        gc[inside & (prior > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
+        gc[inside & (prior > SURE_FOREGROUND)] = cv2.GC_FGD
+    if sure_foreground is not None:
+        gc[inside & sure_foreground] = cv2.GC_FGD
     # GrabCut needs some background inside the image; a box covering everything has none.
     if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
-        gc[:2, :] = gc[-2:, :] = cv2.GC_BGD
-        gc[:, :2] = gc[:, -2:] = cv2.GC_BGD
+        for edge in (gc[:2, :], gc[-2:, :], gc[:, :2], gc[:, -2:]):
+            edge[edge != cv2.GC_FGD] = cv2.GC_BGD
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut's GMM initialisation is random: keep results repeatable
-    cv2.grabCut(bgr, gc, rect, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+    if (gc == cv2.GC_FGD).any() or (gc == cv2.GC_PR_FGD).any():
+        cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
     fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     return largest_component(fg)
 

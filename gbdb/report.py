@@ -139,8 +139,16 @@ def run_match(
         The foreground is empty or the image has no edges (from :func:`prepare_query`).
     """
     t0 = time.perf_counter()
+    # A box alone is turned into a silhouette by GrabCut guided by the exemplars' mean shape.
+    prior = library.silhouette_prior() if mask is None and background is None else None
     query = prepare_query(
-        image, mask=mask, background=background, bbox=bbox, params=matcher.params, rng=seed
+        image,
+        mask=mask,
+        background=background,
+        bbox=bbox,
+        params=matcher.params,
+        rng=seed,
+        prior=prior,
     )
     t1 = time.perf_counter()
     ranking = matcher.rank(query, exemplar_ids, top_k=top_k, seed=seed)

@@ -60,3 +60,30 @@ def test_no_query_matches_its_own_sequence(arms_library):
         ids = select_exemplars(q, infos, EvalConfig(), np.random.default_rng([0, q.id]))
         assert ids and all(seq[i] != q.sequence for i in ids)
         assert len({seq[i] for i in ids}) == 7
+
+
+def test_shape_prior_makes_grabcut_find_the_person(arms_library):
+    """On TUD's low-contrast frames GrabCut from a bare box misses most of the person; the mean
+    silhouette of other sequences' exemplars, laid into the box, guides it to the person."""
+    from gbdb import imageio
+    from gbdb.prior import mean_silhouette, place_prior
+
+    infos = arms_library.list()
+    bare, guided = [], []
+    for q in infos[::10]:
+        others = [i for i in infos if i.sequence != q.sequence]
+        prior = mean_silhouette(arms_library.load_mask(i) for i in others[::3])
+        image, truth = arms_library.load_image(q), arms_library.load_mask(q)
+        x, y, w, h = imageio.mask_bbox(truth)
+        box = (x - 0.1 * w, y - 0.1 * h, 1.2 * w, 1.2 * h)
+        placed = place_prior(prior, box, truth.shape)
+
+        bare.append(_iou(imageio.grabcut_mask(image, box), truth))
+        guided.append(_iou(imageio.grabcut_mask(image, box, prior=placed), truth))
+    print(f"GrabCut IoU: bare box {np.mean(bare):.2f}, with the shape prior {np.mean(guided):.2f}")
+    assert np.mean(guided) > 0.5
+    assert np.mean(guided) > np.mean(bare) + 0.2
+
+
+def _iou(a, b):
+    return (a & b).sum() / max((a | b).sum(), 1)

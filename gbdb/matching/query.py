@@ -12,6 +12,7 @@ from gbdb.errors import InputError
 from gbdb.features import extract_features
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
+from gbdb.prior import place_prior
 
 #: With no foreground the person's height is unknown: take this fraction of the image height.
 NO_FOREGROUND_HEIGHT = 0.8
@@ -25,6 +26,7 @@ def prepare_query(
     bbox: tuple[float, float, float, float] | None = None,
     params: Params = DEFAULT,
     rng: int = 0,
+    prior: np.ndarray | None = None,
 ) -> Query:
     """Features of a query image with the best foreground it comes with.
 
@@ -34,6 +36,9 @@ def prepare_query(
     mask : (H, W) bool, the person's silhouette
     background : (H, W, 3) uint8, an empty plate of the scene (background subtraction)
     bbox : (x, y, w, h), a box around the person: GrabCut estimates the silhouette
+    prior : (128, 64) float, a mean silhouette (``Library.silhouette_prior``) that guides
+        GrabCut inside ``bbox``; without it GrabCut starts from the bare box, which fails on
+        low-contrast scenes (``gbdb.prior``)
     params : Params
     rng : seed of the sampling
 
@@ -58,7 +63,8 @@ def prepare_query(
     elif background is not None:
         fg, how = imageio.mask_from_background(image, background), "background"
     elif bbox is not None:
-        fg, how = imageio.grabcut_mask(image, bbox), "grabcut"
+        placed = None if prior is None else place_prior(prior, bbox, (h, w))
+        fg, how = imageio.grabcut_mask(image, bbox, prior=placed), "grabcut"
     else:
         fg, how = None, "none"
     if fg is not None and not fg.any():

@@ -34,6 +34,7 @@ from gbdb.errors import (
 from gbdb.formats.labels import JointLabel, joints_array, validate_joints
 from gbdb.params import DEFAULT, Params, descriptor_hash
 from gbdb.partmasks import default_part_masks
+from gbdb.prior import mean_silhouette, place_prior, skeleton_foreground
 from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import Database
@@ -59,6 +60,8 @@ CRASH_POINTS = (
 
 #: Margin around the labelled joints' box when a silhouette is estimated from them.
 JOINT_BOX_MARGIN = 0.15
+#: At most this many silhouettes are averaged into the GrabCut shape prior.
+PRIOR_MASKS = 200
 
 
 #: Callables run at the named points (tests use them to force two writers to overlap).
@@ -215,6 +218,7 @@ class Library:
         self.db = db
         self.params = params
         self.param_hash = descriptor_hash(params.descriptor, params.sampling)
+        self._prior_cache: tuple | None = None
 
     # -- paths -------------------------------------------------------------------------------
     def _abs(self, rel: str) -> Path:
@@ -364,6 +368,26 @@ class Library:
         shape = (info.height, info.width)
         return {p: imageio.load_mask(f, shape) for p, f in info.part_mask_files.items()}
 
+    def silhouette_prior(self, max_masks: int = PRIOR_MASKS) -> np.ndarray | None:
+        """The mean of the exemplars' given silhouettes, for GrabCut (``gbdb.prior``).
+
+        Only silhouettes that were not themselves estimated count. At most ``max_masks`` are
+        read, evenly spaced by id so the result does not depend on when it is asked.
+
+        Returns
+        -------
+        (128, 64) float32 in [0, 1], or None when no exemplar has a given silhouette
+        """
+        infos = [i for i in self.list() if not i.mask_estimated]
+        if not infos:
+            return None
+        step = max(1, -(-len(infos) // max_masks))
+        chosen = infos[::step]
+        key = (max_masks, tuple(i.id for i in chosen))
+        if self._prior_cache is None or self._prior_cache[0] != key:
+            self._prior_cache = (key, mean_silhouette(self.load_mask(i) for i in chosen))
+        return self._prior_cache[1]
+
     # -- adding ------------------------------------------------------------------------------
     def add_exemplar(
         self,
@@ -444,7 +468,9 @@ class Library:
                     f"{what}: no silhouette; give a mask, a background plate, a box or joints "
                     "(GrabCut then estimates it)"
                 )
-            silhouette = imageio.grabcut_mask(pixels, box)
+            silhouette = self._estimate_silhouette(
+                pixels, box, joints, skel, from_joints=bbox is None
+            )
             estimated = True
         if not silhouette.any():
             raise InputError(f"{what}: the silhouette is empty")
@@ -552,6 +578,25 @@ class Library:
             raise DuplicateError(f"{what}: this person was just added by another process") from None
         _crash_point("after_commit")
         return self.get(new_id)
+
+    def _estimate_silhouette(
+        self, pixels: np.ndarray, box, joints: list[JointLabel], skel: Skeleton, from_joints: bool
+    ) -> np.ndarray:
+        """GrabCut inside ``box``, guided by the labelled limbs or else the shape prior.
+
+        A box drawn around the person gets the library's mean silhouette laid into it; a box
+        derived from the joints does not fit a whole person (the head top and feet lie past
+        their joints), so there the limbs between labelled joints are the guide.
+        """
+        h, w = pixels.shape[:2]
+        jxy, _ = joints_array(joints, skel)
+        limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
+        sure = skeleton_foreground(jxy, limbs, (h, w), box[3]) if joints else None
+        prior = None
+        if not from_joints:
+            mean = self.silhouette_prior()
+            prior = None if mean is None else place_prior(mean, box, (h, w))
+        return imageio.grabcut_mask(pixels, box, prior=prior, sure_foreground=sure)
 
     def _extract(self, pixels: np.ndarray, silhouette: np.ndarray, image_sha: str):
         from gbdb.features import extract_features
