@@ -183,8 +183,9 @@ def run_demo(
     if run.best is None:
         errors = swapped = np.full(len(skel.joints), np.nan)
     else:
-        errors = np.linalg.norm(run.best.joints - truth, axis=1)
-        swapped = np.linalg.norm(run.best.joints[skel.mirror_permutation()] - truth, axis=1)
+        joints = run.estimate.joints
+        errors = np.linalg.norm(joints - truth, axis=1)
+        swapped = np.linalg.norm(joints[skel.mirror_permutation()] - truth, axis=1)
     return DemoResult(
         db_path=path,
         exemplars=infos,

@@ -280,7 +280,7 @@ def evaluate(
                 else:
                     query = prepare_query(image, params=params)
                 ranking = matcher.rank(query, ex_ids, top_k=cfg.top_k, seed=cfg.seed)
-                best = ranking.best
+                best, estimate = ranking.best, ranking.estimate
             except InputError as exc:
                 best, reason = None, str(exc)
             if best is None:
@@ -289,8 +289,8 @@ def evaluate(
                 swapped = False
                 reason = reason or "no exemplar matched"
             else:
-                errors, swapped = score_joints(best.joints, truth, skel, side_swap)
-                conf = best.confidence
+                errors, swapped = score_joints(estimate.joints, truth, skel, side_swap)
+                conf = estimate.confidence
             report.outcomes.append(
                 QueryOutcome(
                     query_id=q.id,

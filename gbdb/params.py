@@ -109,6 +109,15 @@ class MatchParams:
     rank_dist_weight: float = 0.25
     rank_confidence_weight: float = 0.4
     mirror: bool = True
+    #: A part's transform may move a joint at most this far (a fraction of the person's height)
+    #: from where the whole-body alignment puts it; past that the part fit is taken to be
+    #: wrong (arms inside the silhouette have few true matches) and the joint keeps the
+    #: whole-body position. Tuned on the tud-dev split outside tud-arms (gbdb.matching.match).
+    deform_guard: float = 0.08
+    #: The estimate is the per-joint median of the best consensus_k matches' joints (sides
+    #: aligned to the best); 1 keeps the single best exemplar, as in the paper
+    #: (gbdb.matching.consensus).
+    consensus_k: int = 5
     #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
     #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px
     #: tall, roughly the paper's MoBo frames. See gbdb.matching.costs.

@@ -16,6 +16,7 @@ import numpy as np
 
 from gbdb import draw
 from gbdb.errors import InputError
+from gbdb.matching.consensus import PoseEstimate
 from gbdb.matching.match import MatchResult, Query
 from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import Matcher, Ranking
@@ -23,7 +24,7 @@ from gbdb.params import Params
 from gbdb.skeleton import Skeleton
 
 #: Version of the match document; bump it when a field changes meaning or disappears.
-DOCUMENT_VERSION = 1
+DOCUMENT_VERSION = 2
 
 #: Line brightness of correspondences in the explain picture: RANSAC inliers and outliers.
 INLIER_WEIGHT = 1.0
@@ -55,6 +56,11 @@ class MatchRun:
     @property
     def best(self) -> MatchResult | None:
         return self.ranking.best
+
+    @property
+    def estimate(self) -> PoseEstimate | None:
+        """The pose combined from the best matches (``gbdb.matching.consensus``)."""
+        return self.ranking.estimate
 
 
 def with_mirror(params: Params, mirror: bool) -> Params:
@@ -212,6 +218,21 @@ def result_dict(result: MatchResult, skeleton: Skeleton, *, with_joints: bool = 
     return out
 
 
+def best_dict(run: MatchRun) -> dict:
+    """The best match, with the estimated joints (the consensus of the best few matches)."""
+    best, estimate = run.best, run.estimate
+    out = result_dict(best, run.skeleton)
+    out["exemplar_joints"] = out.pop("joints")
+    out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
+    out["consensus_of"] = [{"exemplar": e, "mirrored": m} for e, m in estimate.members]
+    out["mean_confidence"] = _num(
+        float(np.mean(estimate.confidence[np.isfinite(estimate.joints).all(axis=1)]))
+        if np.isfinite(estimate.joints).any()
+        else 0.0
+    )
+    return out
+
+
 def mean_confidence(result: MatchResult) -> float:
     """Mean confidence of the joints the match placed (0 when none)."""
     if result.joints is None or result.confidence is None:
@@ -249,7 +270,7 @@ def match_document(run: MatchRun, top_n: int = 5) -> dict:
         "image_size": [int(q.image.shape[1]), int(q.image.shape[0])],
         "person_box": None if q.bbox is None else [round(float(v), 1) for v in q.bbox],
         "template": run.skeleton.name,
-        "best": None if best is None else result_dict(best, run.skeleton),
+        "best": None if best is None else best_dict(run),
         "runners_up": [result_dict(r, run.skeleton, with_joints=False) for r in runners],
         "failed": [
             {"exemplar": int(r.exemplar_id), "mirrored": bool(r.mirrored), "reason": r.reason}
@@ -290,6 +311,12 @@ def format_match(doc: dict) -> str:
         f"best: exemplar {best['exemplar']}{side}, score {best['score']:.4f} "
         f"(matching cost {best['cost']:.4f}, mean joint confidence {best['mean_confidence']:.2f})"
     )
+    members = best["consensus_of"]
+    if len(members) > 1:
+        names = ", ".join(
+            f"{m['exemplar']}{' (mirrored)' if m['mirrored'] else ''}" for m in members
+        )
+        lines.append(f"joints: the median of the best {len(members)} matches (exemplars {names})")
     width = max(len(n) for n in best["joints"])
     lines.append(f"  {'joint':<{width}} {'x':>8} {'y':>8}  confidence")
     for name, j in best["joints"].items():
@@ -317,17 +344,16 @@ def format_match(doc: dict) -> str:
 
 # -- pictures -------------------------------------------------------------------------------------
 def result_picture(run: MatchRun, scale: int = 2) -> np.ndarray:
-    """The query with the best match's joints (red) and limbs (green), like the paper's figures.
+    """The query with the estimated joints (red) and limbs (green), like the paper's figures.
 
     Returns
     -------
     (H * scale, W * scale, 3) uint8; the bare (enlarged) query when nothing matched
     """
-    best = run.best
-    if best is None:
+    if run.estimate is None:
         joints = np.full((len(run.skeleton.joints), 2), np.nan)
     else:
-        joints = best.joints
+        joints = run.estimate.joints
     return draw.draw_skeleton(run.query.image, joints, run.skeleton, scale=scale)
 
 
@@ -427,7 +453,7 @@ def _label_rotations(canvas, run, best, scale: int, offset_x: int, offset_y: int
 
 # -- COCO keypoint results ------------------------------------------------------------------------
 def coco_result(run: MatchRun, image_id, category_id: int = 1) -> dict | None:
-    """A COCO keypoint result for the best match, in the template's joint order.
+    """A COCO keypoint result for the estimated pose, in the template's joint order.
 
     Joints the match could not place are ``0, 0, 0``; placed ones have visibility 1 (COCO's
     evaluation ignores it for results). The score is the mean joint confidence.
@@ -436,20 +462,22 @@ def coco_result(run: MatchRun, image_id, category_id: int = 1) -> dict | None:
     -------
     dict with image_id, category_id, keypoints (3 J floats), score; None if nothing matched
     """
-    best = run.best
-    if best is None:
+    estimate = run.estimate
+    if estimate is None:
         return None
     kp: list[float] = []
-    for x, y in best.joints:
+    placed = []
+    for (x, y), c in zip(estimate.joints, estimate.confidence, strict=True):
         if math.isfinite(x) and math.isfinite(y):
             kp += [round(float(x), 2), round(float(y), 2), 1]
+            placed.append(float(c))
         else:
             kp += [0, 0, 0]
     return {
         "image_id": image_id,
         "category_id": category_id,
         "keypoints": kp,
-        "score": round(mean_confidence(best), 4),
+        "score": round(float(np.mean(placed)) if placed else 0.0, 4),
     }
 
 

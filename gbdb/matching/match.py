@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from gbdb.features import Features
 from gbdb.matching import iqp
-from gbdb.matching.deform import deform_joints
+from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
 from gbdb.skeleton import Skeleton
 
@@ -73,6 +73,7 @@ class Exemplar:
     point_parts : (N,) int, part index per point (-1 none)
     height : float, the person's box height in pixels
     mirrored : bool, whether this is the exemplar flipped left-right
+    box : (x, y, w, h) of the silhouette, or None when unknown
     """
 
     id: int
@@ -87,6 +88,7 @@ class Exemplar:
     image_file: str | None = None
     mask_file: str | None = None
     image_size: tuple[int, int] = (0, 0)
+    box: tuple[float, float, float, float] | None = None
 
 
 @dataclass
@@ -115,6 +117,9 @@ class MatchResult:
     seeds_dst: np.ndarray | None = None
     part_rotations: dict[str, float] = field(default_factory=dict)
     part_ok: dict[str, bool] = field(default_factory=dict)
+    #: (J,) bool, joints the part transforms would have moved past the guard, so they keep the
+    #: whole-body position.
+    guarded: np.ndarray | None = None
     mirrored: bool = False
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -222,6 +227,48 @@ def predict_positions(
     idx = np.asarray(idx).reshape(len(points), k)
     pred = seeds_dst[idx] + (points[:, None, :] - seeds_src[idx])
     return np.median(pred, axis=1)
+
+
+def whole_body_joints(
+    exemplar: Exemplar,
+    query: Query,
+    src: np.ndarray,
+    dst: np.ndarray,
+    params: Params = DEFAULT,
+    rng: np.random.Generator | int | None = 0,
+) -> np.ndarray:
+    """The exemplar's joints carried onto the query by one alignment of the whole person.
+
+    With both silhouettes' boxes known, the exemplar's box is mapped onto the query's (a scale
+    per axis and a shift): on the tud-dev tuning split this alone places joints better than the
+    per-part transforms on average (7.8 against 9.4 px for the best-ranked exemplar), because it
+    cannot be thrown by a part's outlier matches. Without a query silhouette, one similarity
+    fitted by RANSAC to all matched points stands in for it.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) matched exemplar and query points, pixels
+
+    Returns
+    -------
+    (J, 2) float, NaN where the exemplar's joint is unlabelled
+    """
+    joints = exemplar.joints
+    qbox, ebox = query.bbox, exemplar.box
+    if query.mask is not None and qbox is not None and ebox is not None:
+        ex, ey, ew, eh = ebox
+        qx, qy, qw, qh = qbox
+        return np.stack(
+            [
+                (joints[:, 0] - ex) / max(ew, 1e-6) * qw + qx,
+                (joints[:, 1] - ey) / max(eh, 1e-6) * qh + qy,
+            ],
+            axis=1,
+        )
+    tol = params.match.ransac_tol * max(query.features.scale, 1e-6)
+    fit = ransac_similarity(src, dst, inlier_tol=tol, params=params.match, rng=rng)
+    transform = fit.transform if fit.ok else fit_similarity(src, dst)
+    return transform.apply(joints)
 
 
 def match_exemplar(
@@ -336,14 +383,20 @@ def match_exemplar(
         # perfect match (costs near zero, e.g. the same image) is not judged against nothing.
         cost_scale=max(float(np.median(point_costs)), MIN_COST_SCALE),
     )
+    # The whole-body alignment, and the guard on how far a part may move a joint from it.
+    base = whole_body_joints(exemplar, query, src, dst, params, rng)
+    moved = np.linalg.norm(deformed.joints - base, axis=1)
+    guarded = moved > mp.deform_guard * max(query.height, 1.0)
+    joints = np.where(guarded[:, None], base, deformed.joints)
     timings["deformation"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     res.ok = True
     res.cost = float(result.cost)
     res.match_cost = float(result.match_cost)
     res.dist_cost = float(result.dist_cost)
-    res.joints = deformed.joints
+    res.joints = joints
     res.confidence = deformed.confidence
+    res.guarded = guarded
     res.src, res.dst = src, dst
     res.inliers = deformed.inliers
     res.point_parts = exemplar.point_parts

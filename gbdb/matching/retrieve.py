@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gbdb import imageio
 from gbdb.formats.labels import joints_array
+from gbdb.matching.consensus import PoseEstimate, combine
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
 from gbdb.params import DEFAULT, Params
 
@@ -30,12 +32,15 @@ class Ranking:
     considered : int, exemplars in the database that could be matched (labelled)
     prefilter : list of (exemplar id, mirrored, shape distance) in prefilter order
     fully_matched : list of (exemplar id, mirrored) that got the full match
+    estimate : PoseEstimate or None, the pose combined from the best matches
+        (``params.match.consensus_k`` of them)
     """
 
     results: list[MatchResult]
     considered: int
     prefilter: list[tuple[int, bool, float]] = field(default_factory=list)
     fully_matched: list[tuple[int, bool]] = field(default_factory=list)
+    estimate: PoseEstimate | None = None
 
     @property
     def best(self) -> MatchResult | None:
@@ -74,6 +79,7 @@ def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
         image_file=ex.image_file,
         mask_file=ex.mask_file,
         image_size=ex.image_size,
+        box=None if ex.box is None else (width - ex.box[0] - ex.box[2], *ex.box[1:]),
     )
 
 
@@ -110,6 +116,7 @@ class ExemplarSource:
                 image_file=str(info.image_file),
                 mask_file=str(info.mask_file),
                 image_size=(info.height, info.width),
+                box=imageio.mask_bbox(self.library.load_mask(info)),
             )
         if len(self._cache) > 4096:
             self._cache.clear()
@@ -291,6 +298,14 @@ class Matcher:
                     got[item] = r
             results = [got[it] for it in items]
         results.sort(key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
+        estimate = None
+        if results and results[0].ok:
+            skeleton = self.source.get(results[0].exemplar_id, results[0].mirrored).skeleton
+            estimate = combine(results, skeleton, self.params.match.consensus_k, query.height)
         return Ranking(
-            results=results, considered=len(exemplar_ids), prefilter=pre, fully_matched=items
+            results=results,
+            considered=len(exemplar_ids),
+            prefilter=pre,
+            fully_matched=items,
+            estimate=estimate,
         )

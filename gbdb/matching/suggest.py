@@ -90,16 +90,18 @@ def suggest_joints(
         The exemplar's silhouette is empty or its image has no edges.
     """
     with _LOCK:
-        best, skel = _best_match(library, exemplar_id, params, top_k, refine, seed)
+        ranking, skel = _ranking(library, exemplar_id, params, top_k, refine, seed)
+    best = None if ranking is None else ranking.best
     if best is None:
         return None
+    estimate = ranking.estimate
     joints = {}
     placed = []
     for k, name in enumerate(skel.joints):
-        x, y = (float(v) for v in best.joints[k])
+        x, y = (float(v) for v in estimate.joints[k])
         if not (math.isfinite(x) and math.isfinite(y)):
             continue
-        c = float(best.confidence[k])
+        c = float(estimate.confidence[k])
         placed.append(c)
         joints[name] = {"x": x, "y": y, "confidence": c}
     return {
@@ -111,7 +113,7 @@ def suggest_joints(
     }
 
 
-def _best_match(library, exemplar_id, params, top_k, refine, seed):
+def _ranking(library, exemplar_id, params, top_k, refine, seed):
     info = library.get(exemplar_id)
     infos = library.list()
     others = [i.id for i in infos if i.labelled and i.template == info.template and i.id != info.id]
@@ -129,4 +131,4 @@ def _best_match(library, exemplar_id, params, top_k, refine, seed):
     # would cost more than the matches themselves.
     with Matcher(library, params, workers=1, refine=refine) as matcher:
         matcher.source = source
-        return matcher.rank(query, others, top_k=top_k, seed=seed).best, skel
+        return matcher.rank(query, others, top_k=top_k, seed=seed), skel

@@ -25,6 +25,9 @@ from gbdb.params import DEFAULT, MatchParams, Params
 from gbdb.skeleton import load_template, skeleton_from_dict
 
 SKELETON = load_template("default14")
+UNGUARDED = dataclasses.replace(
+    DEFAULT, match=dataclasses.replace(DEFAULT.match, deform_guard=math.inf)
+)
 STEP = math.radians(DEFAULT.match.rotation_step_deg)
 #: A pose with the limbs apart (a three-quarter view), so each limb's edges are its own.
 BASE = synth.Pose(
@@ -114,8 +117,10 @@ def context_of(query, exemplar, params=DEFAULT) -> dict:
 # -- the rotation of a turned limb -------------------------------------------------------------
 def test_finds_the_turned_shin_and_its_joints(turned_shin):
     exemplar, query, truth = turned_shin
-    plain = match_exemplar(query, exemplar, refine=None)
-    refined = match_exemplar(query, exemplar, refine=R.refine_chains)
+    # Without the deformation guard, which keeps joints near the whole-body alignment on real
+    # data (test_guard_keeps_the_ankle_no_worse below).
+    plain = match_exemplar(query, exemplar, UNGUARDED, refine=None)
+    refined = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
     assert refined.ok and plain.ok
     want = expected_rotation(SHIN_TURN)
     got = refined.part_rotations["left_shin"]
@@ -129,6 +134,25 @@ def test_finds_the_turned_shin_and_its_joints(turned_shin):
         joint_error(refined, truth, "left_ankle"),
     )
     assert after < 0.5 * before and after < 6.0, (before, after)
+
+
+def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
+    """A joint the parts would move past the guard keeps the whole-body position; the others
+    are the parts' own. The turned shin's large (and here right) move is one it refuses: the
+    trade-off measured on real data (``benchmarks/README.md``)."""
+    from gbdb.matching.match import whole_body_joints
+
+    exemplar, query, truth = turned_shin
+    guarded = match_exemplar(query, exemplar, refine=R.refine_chains)
+    free = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
+    assert guarded.part_rotations == free.part_rotations, "the guard leaves the search alone"
+    base = whole_body_joints(exemplar, query, free.src, free.dst)
+    limit = DEFAULT.match.deform_guard * query.height
+    far = np.linalg.norm(free.joints - base, axis=1) > limit
+    np.testing.assert_array_equal(guarded.guarded, far)
+    np.testing.assert_allclose(guarded.joints[far], base[far])
+    np.testing.assert_allclose(guarded.joints[~far], free.joints[~far])
+    assert far[SKELETON.joint_index("left_ankle")], "the turned shin moves the ankle far"
 
 
 def test_window_zero_does_not_find_the_rotation(turned_shin):
@@ -149,8 +173,8 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
     # (about the knee placed by the thigh's matches) the refinement follows it, and only with
     # the rotation searched (window 0, the control, keeps the ankle where it was).
     exemplar, query, truth = far_turned_shin
-    plain = match_exemplar(query, exemplar, refine=None)
-    params = with_params(refine_articulated=True)
+    plain = match_exemplar(query, exemplar, UNGUARDED, refine=None)
+    params = with_params(refine_articulated=True, deform_guard=math.inf)
     refined = match_exemplar(query, exemplar, params, refine=R.refine_chains)
     want = expected_rotation(FAR_TURN)
     got = refined.part_rotations["left_shin"]
@@ -163,7 +187,7 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
     still = match_exemplar(
         query,
         exemplar,
-        with_params(refine_articulated=True, rotation_window_deg=0.0),
+        with_params(refine_articulated=True, rotation_window_deg=0.0, deform_guard=math.inf),
         refine=R.refine_chains,
     )
     assert set(still.part_rotations.values()) == {0.0}
