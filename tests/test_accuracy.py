@@ -8,9 +8,12 @@ import pytest
 
 pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
 
-#: Mean joint error (px) on the 12 queries below, measured at 2026-12-13 and rounded up with a
-#: margin; see ACCURACY_MEASURED.
-ACCURACY_BOUND = 11.5
+#: Mean joint error (px) on the 12 queries below: measured 6.48 px on 2026-12-13 (guarded
+#: deformation, median of the best five), bound with a margin of about 10 %.
+ACCURACY_BOUND = 7.2
+#: Spearman correlation of joint confidence and error on the same run (measured -0.36) must
+#: stay below this.
+SPEARMAN_BOUND = -0.2
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +42,13 @@ def small_eval(lib, **kw):
     return evaluate(lib, EvalConfig(query_ids=ids, workers=2, **kw))
 
 
-def test_small_protocol_run_stays_accurate(arms_library):
-    report = small_eval(arms_library)
+@pytest.fixture(scope="module")
+def small_report(arms_library):
+    return small_eval(arms_library)
+
+
+def test_small_protocol_run_stays_accurate(small_report):
+    report = small_report
     assert len(report.outcomes) == 12
     assert all(len(o.exemplar_ids) >= 30 for o in report.outcomes), "7 sequences x up to 8 frames"
     mean = report.mean_error()
@@ -49,6 +57,19 @@ def test_small_protocol_run_stays_accurate(arms_library):
     rows = {r["group"]: r for r in report.table()}
     assert rows["head"]["mean"] < rows["wrist"]["mean"], "heads are easier than wrists"
     assert 0.0 <= rows["mean"]["pck10"] <= 1.0
+
+
+def test_confidence_goes_down_as_the_error_goes_up(small_report):
+    """A joint's confidence means something: over the small run's joints it is negatively
+    rank-correlated with the joint's error (Spearman)."""
+    from scipy.stats import spearmanr
+
+    errors = small_report.errors.ravel()
+    confidence = np.stack([o.confidence for o in small_report.outcomes]).ravel()
+    placed = np.isfinite(errors)
+    rho = spearmanr(confidence[placed], errors[placed]).statistic
+    print(f"Spearman rho of confidence and error over {placed.sum()} joints: {rho:.2f}")
+    assert rho < SPEARMAN_BOUND
 
 
 def test_no_query_matches_its_own_sequence(arms_library):
