@@ -61,6 +61,11 @@ def parse_joint(d: object) -> JointLabel:
     return JointLabel(name, vis, x, y)
 
 
+#: How far past the image's border (pixels) a joint may lie: a foot cut by the frame is often
+#: clicked on the very edge, and PARSE labels two ankles 0.4 and 0.6 px below the image.
+EDGE_TOLERANCE = 2.0
+
+
 def validate_joints(
     joints: list[JointLabel], skeleton: Skeleton, size: tuple[int, int]
 ) -> list[JointLabel]:
@@ -68,7 +73,8 @@ def validate_joints(
 
     Parameters
     ----------
-    size : (H, W) of the image; coordinates must lie in [0, W] x [0, H].
+    size : (H, W) of the image; coordinates must lie in [0, W] x [0, H], give or take
+        ``EDGE_TOLERANCE`` pixels (kept as given).
 
     Returns
     -------
@@ -85,7 +91,8 @@ def validate_joints(
         if j.visibility != "absent":
             if j.x is None or j.y is None or not (math.isfinite(j.x) and math.isfinite(j.y)):
                 raise InputError(f"joint {j.name!r}: needs finite x and y")
-            if not (0 <= j.x <= w and 0 <= j.y <= h):
+            tol = EDGE_TOLERANCE
+            if not (-tol <= j.x <= w + tol and -tol <= j.y <= h + tol):
                 raise InputError(
                     f"joint {j.name!r} at ({j.x:g}, {j.y:g}) is outside the {w} x {h} image"
                 )

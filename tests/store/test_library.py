@@ -108,7 +108,13 @@ def test_unknown_joint_and_outside_image_are_refused(library, walkers):
         library.set_joints(info.id, [JointLabel("nose", "visible", 1, 1)])
     with pytest.raises(InputError, match="outside"):
         library.set_joints(info.id, [JointLabel("head", "visible", 1e4, 1)])
+    h, w = fig.image.shape[:2]
+    with pytest.raises(InputError, match="outside"):
+        library.set_joints(info.id, [JointLabel("head", "visible", 10, h + 2.5)])
     assert library.get(info.id).version == 1
+    # a foot clicked on the frame's very edge, a fraction outside, is kept as given
+    edge = library.set_joints(info.id, [JointLabel("left_ankle", "visible", 10, h + 0.6)])
+    assert edge.joints[0].y == h + 0.6
 
 
 def test_part_masks_edit_replace_and_reset(library, walkers):
