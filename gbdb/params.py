@@ -108,6 +108,9 @@ class MatchParams:
     #: alone (tuned on the tud-dev split outside tud-arms: 10.4 -> 7.9 px).
     rank_dist_weight: float = 0.25
     rank_confidence_weight: float = 0.4
+    #: ... - rank_shape_weight * the IoU of the two box-normalised silhouettes (when the query
+    #: has one). With the consensus below, 0.25 took the tuning split from 5.28 to 5.08 px.
+    rank_shape_weight: float = 0.25
     mirror: bool = True
     #: A part's transform may move a joint at most this far (a fraction of the person's height)
     #: from where the whole-body alignment puts it; past that the part fit is taken to be
@@ -116,8 +119,8 @@ class MatchParams:
     deform_guard: float = 0.08
     #: The estimate is the per-joint median of the best consensus_k matches' joints (sides
     #: aligned to the best); 1 keeps the single best exemplar, as in the paper
-    #: (gbdb.matching.consensus).
-    consensus_k: int = 5
+    #: (gbdb.matching.consensus). Tuning split: 6.5 px at 1, 5.5 at 3, 5.25 at 5, 5.08 at 7.
+    consensus_k: int = 7
     #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
     #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px
     #: tall, roughly the paper's MoBo frames. See gbdb.matching.costs.

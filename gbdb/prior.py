@@ -53,6 +53,32 @@ def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
     return cv2.resize(crop, PRIOR_SIZE, interpolation=cv2.INTER_AREA)
 
 
+#: (width, height) of the box-normalised silhouettes compared for ranking.
+SHAPE_SIZE = (48, 96)
+
+
+def shape_code(mask: np.ndarray) -> np.ndarray | None:
+    """A silhouette cropped to its box and resized to ``SHAPE_SIZE``, for comparing shapes.
+
+    A cell is set when any of its pixels is foreground, so thin limbs survive the resize.
+
+    Returns
+    -------
+    (96, 48) bool, or None for an empty mask
+    """
+    ys, xs = np.nonzero(mask)
+    if xs.size == 0:
+        return None
+    crop = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].astype(np.uint8)
+    return cv2.resize(crop, SHAPE_SIZE, interpolation=cv2.INTER_AREA) > 0
+
+
+def shape_overlap(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two shape codes (:func:`shape_code`), in [0, 1]."""
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 0.0
+
+
 def mean_silhouette(masks: Iterable[np.ndarray]) -> np.ndarray | None:
     """The mean of box-normalised silhouettes and their mirror images.
 

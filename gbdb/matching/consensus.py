@@ -4,8 +4,8 @@ The match cost ranks exemplars only moderately well: the exemplar whose deformed
 closest to the truth is typically not the top-ranked one but among the first few
 (``../shared/CALIBRATION.md``: median rank 4). The median of the top ``k`` matches' joints,
 per joint and coordinate, keeps what most of them agree on and drops a single wrong one; on
-the tud-dev tuning split it took the mean error from 6.6 px (best match alone) to 5.4 px at
-``k = 5``. The spread of the members around the median also says how sure the estimate is.
+the tud-dev tuning split it took the mean error from 6.5 px (best match alone) to 5.1 px at
+``k = 7``. The spread of the members around the median also says how sure the estimate is.
 
 Exemplars whose left and right are only consistent within a data set (TUD's ``_a``/``_b``)
 may disagree with the best match about which side is which; for such skeletons each member's

@@ -19,6 +19,7 @@ means the same for every pair.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -29,6 +30,7 @@ from gbdb.features import Features
 from gbdb.matching import iqp
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
+from gbdb.prior import shape_overlap
 from gbdb.skeleton import Skeleton
 
 #: Seeds whose offsets predict where an exemplar point lies in the query.
@@ -58,6 +60,8 @@ class Query:
     foreground: str
     height: float
     bbox: tuple[float, float, float, float] | None = None
+    #: (96, 48) bool box-normalised silhouette (``gbdb.prior.shape_code``), None without a mask
+    shape: np.ndarray | None = None
 
 
 @dataclass
@@ -74,6 +78,7 @@ class Exemplar:
     height : float, the person's box height in pixels
     mirrored : bool, whether this is the exemplar flipped left-right
     box : (x, y, w, h) of the silhouette, or None when unknown
+    shape : (96, 48) bool, the box-normalised silhouette (``gbdb.prior.shape_code``), or None
     """
 
     id: int
@@ -89,6 +94,7 @@ class Exemplar:
     mask_file: str | None = None
     image_size: tuple[int, int] = (0, 0)
     box: tuple[float, float, float, float] | None = None
+    shape: np.ndarray | None = None
 
 
 @dataclass
@@ -120,6 +126,8 @@ class MatchResult:
     #: (J,) bool, joints the part transforms would have moved past the guard, so they keep the
     #: whole-body position.
     guarded: np.ndarray | None = None
+    #: IoU of the query's and the exemplar's box-normalised silhouettes (NaN without both).
+    shape_overlap: float = float("nan")
     mirrored: bool = False
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -406,9 +414,12 @@ def match_exemplar(
     res.part_ok = deformed.part_ok
     res.timings = timings
     conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
+    if query.shape is not None and exemplar.shape is not None:
+        res.shape_overlap = shape_overlap(query.shape, exemplar.shape)
     res.score = float(
         result.match_cost
         + mp.rank_dist_weight * result.dist_cost
         - mp.rank_confidence_weight * (float(conf.mean()) if conf.size else 0.0)
+        - mp.rank_shape_weight * (res.shape_overlap if math.isfinite(res.shape_overlap) else 0.0)
     )
     return res

@@ -12,7 +12,7 @@ from gbdb.errors import InputError
 from gbdb.features import extract_features
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import place_prior
+from gbdb.prior import place_prior, shape_code
 
 #: With no foreground the person's height is unknown: take this fraction of the image height.
 NO_FOREGROUND_HEIGHT = 0.8
@@ -86,4 +86,12 @@ def prepare_query(
         raise InputError(f"the query has no edges to match (foreground: {how})")
     if not math.isfinite(features.scale) or features.scale <= 0:
         raise InputError("could not find the person's scale in the query")
-    return Query(features=features, image=image, mask=fg, foreground=how, height=height, bbox=box)
+    return Query(
+        features=features,
+        image=image,
+        mask=fg,
+        foreground=how,
+        height=height,
+        bbox=box,
+        shape=None if fg is None else shape_code(fg),
+    )

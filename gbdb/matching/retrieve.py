@@ -20,6 +20,7 @@ from gbdb.formats.labels import joints_array
 from gbdb.matching.consensus import PoseEstimate, combine
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
 from gbdb.params import DEFAULT, Params
+from gbdb.prior import shape_code
 
 
 @dataclass
@@ -80,6 +81,7 @@ def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
         mask_file=ex.mask_file,
         image_size=ex.image_size,
         box=None if ex.box is None else (width - ex.box[0] - ex.box[2], *ex.box[1:]),
+        shape=None if ex.shape is None else ex.shape[:, ::-1].copy(),
     )
 
 
@@ -103,6 +105,7 @@ class ExemplarSource:
             skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
             self._skeletons[info.template] = skel
             feats, parts = self.library.load_features(info)
+            mask = self.library.load_mask(info)
             jxy, _ = joints_array(info.joints, skel)
             ex = Exemplar(
                 id=info.id,
@@ -116,7 +119,8 @@ class ExemplarSource:
                 image_file=str(info.image_file),
                 mask_file=str(info.mask_file),
                 image_size=(info.height, info.width),
-                box=imageio.mask_bbox(self.library.load_mask(info)),
+                box=imageio.mask_bbox(mask),
+                shape=shape_code(mask),
             )
         if len(self._cache) > 4096:
             self._cache.clear()
