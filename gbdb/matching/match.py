@@ -348,7 +348,11 @@ def match_exemplar(
     np.put_along_axis(allowed, nearest, True, axis=1)
     cand = top_candidates(costs, allowed, m)
     problem = build_problem(e_xy, q_xy, costs, cand, params)
-    result = iqp.solve_iqp(problem)
+    # With a refinement to follow, which re-solves every part, the global correspondence is
+    # only its starting point and the ranking's cost: the faster ICM serves as well there
+    # (tuning split 5.06 -> 5.08 px) at a third of IPFP's time.
+    method = (mp.refine_iqp_method or None) if refine is not None else None
+    result = iqp.solve_iqp(problem, method)
     labels = result.labels
     timings["correspondence"] = time.perf_counter() - t
 
