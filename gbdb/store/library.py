@@ -582,16 +582,19 @@ class Library:
     def _estimate_silhouette(
         self, pixels: np.ndarray, box, joints: list[JointLabel], skel: Skeleton, from_joints: bool
     ) -> np.ndarray:
-        """GrabCut inside ``box``, guided by the labelled limbs or else the shape prior.
+        """GrabCut inside ``box``, guided by the labelled limbs and the shape prior.
 
-        A box drawn around the person gets the library's mean silhouette laid into it; a box
-        derived from the joints does not fit a whole person (the head top and feet lie past
-        their joints), so there the limbs between labelled joints are the guide.
+        The limbs between labelled joints are surely the person. A box drawn around the person
+        also gets the library's mean silhouette laid into it; a box derived from the joints
+        does not (the head top and the feet lie past their joints, so the person does not fill
+        it the way the prior assumes).
         """
         h, w = pixels.shape[:2]
-        jxy, _ = joints_array(joints, skel)
-        limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
-        sure = skeleton_foreground(jxy, limbs, (h, w), box[3]) if joints else None
+        sure = None
+        if joints:
+            jxy, _ = joints_array(joints, skel)
+            limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
+            sure = skeleton_foreground(jxy, limbs, (h, w), box[3])
         prior = None
         if not from_joints:
             mean = self.silhouette_prior()
