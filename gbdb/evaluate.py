@@ -61,6 +61,8 @@ class QueryOutcome:
     swapped: bool
     seconds: float
     reason: str = ""
+    #: (J, 2) the estimated joints in template order (NaN where none), None when nothing matched
+    joints: np.ndarray | None = None
 
 
 @dataclass
@@ -302,6 +304,7 @@ def evaluate(
                     swapped=swapped,
                     seconds=time.perf_counter() - t0,
                     reason=reason,
+                    joints=None if best is None else estimate.joints,
                 )
             )
             if progress:

@@ -57,19 +57,33 @@ def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
 SHAPE_SIZE = (48, 96)
 
 
-def shape_code(mask: np.ndarray) -> np.ndarray | None:
-    """A silhouette cropped to its box and resized to ``SHAPE_SIZE``, for comparing shapes.
+def shape_code(mask: np.ndarray, box=None) -> np.ndarray | None:
+    """A silhouette cropped to a box and resized to ``SHAPE_SIZE``, for comparing shapes.
 
     A cell is set when any of its pixels is foreground, so thin limbs survive the resize.
 
+    Parameters
+    ----------
+    mask : (H, W) bool
+    box : (x, y, w, h), optional; default the mask's own bounding box
+
     Returns
     -------
-    (96, 48) bool, or None for an empty mask
+    (96, 48) bool, or None for an empty mask (or box)
     """
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return None
-    crop = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].astype(np.uint8)
+    if box is None:
+        ys, xs = np.nonzero(mask)
+        if xs.size == 0:
+            return None
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    else:
+        H, W = mask.shape
+        x0, y0 = max(int(round(box[0])), 0), max(int(round(box[1])), 0)
+        x1 = min(int(round(box[0] + box[2])), W)
+        y1 = min(int(round(box[1] + box[3])), H)
+        if x1 <= x0 or y1 <= y0:
+            return None
+    crop = mask[y0:y1, x0:x1].astype(np.uint8)
     return cv2.resize(crop, SHAPE_SIZE, interpolation=cv2.INTER_AREA) > 0
 
 

@@ -90,3 +90,23 @@ def test_box_only_exemplar_uses_the_library_prior(library, walkers):
     est = library.load_mask(info)
     iou = (est & fig.mask).sum() / (est | fig.mask).sum()
     assert info.mask_estimated and iou > 0.5
+
+
+def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
+    """GrabCut may miss the legs or take in scenery; the drawn box, not the estimated
+    silhouette, says where the person is and how tall (the whole-body alignment uses it)."""
+    from gbdb.matching.query import SCALE_PER_HEIGHT, prepare_query
+
+    fig = walkers[2]
+    prior = mean_silhouette(w.mask for w in walkers[:2])
+    ys, xs = np.nonzero(fig.mask)
+    w, h = xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()
+    box = (xs.min() - 0.1 * w, ys.min() - 0.1 * h, 1.2 * w, 1.2 * h)
+    query = prepare_query(fig.image, bbox=box, prior=prior)
+    assert query.foreground == "grabcut"
+    np.testing.assert_allclose(query.bbox, person_box(box), atol=1e-9)
+    assert query.height == query.bbox[3]
+    assert abs(query.features.scale - SCALE_PER_HEIGHT * query.height) < 1e-6
+    # the prior's likely region stays in the search area even where GrabCut lets it go
+    placed = place_prior(prior, box, fig.mask.shape)
+    assert query.mask[placed > 0.5].all()

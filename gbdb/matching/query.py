@@ -12,10 +12,13 @@ from gbdb.errors import InputError
 from gbdb.features import extract_features
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import place_prior, shape_code
+from gbdb.prior import person_box, place_prior, shape_code
 
 #: With no foreground the person's height is unknown: take this fraction of the image height.
 NO_FOREGROUND_HEIGHT = 0.8
+#: A person's scale (sqrt of the silhouette's area) per pixel of height: 0.417 on average over
+#: the tud-dev tuning split's silhouettes (people walking, seen from the side).
+SCALE_PER_HEIGHT = 0.417
 
 
 def prepare_query(
@@ -65,20 +68,31 @@ def prepare_query(
     elif bbox is not None:
         placed = None if prior is None else place_prior(prior, bbox, (h, w))
         fg, how = imageio.grabcut_mask(image, bbox, prior=placed), "grabcut"
+        if placed is not None:
+            # GrabCut misses parts whose colours match the scene (dark legs before a dark
+            # car); the prior's likely region keeps their edges in the search area.
+            fg |= placed > 0.5
     else:
         fg, how = None, "none"
     if fg is not None and not fg.any():
         raise InputError(f"the query's foreground ({how}) is empty: nothing to match")
-    if fg is not None:
+    if fg is not None and how == "grabcut":
+        # The given box says how big the person is more reliably than an estimated
+        # silhouette, which may miss the legs or take in the scenery.
+        box = person_box(bbox)
+        height = box[3]
+        features = extract_features(
+            image, fg, role="query", params=params, rng=rng, scale=SCALE_PER_HEIGHT * height
+        )
+    elif fg is not None:
         box = imageio.mask_bbox(fg)
         height = box[3]
         features = extract_features(image, fg, role="query", params=params, rng=rng)
     else:
         box = bbox
         height = NO_FOREGROUND_HEIGHT * h if bbox is None else bbox[3]
-        # Without a silhouette the scale comes from the assumed height: a person's
-        # sqrt(silhouette area) is about 0.3 of their height.
-        scale = 0.3 * height
+        # Without a silhouette the scale comes from the assumed height.
+        scale = SCALE_PER_HEIGHT * height
         features = extract_features(
             image, None, role="query", params=params, rng=rng, bbox=bbox, scale=scale
         )
@@ -93,5 +107,5 @@ def prepare_query(
         foreground=how,
         height=height,
         bbox=box,
-        shape=None if fg is None else shape_code(fg),
+        shape=None if fg is None else shape_code(fg, box if how == "grabcut" else None),
     )
