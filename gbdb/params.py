@@ -109,7 +109,8 @@ class MatchParams:
     rank_dist_weight: float = 0.25
     rank_confidence_weight: float = 0.4
     #: ... - rank_shape_weight * the IoU of the two box-normalised silhouettes (when the query
-    #: has one). With the consensus below, 0.25 took the tuning split from 5.28 to 5.08 px.
+    #: has a given silhouette, not an estimated one). With the consensus below, 0.25 took the
+    #: tuning split from 5.28 to 5.08 px.
     rank_shape_weight: float = 0.25
     mirror: bool = True
     #: A part's transform may move a joint at most this far (a fraction of the person's height)

@@ -418,7 +418,9 @@ def match_exemplar(
     res.part_ok = deformed.part_ok
     res.timings = timings
     conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
-    if query.shape is not None and exemplar.shape is not None:
+    # Only a given silhouette's shape ranks: GrabCut's is too rough (on the tuning split with
+    # GrabCut silhouettes the term cost 0.16 px: 6.56 without it, 6.72 with it).
+    if query.foreground == "mask" and query.shape is not None and exemplar.shape is not None:
         res.shape_overlap = shape_overlap(query.shape, exemplar.shape)
     res.score = float(
         result.match_cost
