@@ -8,7 +8,12 @@
    left and right limbs, front and back edges apart (``../shared/CALIBRATION.md``).
 3. The correspondence IQP over all exemplar points with those candidates.
 4. Deformation (3.4): per-part similarity transforms by relaxing RANSAC; joints moved by their
-   parts' transforms.
+   parts' transforms, but never more than ``deform_guard`` of the person's height from where
+   the whole-body alignment (the exemplar's silhouette box onto the query's) puts them: a part
+   with few true matches otherwise throws its joints far off (``docs/architecture.md``).
+
+The ranking combines the matches of one query (``retrieve.py``), and the estimate is the
+per-joint median of the best few (``consensus.py``).
 
 The refinement with per-part rotation (3.3.2) plugs in between 3 and 4 (``refine.py``).
 
