@@ -1,8 +1,8 @@
 """Joint suggestions for the label page: match an exemplar against the other labelled ones.
 
 An exemplar being labelled already has its image and silhouette in the database, so it can be
-matched like any query: the best of the other labelled exemplars of its template is deformed onto
-it, and its transferred joints are a first guess the labeller corrects. The exemplar never
+matched like any query: the best of the other labelled exemplars of its template are deformed onto
+it, and the median of their transferred joints is a first guess the labeller corrects. The exemplar never
 matches itself (that would only hand back its own labels).
 
 The exemplars loaded for one suggestion are kept for the next (per library): loading them
@@ -61,7 +61,7 @@ def suggest_joints(
     refine: str | None = None,
     seed: int = 0,
 ) -> dict | None:
-    """Joints for an exemplar, transferred from the best match among the other labelled ones.
+    """Joints for an exemplar, estimated from the best matches among the other labelled ones.
 
     Parameters
     ----------
