@@ -166,9 +166,12 @@ def label(
             "read and change these exemplars",
             err=True,
         )
-    # SIGTERM (a service manager, `kill`) stops the server as cleanly as ctrl-c does.
+    # SIGTERM (a service manager, `kill`) stops the server as cleanly as ctrl-c does. SIGINT
+    # is set too: a shell without job control starts background commands with it ignored,
+    # and Python then never raises KeyboardInterrupt, so `kill -INT` would not stop it.
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if in_main else None
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler) if in_main else None
     try:
         typer.echo(f"labelling {len(chosen)} exemplars at {server.token_url}")
         typer.echo("press ctrl-c to stop")
@@ -182,5 +185,7 @@ def label(
         server.server_close()  # joins the request threads, so no save is cut off
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
         lib.db.dispose()
     typer.echo("stopped")

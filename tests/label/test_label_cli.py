@@ -186,8 +186,14 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def start(db, *args, slow_saves: float = 0.0) -> tuple[subprocess.Popen, str]:
-    """``gbdb label`` in a process of its own; returns it and the token URL it printed."""
+def start(
+    db, *args, slow_saves: float = 0.0, sigint_ignored: bool = False
+) -> tuple[subprocess.Popen, str]:
+    """``gbdb label`` in a process of its own; returns it and the token URL it printed.
+
+    ``sigint_ignored`` starts it the way a shell without job control starts a background
+    command: with SIGINT ignored.
+    """
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("GBDB_DATABASE_URL", None)
     command = ["-m", "gbdb.cli.app"]
@@ -199,6 +205,9 @@ def start(db, *args, slow_saves: float = 0.0) -> tuple[subprocess.Popen, str]:
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+        if sigint_ignored
+        else None,
     )
     line = proc.stdout.readline()
     match = re.search(r"(http://\S+/\?token=\S+)", line)
@@ -277,6 +286,19 @@ def test_serves_until_ctrl_c_and_no_save_is_half_done(db, template):
         assert (info.version, len(info.joints)) == (2, 14)
     finally:
         lib.db.dispose()
+
+
+def test_sigint_stops_the_server_even_when_started_with_it_ignored(db):
+    proc, url = start(db, sigint_ignored=True)
+    try:
+        assert http(url)[0] == 200
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0 and "stopped" in out
 
 
 def test_another_interface_is_served_with_a_warning(db):
