@@ -118,6 +118,12 @@ class MatchParams:
     #: wrong (arms inside the silhouette have few true matches) and the joint keeps the
     #: whole-body position. Tuned on the tud-dev split outside tud-arms (gbdb.matching.match).
     deform_guard: float = 0.08
+    #: How joints are carried onto the query: "parts" (each by its parts' similarity, as in the
+    #: paper, held by the guard) or "local" (the whole-body position moved by the median offset
+    #: of the RANSAC inliers within local_radius of the person's height around the joint, also
+    #: held by the guard; gbdb.matching.match.local_joints).
+    joint_transfer: str = "local"
+    local_radius: float = 0.07
     #: The estimate is the per-joint median of the best consensus_k matches' joints (sides
     #: aligned to the best); 1 keeps the single best exemplar, as in the paper
     #: (gbdb.matching.consensus). Tuning split: 6.5 px at 1, 5.5 at 3, 5.25 at 5, 5.08 at 7.

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from gbdb.errors import InputError
 from gbdb.features import Features
 from gbdb.matching import iqp
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
@@ -266,22 +267,82 @@ def whole_body_joints(
     -------
     (J, 2) float, NaN where the exemplar's joint is unlabelled
     """
-    joints = exemplar.joints
+    return whole_body_map(exemplar, query, src, dst, params, rng)(exemplar.joints)
+
+
+def whole_body_map(
+    exemplar: Exemplar,
+    query: Query,
+    src: np.ndarray,
+    dst: np.ndarray,
+    params: Params = DEFAULT,
+    rng: np.random.Generator | int | None = 0,
+):
+    """The whole-body alignment of :func:`whole_body_joints` as a function of (K, 2) points."""
     qbox, ebox = query.bbox, exemplar.box
     if query.mask is not None and qbox is not None and ebox is not None:
         ex, ey, ew, eh = ebox
         qx, qy, qw, qh = qbox
-        return np.stack(
-            [
-                (joints[:, 0] - ex) / max(ew, 1e-6) * qw + qx,
-                (joints[:, 1] - ey) / max(eh, 1e-6) * qh + qy,
-            ],
-            axis=1,
-        )
+        sx, sy = qw / max(ew, 1e-6), qh / max(eh, 1e-6)
+
+        def by_box(xy: np.ndarray) -> np.ndarray:
+            return np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)
+
+        return by_box
     tol = params.match.ransac_tol * max(query.features.scale, 1e-6)
     fit = ransac_similarity(src, dst, inlier_tol=tol, params=params.match, rng=rng)
     transform = fit.transform if fit.ok else fit_similarity(src, dst)
-    return transform.apply(joints)
+    return transform.apply
+
+
+def local_joints(
+    joints: np.ndarray,
+    base: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    base_of_src: np.ndarray,
+    inliers: np.ndarray,
+    radius: float,
+    limit: float,
+    min_points: int = 3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joints carried by how their own neighbourhood's matches moved.
+
+    Each joint starts at its whole-body position and moves by the median offset, from the
+    whole-body positions to the matched query points, of the RANSAC inliers within ``radius``
+    of it in the exemplar. A translation of a few nearby matches does not swing a limb's end
+    the way a part's similarity fitted to few true matches does.
+
+    Parameters
+    ----------
+    joints : (J, 2) exemplar joints, NaN where unlabelled
+    base : (J, 2) their whole-body positions in the query
+    src, dst : (N, 2) matched exemplar and query points
+    base_of_src : (N, 2) the whole-body positions of ``src``
+    inliers : (N,) bool, the matches the part transforms explain
+    radius : exemplar pixels around a joint whose matches count
+    limit : the largest move (query pixels) that is believed; past it the joint stays
+    min_points : fewest matches that may move a joint
+
+    Returns
+    -------
+    joints : (J, 2) in the query
+    held : (J,) bool, joints left at the whole-body position
+    """
+    out = base.copy()
+    held = np.ones(len(joints), bool)
+    offsets = dst - base_of_src
+    for j, xy in enumerate(joints):
+        if not np.isfinite(xy).all():
+            continue
+        near = inliers & (np.hypot(*(src - xy).T) < radius)
+        if near.sum() < min_points:
+            continue
+        move = np.median(offsets[near], axis=0)
+        if np.hypot(*move) <= limit:
+            out[j] = base[j] + move
+            held[j] = False
+    return out, held
 
 
 def match_exemplar(
@@ -321,6 +382,8 @@ def match_exemplar(
         res.reason = f"exemplar {exemplar.id} has no labelled joints"
         return res
     mp = params.match
+    if mp.joint_transfer not in ("local", "parts"):
+        raise InputError(f"joint_transfer must be 'local' or 'parts', got {mp.joint_transfer!r}")
     m = mp.n_candidates
     qs = max(qf.scale, 1e-6)
     es = max(ef.scale, 1e-6)
@@ -401,10 +464,24 @@ def match_exemplar(
         cost_scale=max(float(np.median(point_costs)), MIN_COST_SCALE),
     )
     # The whole-body alignment, and the guard on how far a part may move a joint from it.
-    base = whole_body_joints(exemplar, query, src, dst, params, rng)
-    moved = np.linalg.norm(deformed.joints - base, axis=1)
-    guarded = moved > mp.deform_guard * max(query.height, 1.0)
-    joints = np.where(guarded[:, None], base, deformed.joints)
+    to_query = whole_body_map(exemplar, query, src, dst, params, rng)
+    base = to_query(exemplar.joints)
+    limit = mp.deform_guard * max(query.height, 1.0)
+    if mp.joint_transfer == "local":
+        e_height = exemplar.box[3] if exemplar.box is not None else exemplar.height
+        joints, guarded = local_joints(
+            exemplar.joints,
+            base,
+            src,
+            dst,
+            to_query(src),
+            deformed.inliers,
+            mp.local_radius * max(e_height, 1.0),
+            limit,
+        )
+    else:
+        guarded = np.linalg.norm(deformed.joints - base, axis=1) > limit
+        joints = np.where(guarded[:, None], base, deformed.joints)
     timings["deformation"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     res.ok = True

@@ -308,3 +308,34 @@ def test_recovers_the_joints_of_another_pose():
     # inliers pin each joint exactly, shared ones included.
     np.testing.assert_allclose(result.joints, query.joints, atol=1e-6)
     assert np.all(result.confidence == pytest.approx(0.5 * (1 - outliers.mean()), abs=0.15))
+
+
+def test_local_joints_follow_their_neighbourhood_and_are_held_otherwise():
+    from gbdb.matching.match import local_joints
+
+    rng = np.random.default_rng(0)
+    joints = np.array([[50.0, 50.0], [150.0, 50.0], [50.0, 150.0], [np.nan, np.nan]])
+    base = joints + 10.0  # the whole-body alignment: a shift
+    src = np.vstack(
+        [
+            joints[0] + rng.normal(0, 3, (8, 2)),  # moved by (5, -3) beyond the shift
+            joints[1] + rng.normal(0, 3, (2, 2)),  # too few matches
+            joints[2] + rng.normal(0, 3, (8, 2)),  # moved too far
+        ]
+    )
+    base_of_src = src + 10.0
+    dst = base_of_src.copy()
+    dst[:8] += (5.0, -3.0)
+    dst[10:] += (40.0, 0.0)
+    inliers = np.ones(len(src), bool)
+    out, held = local_joints(joints, base, src, dst, base_of_src, inliers, radius=15, limit=20)
+    np.testing.assert_allclose(out[0], base[0] + (5.0, -3.0))
+    np.testing.assert_allclose(out[1:3], base[1:3])
+    assert held.tolist() == [False, True, True, True]
+    assert np.isnan(out[3]).all()
+    # outliers do not count
+    out2, held2 = local_joints(
+        joints, base, src, dst, base_of_src, np.zeros(len(src), bool), radius=15, limit=20
+    )
+    assert held2.all()
+    np.testing.assert_allclose(out2[:3], base[:3])

@@ -25,8 +25,12 @@ from gbdb.params import DEFAULT, MatchParams, Params
 from gbdb.skeleton import load_template, skeleton_from_dict
 
 SKELETON = load_template("default14")
+# The paper's transfer (each joint by its parts' similarity), with and without the guard.
+PARTS = dataclasses.replace(
+    DEFAULT, match=dataclasses.replace(DEFAULT.match, joint_transfer="parts")
+)
 UNGUARDED = dataclasses.replace(
-    DEFAULT, match=dataclasses.replace(DEFAULT.match, deform_guard=math.inf)
+    DEFAULT, match=dataclasses.replace(DEFAULT.match, deform_guard=math.inf, joint_transfer="parts")
 )
 STEP = math.radians(DEFAULT.match.rotation_step_deg)
 #: A pose with the limbs apart (a three-quarter view), so each limb's edges are its own.
@@ -143,7 +147,7 @@ def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
     from gbdb.matching.match import whole_body_joints
 
     exemplar, query, truth = turned_shin
-    guarded = match_exemplar(query, exemplar, refine=R.refine_chains)
+    guarded = match_exemplar(query, exemplar, PARTS, refine=R.refine_chains)
     free = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
     assert guarded.part_rotations == free.part_rotations, "the guard leaves the search alone"
     base = whole_body_joints(exemplar, query, free.src, free.dst)
@@ -174,7 +178,7 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
     # the rotation searched (window 0, the control, keeps the ankle where it was).
     exemplar, query, truth = far_turned_shin
     plain = match_exemplar(query, exemplar, UNGUARDED, refine=None)
-    params = with_params(refine_articulated=True, deform_guard=math.inf)
+    params = with_params(refine_articulated=True, deform_guard=math.inf, joint_transfer="parts")
     refined = match_exemplar(query, exemplar, params, refine=R.refine_chains)
     want = expected_rotation(FAR_TURN)
     got = refined.part_rotations["left_shin"]
@@ -187,7 +191,12 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
     still = match_exemplar(
         query,
         exemplar,
-        with_params(refine_articulated=True, rotation_window_deg=0.0, deform_guard=math.inf),
+        with_params(
+            refine_articulated=True,
+            rotation_window_deg=0.0,
+            deform_guard=math.inf,
+            joint_transfer="parts",
+        ),
         refine=R.refine_chains,
     )
     assert set(still.part_rotations.values()) == {0.0}
