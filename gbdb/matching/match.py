@@ -10,7 +10,9 @@
 4. Deformation (3.4): per-part similarity transforms by relaxing RANSAC; joints moved by their
    parts' transforms, but never more than ``deform_guard`` of the person's height from where
    the whole-body alignment (the exemplar's silhouette box onto the query's) puts them: a part
-   with few true matches otherwise throws its joints far off (``docs/architecture.md``).
+   with few true matches otherwise throws its joints far off (``docs/architecture.md``). By
+   default (``joint_transfer="local"``) a joint is moved not by its part's similarity but by
+   the median offset of the RANSAC inliers near it (:func:`local_joints`).
 
 The ranking combines the matches of one query (``retrieve.py``), and the estimate is the
 per-joint median of the best few (``consensus.py``).
