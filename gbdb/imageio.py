@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image
 
 from gbdb.errors import InputError, NotFoundError
+from gbdb.prior import PROBABLE_FOREGROUND, SURE_FOREGROUND
 
 #: Largest image accepted, in pixels (about 8000 x 8000).
 MAX_PIXELS = 64_000_000
@@ -197,8 +198,6 @@ def grabcut_mask(
     C. Rother, V. Kolmogorov, A. Blake. "GrabCut": interactive foreground extraction using
     iterated graph cuts. SIGGRAPH 2004.
     """
-    from gbdb.prior import PROBABLE_FOREGROUND, SURE_FOREGROUND
-
     h, w = image.shape[:2]
     x0 = int(np.clip(np.floor(bbox[0]), 0, w - 1))
     y0 = int(np.clip(np.floor(bbox[1]), 0, h - 1))

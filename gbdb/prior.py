@@ -46,45 +46,41 @@ def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
     -------
     (128, 64) float32 in [0, 1], or None for an empty mask
     """
+    crop = _crop(mask)
+    if crop is None:
+        return None
+    return cv2.resize(crop.astype(np.float32), PRIOR_SIZE, interpolation=cv2.INTER_AREA)
+
+
+def _crop(mask: np.ndarray) -> np.ndarray | None:
+    """``mask`` cropped to its bounding box, None when empty."""
     ys, xs = np.nonzero(mask)
     if xs.size == 0:
         return None
-    crop = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].astype(np.float32)
-    return cv2.resize(crop, PRIOR_SIZE, interpolation=cv2.INTER_AREA)
+    return mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
 
 
 #: (width, height) of the box-normalised silhouettes compared for ranking.
 SHAPE_SIZE = (48, 96)
 
 
-def shape_code(mask: np.ndarray, box=None) -> np.ndarray | None:
-    """A silhouette cropped to a box and resized to ``SHAPE_SIZE``, for comparing shapes.
+def shape_code(mask: np.ndarray) -> np.ndarray | None:
+    """A silhouette cropped to its box and resized to ``SHAPE_SIZE``, for comparing shapes.
 
     A cell is set when any of its pixels is foreground, so thin limbs survive the resize.
 
     Parameters
     ----------
     mask : (H, W) bool
-    box : (x, y, w, h), optional; default the mask's own bounding box
 
     Returns
     -------
-    (96, 48) bool, or None for an empty mask (or box)
+    (96, 48) bool, or None for an empty mask
     """
-    if box is None:
-        ys, xs = np.nonzero(mask)
-        if xs.size == 0:
-            return None
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    else:
-        H, W = mask.shape
-        x0, y0 = max(int(round(box[0])), 0), max(int(round(box[1])), 0)
-        x1 = min(int(round(box[0] + box[2])), W)
-        y1 = min(int(round(box[1] + box[3])), H)
-        if x1 <= x0 or y1 <= y0:
-            return None
-    crop = mask[y0:y1, x0:x1].astype(np.uint8)
-    return cv2.resize(crop, SHAPE_SIZE, interpolation=cv2.INTER_AREA) > 0
+    crop = _crop(mask)
+    if crop is None:
+        return None
+    return cv2.resize(crop.astype(np.uint8), SHAPE_SIZE, interpolation=cv2.INTER_AREA) > 0
 
 
 def shape_overlap(a: np.ndarray, b: np.ndarray) -> float:
@@ -102,10 +98,14 @@ def mean_silhouette(masks: Iterable[np.ndarray]) -> np.ndarray | None:
     -------
     (128, 64) float32 in [0, 1], or None when no mask has any foreground
     """
+    return mean_of_normalised(normalised_silhouette(m) for m in masks)
+
+
+def mean_of_normalised(silhouettes: Iterable[np.ndarray | None]) -> np.ndarray | None:
+    """:func:`mean_silhouette` of silhouettes already normalised (None entries are skipped)."""
     total = np.zeros(PRIOR_SIZE[::-1], np.float64)
     n = 0
-    for m in masks:
-        s = normalised_silhouette(m)
+    for s in silhouettes:
         if s is None:
             continue
         total += s + s[:, ::-1]

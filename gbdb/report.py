@@ -225,20 +225,16 @@ def best_dict(run: MatchRun) -> dict:
     out["exemplar_joints"] = out.pop("joints")
     out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
     out["consensus_of"] = [{"exemplar": e, "mirrored": m} for e, m in estimate.members]
-    out["mean_confidence"] = _num(
-        float(np.mean(estimate.confidence[np.isfinite(estimate.joints).all(axis=1)]))
-        if np.isfinite(estimate.joints).any()
-        else 0.0
-    )
+    out["mean_confidence"] = _num(mean_confidence(estimate))
     return out
 
 
-def mean_confidence(result: MatchResult) -> float:
-    """Mean confidence of the joints the match placed (0 when none)."""
-    if result.joints is None or result.confidence is None:
+def mean_confidence(pose: MatchResult | PoseEstimate) -> float:
+    """Mean confidence of the joints a match or an estimate placed (0 when none)."""
+    if pose.joints is None or pose.confidence is None:
         return 0.0
-    placed = np.isfinite(result.joints).all(axis=1)
-    return float(np.mean(result.confidence[placed])) if placed.any() else 0.0
+    placed = np.isfinite(pose.joints).all(axis=1)
+    return float(np.mean(pose.confidence[placed])) if placed.any() else 0.0
 
 
 def match_document(run: MatchRun, top_n: int = 5) -> dict:
@@ -466,18 +462,16 @@ def coco_result(run: MatchRun, image_id, category_id: int = 1) -> dict | None:
     if estimate is None:
         return None
     kp: list[float] = []
-    placed = []
-    for (x, y), c in zip(estimate.joints, estimate.confidence, strict=True):
+    for x, y in estimate.joints:
         if math.isfinite(x) and math.isfinite(y):
             kp += [round(float(x), 2), round(float(y), 2), 1]
-            placed.append(float(c))
         else:
             kp += [0, 0, 0]
     return {
         "image_id": image_id,
         "category_id": category_id,
         "keypoints": kp,
-        "score": round(float(np.mean(placed)) if placed else 0.0, 4),
+        "score": round(mean_confidence(estimate), 4),
     }
 
 

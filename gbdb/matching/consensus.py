@@ -101,9 +101,8 @@ def combine(
         spread[j] = float(np.median(np.linalg.norm(pts - joints[j], axis=1)))
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
     scale = SPREAD_SCALE * max(float(height), 1.0)
+    # One member has spread 0 and so agreement 1: its own confidence stands.
     agreement = np.where(np.isfinite(spread), 1.0 / (1.0 + np.nan_to_num(spread) / scale), 0.0)
-    if len(ok) == 1:
-        agreement = np.where(np.isfinite(spread), 1.0, 0.0)
     confidence = np.clip(own * agreement, 0.0, 1.0)
     return PoseEstimate(
         joints=joints,

@@ -68,7 +68,8 @@ class Query:
     foreground: str
     height: float
     bbox: tuple[float, float, float, float] | None = None
-    #: (96, 48) bool box-normalised silhouette (``gbdb.prior.shape_code``), None without a mask
+    #: (96, 48) bool box-normalised silhouette (``gbdb.prior.shape_code``) when the silhouette
+    #: was given; None when it was estimated or there is none (then it does not rank)
     shape: np.ndarray | None = None
 
 
@@ -245,15 +246,15 @@ def predict_positions(
     return np.median(pred, axis=1)
 
 
-def whole_body_joints(
+def whole_body_map(
     exemplar: Exemplar,
     query: Query,
     src: np.ndarray,
     dst: np.ndarray,
     params: Params = DEFAULT,
     rng: np.random.Generator | int | None = 0,
-) -> np.ndarray:
-    """The exemplar's joints carried onto the query by one alignment of the whole person.
+):
+    """One alignment of the whole person, from exemplar pixels to query pixels.
 
     With both silhouettes' boxes known, the exemplar's box is mapped onto the query's (a scale
     per axis and a shift): on the tud-dev tuning split this alone places joints better than the
@@ -267,20 +268,8 @@ def whole_body_joints(
 
     Returns
     -------
-    (J, 2) float, NaN where the exemplar's joint is unlabelled
+    callable taking (K, 2) exemplar points to (K, 2) query points (NaN stays NaN)
     """
-    return whole_body_map(exemplar, query, src, dst, params, rng)(exemplar.joints)
-
-
-def whole_body_map(
-    exemplar: Exemplar,
-    query: Query,
-    src: np.ndarray,
-    dst: np.ndarray,
-    params: Params = DEFAULT,
-    rng: np.random.Generator | int | None = 0,
-):
-    """The whole-body alignment of :func:`whole_body_joints` as a function of (K, 2) points."""
     qbox, ebox = query.bbox, exemplar.box
     if query.mask is not None and qbox is not None and ebox is not None:
         ex, ey, ew, eh = ebox
@@ -502,9 +491,7 @@ def match_exemplar(
     res.part_ok = deformed.part_ok
     res.timings = timings
     conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
-    # Only a given silhouette's shape ranks: GrabCut's is too rough (on the tuning split with
-    # GrabCut silhouettes the term cost 0.16 px: 6.56 without it, 6.72 with it).
-    if query.foreground == "mask" and query.shape is not None and exemplar.shape is not None:
+    if query.shape is not None and exemplar.shape is not None:
         res.shape_overlap = shape_overlap(query.shape, exemplar.shape)
     res.score = float(
         result.match_cost

@@ -107,5 +107,7 @@ def prepare_query(
         foreground=how,
         height=height,
         bbox=box,
-        shape=None if fg is None else shape_code(fg, box if how == "grabcut" else None),
+        # Only a given silhouette's shape ranks: GrabCut's is too rough (on the tuning split
+        # with GrabCut silhouettes the overlap term cost 0.16 px: 6.56 without it, 6.72 with).
+        shape=shape_code(fg) if how == "mask" else None,
     )

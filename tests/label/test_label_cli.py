@@ -288,30 +288,27 @@ def test_serves_until_ctrl_c_and_no_save_is_half_done(db, template):
         lib.db.dispose()
 
 
-def test_sigint_stops_the_server_even_when_started_with_it_ignored(db):
-    proc, url = start(db, sigint_ignored=True)
+def serve_once_then_interrupt(proc: subprocess.Popen, url: str) -> tuple[str, str]:
+    """One request to the server, then ctrl-c; its output (killed if it does not stop)."""
     try:
         assert http(url)[0] == 200
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
+        return proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def test_sigint_stops_the_server_even_when_started_with_it_ignored(db):
+    proc, url = start(db, sigint_ignored=True)
+    out, _ = serve_once_then_interrupt(proc, url)
     assert proc.returncode == 0 and "stopped" in out
 
 
 def test_another_interface_is_served_with_a_warning(db):
     proc, url = start(db, "--host", "0.0.0.0")
-    try:
-        status, _ = http(url)
-        assert status == 200
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    out, err = serve_once_then_interrupt(proc, url)
     assert "warning" in err and "0.0.0.0" in err
     assert proc.returncode == 0
 

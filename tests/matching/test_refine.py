@@ -144,13 +144,13 @@ def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
     """A joint the parts would move past the guard keeps the whole-body position; the others
     are the parts' own. The turned shin's large (and here right) move is one it refuses: the
     trade-off measured on real data (``benchmarks/README.md``)."""
-    from gbdb.matching.match import whole_body_joints
+    from gbdb.matching.match import whole_body_map
 
     exemplar, query, truth = turned_shin
     guarded = match_exemplar(query, exemplar, PARTS, refine=R.refine_chains)
     free = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
     assert guarded.part_rotations == free.part_rotations, "the guard leaves the search alone"
-    base = whole_body_joints(exemplar, query, free.src, free.dst)
+    base = whole_body_map(exemplar, query, free.src, free.dst)(exemplar.joints)
     limit = DEFAULT.match.deform_guard * query.height
     far = np.linalg.norm(free.joints - base, axis=1) > limit
     np.testing.assert_array_equal(guarded.guarded, far)
