@@ -124,10 +124,14 @@ class MatchParams:
     #: held by the guard; gbdb.matching.match.local_joints).
     joint_transfer: str = "local"
     local_radius: float = 0.07
-    #: The estimate is the per-joint median of the best consensus_k matches' joints (sides
-    #: aligned to the best); 1 keeps the single best exemplar, as in the paper
-    #: (gbdb.matching.consensus). Tuning split: 6.5 px at 1, 5.5 at 3, 5.25 at 5, 5.08 at 7.
-    consensus_k: int = 7
+    #: The estimate is the per-joint weighted median of the best consensus_k matches' joints
+    #: (sides aligned to the best), the match at rank r (0 for the best) weighing
+    #: consensus_decay ** r; consensus_k = 1 keeps the single best exemplar, as in the paper
+    #: (gbdb.matching.consensus). Tuning split, plain median: 6.28 px at k = 1, 5.25 at 3, 5.05
+    #: at 5, 4.86 at 7, 4.95 at 12, 6.31 at 20; weighted: 4.73 at k = 15 and decay 0.85, within
+    #: 0.1 px of it over k 9-20 and decay 0.8-0.9.
+    consensus_k: int = 15
+    consensus_decay: float = 0.85
     #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
     #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px
     #: tall, roughly the paper's MoBo frames. See gbdb.matching.costs.

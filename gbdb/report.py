@@ -224,7 +224,15 @@ def best_dict(run: MatchRun) -> dict:
     out = result_dict(best, run.skeleton)
     out["exemplar_joints"] = out.pop("joints")
     out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
-    out["consensus_of"] = [{"exemplar": e, "mirrored": m} for e, m in estimate.members]
+    weights = estimate.weights if estimate.weights is not None else np.ones(len(estimate.members))
+    out["consensus_of"] = [
+        {"exemplar": e, "mirrored": m, "weight": _num(w)}
+        for (e, m), w in zip(estimate.members, weights, strict=True)
+    ]
+    moved = estimate.moved_inside
+    out["moved_inside"] = (
+        [] if moved is None else [n for n, f in zip(run.skeleton.joints, moved, strict=True) if f]
+    )
     out["mean_confidence"] = _num(mean_confidence(estimate))
     return out
 
@@ -312,7 +320,11 @@ def format_match(doc: dict) -> str:
         names = ", ".join(
             f"{m['exemplar']}{' (mirrored)' if m['mirrored'] else ''}" for m in members
         )
-        lines.append(f"joints: the median of the best {len(members)} matches (exemplars {names})")
+        lines.append(
+            f"joints: the weighted median of the best {len(members)} matches (exemplars {names})"
+        )
+    if best.get("moved_inside"):
+        lines.append(f"moved into the silhouette: {', '.join(best['moved_inside'])}")
     width = max(len(n) for n in best["joints"])
     lines.append(f"  {'joint':<{width}} {'x':>8} {'y':>8}  confidence")
     for name, j in best["joints"].items():

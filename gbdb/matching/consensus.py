@@ -1,11 +1,17 @@
-"""One pose from the best few matches: the per-joint median of their transferred joints.
+"""One pose from the best few matches: the per-joint weighted median of their transferred joints.
 
 The match cost ranks exemplars only moderately well: the exemplar whose deformed joints are
 closest to the truth is typically not the top-ranked one but among the first few
 (``../shared/CALIBRATION.md``: median rank 4). The median of the top ``k`` matches' joints,
-per joint and coordinate, keeps what most of them agree on and drops a single wrong one; on
-the tud-dev tuning split it took the mean error from 6.5 px (best match alone) to 5.1 px at
-``k = 7``. The spread of the members around the median also says how sure the estimate is.
+per joint and coordinate, keeps what most of them agree on and drops a single wrong one.
+Weighing the match at rank ``r`` by ``decay ** r`` lets more members vote without the tail
+outvoting the head of the ranking. On the tud-dev tuning split the mean error went from
+6.28 px (best match alone) to 4.86 px (plain median of 7) and 4.73 px (``k = 15``, decay
+0.85). The spread of the members around the estimate also says how sure it is.
+
+A given silhouette bounds the estimate: a joint the members put outside it is moved to the
+nearest silhouette pixel (``keep_inside``; tuning split 4.73 -> 4.66 px, mostly feet and
+knees of swinging legs).
 
 Exemplars whose left and right are only consistent within a data set (TUD's ``_a``/``_b``)
 may disagree with the best match about which side is which; for such skeletons each member's
@@ -35,14 +41,19 @@ class PoseEstimate:
     joints : (J, 2) float, template order, NaN where no member placed the joint
     confidence : (J,) float in [0, 1]: the best match's own confidence in the joint times the
         members' agreement on it
-    spread : (J,) float, median distance in pixels of the members' joints to the estimate
+    spread : (J,) float, weighted median distance in pixels of the members' joints to the
+        estimate
     members : (exemplar id, mirrored) of the matches combined, best first
+    weights : (len(members),) float, their votes
+    moved_inside : (J,) bool, joints moved into the query's silhouette (``keep_inside``)
     """
 
     joints: np.ndarray
     confidence: np.ndarray
     spread: np.ndarray
     members: list[tuple[int, bool]] = field(default_factory=list)
+    weights: np.ndarray | None = None
+    moved_inside: np.ndarray | None = None
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -62,10 +73,29 @@ def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -
     return swapped if d_swap < d_same else joints
 
 
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The smallest value at which the weights of the values up to it reach half the total.
+
+    With equal weights and an even count this is the lower of the two middle values, so the
+    estimate is always a position some member proposed.
+
+    Parameters
+    ----------
+    values, weights : (N,) float, N >= 1, weights > 0
+    """
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cum, 0.5 * cum[-1])])
+
+
 def combine(
-    results: list[MatchResult], skeleton: Skeleton, k: int, height: float
+    results: list[MatchResult],
+    skeleton: Skeleton,
+    k: int,
+    height: float,
+    decay: float = 1.0,
 ) -> PoseEstimate | None:
-    """The per-joint median of the first ``k`` successful results (sorted best first).
+    """The per-joint weighted median of the first ``k`` successful results (sorted best first).
 
     Parameters
     ----------
@@ -73,6 +103,7 @@ def combine(
     skeleton : Skeleton
     k : how many to combine (1: the best match alone)
     height : the query person's height in pixels, for the agreement scale
+    decay : the result at rank r (0 for the best) weighs ``decay ** r``; 1 for a plain median
 
     Returns
     -------
@@ -89,16 +120,17 @@ def combine(
         stack = np.stack(
             [best.joints] + [align_sides(best.joints, r.joints, skeleton) for r in ok[1:]]
         )
+    weights = float(decay) ** np.arange(len(ok), dtype=np.float64)
     placed = np.isfinite(stack).all(axis=2)
     n_joints = stack.shape[1]
     joints = np.full((n_joints, 2), np.nan)
     spread = np.full(n_joints, np.nan)
     for j in range(n_joints):
-        pts = stack[placed[:, j], j]
+        pts, w = stack[placed[:, j], j], weights[placed[:, j]]
         if len(pts) == 0:
             continue
-        joints[j] = np.median(pts, axis=0)
-        spread[j] = float(np.median(np.linalg.norm(pts - joints[j], axis=1)))
+        joints[j] = [weighted_median(pts[:, 0], w), weighted_median(pts[:, 1], w)]
+        spread[j] = weighted_median(np.linalg.norm(pts - joints[j], axis=1), w)
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
     scale = SPREAD_SCALE * max(float(height), 1.0)
     # One member has spread 0 and so agreement 1: its own confidence stands.
@@ -109,4 +141,41 @@ def combine(
         confidence=confidence,
         spread=spread,
         members=[(int(r.exemplar_id), bool(r.mirrored)) for r in ok],
+        weights=weights,
+        moved_inside=np.zeros(n_joints, bool),
     )
+
+
+def keep_inside(joints: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joints outside a silhouette moved to the centre of its nearest pixel.
+
+    A person's joints lie on the person, so a given silhouette bounds them: the members of a
+    consensus overshoot a swinging wrist or foot past the outline more often than they fall
+    short of it, and the outline is the better guess.
+
+    Parameters
+    ----------
+    joints : (J, 2) float, pixels with the origin at the top-left pixel's corner, NaN allowed
+    mask : (H, W) bool, not empty
+
+    Returns
+    -------
+    joints : (J, 2) float
+    moved : (J,) bool
+    """
+    out = np.array(joints, dtype=np.float64, copy=True)
+    moved = np.zeros(len(out), bool)
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return out, moved
+    centres = np.stack([xs + 0.5, ys + 0.5], axis=1)
+    for j, (x, y) in enumerate(out):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        col, row = int(np.floor(x)), int(np.floor(y))
+        if 0 <= col < w and 0 <= row < h and mask[row, col]:
+            continue
+        out[j] = centres[np.argmin((centres[:, 0] - x) ** 2 + (centres[:, 1] - y) ** 2)]
+        moved[j] = True
+    return out, moved

@@ -17,7 +17,7 @@ import numpy as np
 
 from gbdb import imageio
 from gbdb.formats.labels import joints_array
-from gbdb.matching.consensus import PoseEstimate, combine
+from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
 from gbdb.params import DEFAULT, Params
 from gbdb.prior import shape_code
@@ -305,7 +305,15 @@ class Matcher:
         estimate = None
         if results and results[0].ok:
             skeleton = self.source.get(results[0].exemplar_id, results[0].mirrored).skeleton
-            estimate = combine(results, skeleton, self.params.match.consensus_k, query.height)
+            mp = self.params.match
+            estimate = combine(
+                results, skeleton, mp.consensus_k, query.height, decay=mp.consensus_decay
+            )
+            if estimate is not None and query.foreground == "mask" and query.mask is not None:
+                # Only a given silhouette bounds the joints: an estimated one (GrabCut,
+                # background subtraction) may cut off the very limb (tud-arms with GrabCut
+                # silhouettes: 9.06 -> 9.10 px when bounded by them).
+                estimate.joints, estimate.moved_inside = keep_inside(estimate.joints, query.mask)
         return Ranking(
             results=results,
             considered=len(exemplar_ids),

@@ -1,0 +1,115 @@
+"""The estimate combined from the best matches, and the silhouette bound on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gbdb.matching.consensus import combine, keep_inside, weighted_median
+from gbdb.matching.match import MatchResult
+from gbdb.skeleton import load_template
+
+SKELETON = load_template("default14")
+N_JOINTS = len(SKELETON.joints)
+
+
+def result(joints: np.ndarray, exemplar_id: int, ok: bool = True) -> MatchResult:
+    return MatchResult(
+        exemplar_id=exemplar_id,
+        ok=ok,
+        joints=np.asarray(joints, float),
+        confidence=np.full(N_JOINTS, 0.5),
+    )
+
+
+def pose(x: float, y: float = 0.0) -> np.ndarray:
+    """Every joint at (x + joint index, y): members differ by a shift only."""
+    return np.stack([x + np.arange(N_JOINTS, dtype=float), np.full(N_JOINTS, y)], axis=1)
+
+
+def test_weighted_median_is_a_proposed_value():
+    assert weighted_median(np.array([3.0, 1.0, 2.0]), np.ones(3)) == 2.0
+    # an even count with equal weights takes the lower middle value, not an average
+    assert weighted_median(np.array([4.0, 1.0, 3.0, 2.0]), np.ones(4)) == 2.0
+    # one heavy vote outweighs the others together
+    assert weighted_median(np.array([10.0, 0.0, 1.0, 2.0]), np.array([4.0, 1, 1, 1])) == 10.0
+
+
+def test_plain_median_drops_one_wrong_member():
+    members = [result(pose(0), 1), result(pose(100), 2), result(pose(1), 3)]
+    est = combine(members, SKELETON, k=3, height=200.0)
+    np.testing.assert_allclose(est.joints, pose(1))
+    assert est.members == [(1, False), (2, False), (3, False)]
+
+
+def test_decay_gives_the_best_ranked_members_more_say():
+    # ranks 0 and 1 agree at x = 0; ranks 2-4 agree at x = 50
+    members = [result(pose(0), 1), result(pose(0), 2)] + [
+        result(pose(50), i) for i in range(3, 6)
+    ]
+    plain = combine(members, SKELETON, k=5, height=200.0, decay=1.0)
+    np.testing.assert_allclose(plain.joints, pose(50))
+    weighted = combine(members, SKELETON, k=5, height=200.0, decay=0.5)
+    # weights 1, 0.5 against 0.25 + 0.125 + 0.0625
+    np.testing.assert_allclose(weighted.joints, pose(0))
+    np.testing.assert_allclose(weighted.weights, 0.5 ** np.arange(5))
+
+
+def test_only_the_first_k_successful_results_vote():
+    members = [result(pose(0), 1), result(pose(0), 2, ok=False), result(pose(9), 3)]
+    members += [result(pose(9), 4)]
+    est = combine(members, SKELETON, k=2, height=200.0)
+    # the failed match is skipped; of (0, 9) the lower middle value is the best match's
+    assert est.members == [(1, False), (3, False)]
+    np.testing.assert_allclose(est.joints, pose(0))
+    assert combine([result(pose(0), 1, ok=False)], SKELETON, k=3, height=200.0) is None
+
+
+def test_agreement_lowers_the_confidence():
+    tight = combine([result(pose(0), i) for i in range(3)], SKELETON, k=3, height=200.0)
+    loose = combine(
+        [result(pose(0), 1), result(pose(30), 2), result(pose(-30), 3)],
+        SKELETON,
+        k=3,
+        height=200.0,
+    )
+    np.testing.assert_allclose(tight.confidence, 0.5)
+    assert np.all(loose.confidence < 0.3)
+
+
+def test_a_joint_no_member_placed_stays_missing():
+    a, b = pose(0), pose(2)
+    a[4] = b[4] = np.nan
+    est = combine([result(a, 1), result(b, 2)], SKELETON, k=2, height=200.0)
+    assert np.isnan(est.joints[4]).all() and est.confidence[4] == 0
+    assert np.isfinite(np.delete(est.joints, 4, axis=0)).all()
+
+
+def test_keep_inside_moves_only_joints_off_the_silhouette():
+    mask = np.zeros((40, 30), bool)
+    mask[10:30, 5:15] = True  # pixels x 5..14, y 10..29
+    joints = np.array(
+        [
+            [8.2, 12.7],  # inside: untouched
+            [20.0, 20.2],  # right of the silhouette: to the nearest pixel's centre
+            [-3.0, 2.0],  # outside the image, above-left
+            [np.nan, np.nan],  # missing stays missing
+            [14.99, 29.99],  # inside the last pixel
+        ]
+    )
+    out, moved = keep_inside(joints, mask)
+    assert moved.tolist() == [False, True, True, False, False]
+    np.testing.assert_allclose(out[0], joints[0])
+    np.testing.assert_allclose(out[1], [14.5, 20.5])
+    np.testing.assert_allclose(out[2], [5.5, 10.5])
+    assert np.isnan(out[3]).all()
+    np.testing.assert_allclose(out[4], joints[4])
+    # the input is not changed in place
+    assert joints[1, 0] == 20.0
+
+
+@pytest.mark.parametrize("empty", [True, False])
+def test_keep_inside_with_a_full_or_empty_mask_moves_nothing(empty):
+    mask = np.zeros((5, 5), bool) if empty else np.ones((5, 5), bool)
+    out, moved = keep_inside(np.array([[2.0, 2.0]]), mask)
+    assert not moved.any() and out.tolist() == [[2.0, 2.0]]
