@@ -44,9 +44,7 @@ def test_plain_median_drops_one_wrong_member():
 
 def test_decay_gives_the_best_ranked_members_more_say():
     # ranks 0 and 1 agree at x = 0; ranks 2-4 agree at x = 50
-    members = [result(pose(0), 1), result(pose(0), 2)] + [
-        result(pose(50), i) for i in range(3, 6)
-    ]
+    members = [result(pose(0), 1), result(pose(0), 2)] + [result(pose(50), i) for i in range(3, 6)]
     plain = combine(members, SKELETON, k=5, height=200.0, decay=1.0)
     np.testing.assert_allclose(plain.joints, pose(50))
     weighted = combine(members, SKELETON, k=5, height=200.0, decay=0.5)
