@@ -108,10 +108,15 @@ class MatchParams:
     #: alone (tuned on the tud-dev split outside tud-arms: 10.4 -> 7.9 px).
     rank_dist_weight: float = 0.25
     rank_confidence_weight: float = 0.4
-    #: ... - rank_shape_weight * the IoU of the two box-normalised silhouettes (when the query
-    #: has a given silhouette, not an estimated one). With the consensus below, 0.25 took the
-    #: tuning split from 5.28 to 5.08 px.
+    #: ... - rank_shape_weight * the IoU of the two box-normalised silhouettes when the query
+    #: has a given silhouette. With the consensus below, 0.25 took the tuning split from 5.28
+    #: to 5.08 px.
     rank_shape_weight: float = 0.25
+    #: The same for a silhouette GrabCut estimated from a box (its own output, without the
+    #: prior's likely region that widens the search area). Rougher, so it weighs less: tuning
+    #: split with GrabCut silhouettes 6.26 px without it, 6.11 at 0.05, 6.02 at 0.1, 6.14 at
+    #: 0.15, 6.31 at 0.25.
+    rank_estimated_shape_weight: float = 0.1
     mirror: bool = True
     #: A part's transform may move a joint at most this far (a fraction of the person's height)
     #: from where the whole-body alignment puts it; past that the part fit is taken to be

@@ -110,3 +110,23 @@ def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
     # the prior's likely region stays in the search area even where GrabCut lets it go
     placed = place_prior(prior, box, fig.mask.shape)
     assert query.mask[placed > 0.5].all()
+
+
+def test_a_box_query_ranks_by_grabcuts_own_silhouette(walkers):
+    """The shape that ranks is GrabCut's output, not the search area widened by the prior."""
+    from gbdb.imageio import grabcut_mask
+    from gbdb.matching.query import prepare_query
+    from gbdb.prior import shape_code
+
+    fig = walkers[2]
+    prior = mean_silhouette(w.mask for w in walkers[:2])
+    ys, xs = np.nonzero(fig.mask)
+    w, h = xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()
+    box = (xs.min() - 0.1 * w, ys.min() - 0.1 * h, 1.2 * w, 1.2 * h)
+    query = prepare_query(fig.image, bbox=box, prior=prior)
+    placed = place_prior(prior, box, fig.mask.shape)
+    own = grabcut_mask(fig.image, box, prior=placed)
+    np.testing.assert_array_equal(query.shape, shape_code(own))
+    # a plate-subtracted silhouette is not ranked by shape (not measured)
+    plate = np.zeros_like(fig.image)
+    assert prepare_query(fig.image, background=plate).shape is None

@@ -69,7 +69,8 @@ class Query:
     height: float
     bbox: tuple[float, float, float, float] | None = None
     #: (96, 48) bool box-normalised silhouette (``gbdb.prior.shape_code``) when the silhouette
-    #: was given; None when it was estimated or there is none (then it does not rank)
+    #: was given or GrabCut estimated it (ranked with less weight, ``MatchParams``); None for
+    #: background subtraction (not measured) or no foreground, and then it does not rank
     shape: np.ndarray | None = None
 
 
@@ -493,10 +494,13 @@ def match_exemplar(
     conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
     if query.shape is not None and exemplar.shape is not None:
         res.shape_overlap = shape_overlap(query.shape, exemplar.shape)
+    shape_weight = (
+        mp.rank_shape_weight if query.foreground == "mask" else mp.rank_estimated_shape_weight
+    )
     res.score = float(
         result.match_cost
         + mp.rank_dist_weight * result.dist_cost
         - mp.rank_confidence_weight * (float(conf.mean()) if conf.size else 0.0)
-        - mp.rank_shape_weight * (res.shape_overlap if math.isfinite(res.shape_overlap) else 0.0)
+        - shape_weight * (res.shape_overlap if math.isfinite(res.shape_overlap) else 0.0)
     )
     return res

@@ -63,17 +63,21 @@ def prepare_query(
                 f"{w} x {h}"
             )
         fg, how = mask.astype(bool), "mask"
+        shape = shape_code(fg)
     elif background is not None:
         fg, how = imageio.mask_from_background(image, background), "background"
+        shape = None
     elif bbox is not None:
         placed = None if prior is None else place_prior(prior, bbox, (h, w))
         fg, how = imageio.grabcut_mask(image, bbox, prior=placed), "grabcut"
+        # GrabCut's own silhouette ranks; the search area below may be wider.
+        shape = shape_code(fg)
         if placed is not None:
             # GrabCut misses parts whose colours match the scene (dark legs before a dark
             # car); the prior's likely region keeps their edges in the search area.
-            fg |= placed > 0.5
+            fg = fg | (placed > 0.5)
     else:
-        fg, how = None, "none"
+        fg, how, shape = None, "none", None
     if fg is not None and not fg.any():
         raise InputError(f"the query's foreground ({how}) is empty: nothing to match")
     if fg is not None and how == "grabcut":
@@ -107,7 +111,5 @@ def prepare_query(
         foreground=how,
         height=height,
         bbox=box,
-        # Only a given silhouette's shape ranks: GrabCut's is too rough (on the tuning split
-        # with GrabCut silhouettes the overlap term cost 0.16 px: 6.56 without it, 6.72 with).
-        shape=shape_code(fg) if how == "mask" else None,
+        shape=shape,
     )
