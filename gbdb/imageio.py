@@ -18,6 +18,13 @@ from PIL import Image
 from gbdb.errors import InputError, NotFoundError
 from gbdb.prior import PROBABLE_FOREGROUND, SURE_FOREGROUND
 
+#: How much of the box's size around it (each side) GrabCut sees. A local background colour
+#: model separates a walker from the wall behind better than the whole street's, and the
+#: graph is smaller: on the tud-dev tuning split (28 queries, mean-shape prior) the
+#: silhouette IoU went from 0.704 (whole image) to 0.722, at 0.6 of the time; 0.5 and 1.0
+#: gave 0.715 and 0.713.
+GRABCUT_CONTEXT = 0.25
+
 #: Largest image accepted, in pixels (about 8000 x 8000).
 MAX_PIXELS = 64_000_000
 
@@ -174,6 +181,7 @@ def grabcut_mask(
     *,
     prior: np.ndarray | None = None,
     sure_foreground: np.ndarray | None = None,
+    context: float | None = GRABCUT_CONTEXT,
 ) -> np.ndarray:
     """Estimate a person's silhouette from a box with OpenCV's GrabCut.
 
@@ -188,6 +196,9 @@ def grabcut_mask(
         the whole box starts as probable foreground.
     sure_foreground : (H, W) bool, optional
         Pixels known to be the person (the labelled limbs), fixed as foreground.
+    context : float or None
+        GrabCut sees only the box and this fraction of its size around it on each side, so
+        its background colours are those near the person (None: the whole image).
 
     Returns
     -------
@@ -205,20 +216,29 @@ def grabcut_mask(
     y1 = int(np.clip(np.ceil(bbox[1] + bbox[3]), y0 + 1, h))
     if x1 - x0 < 4 or y1 - y0 < 4:
         raise InputError(f"box {bbox} is too small for GrabCut")
-    bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    gc = np.full((h, w), cv2.GC_BGD, np.uint8)
-    inside = np.zeros((h, w), bool)
-    inside[y0:y1, x0:x1] = True
+    # The window GrabCut works in: the box and some context around it.
+    if context is None:
+        wx0, wy0, wx1, wy1 = 0, 0, w, h
+    else:
+        mx, my = context * (x1 - x0), context * (y1 - y0)
+        wx0, wy0 = int(max(0, np.floor(x0 - mx))), int(max(0, np.floor(y0 - my)))
+        wx1, wy1 = int(min(w, np.ceil(x1 + mx))), int(min(h, np.ceil(y1 + my)))
+    window = (slice(wy0, wy1), slice(wx0, wx1))
+    bgr = cv2.cvtColor(np.ascontiguousarray(image[window]), cv2.COLOR_RGB2BGR)
+    gc = np.full(bgr.shape[:2], cv2.GC_BGD, np.uint8)
+    inside = np.zeros(bgr.shape[:2], bool)
+    inside[y0 - wy0 : y1 - wy0, x0 - wx0 : x1 - wx0] = True
     if prior is None:
         gc[inside] = cv2.GC_PR_FGD
     else:
+        p = prior[window]
         gc[inside] = cv2.GC_PR_BGD
-        gc[inside & (prior > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
-        gc[inside & (prior > SURE_FOREGROUND)] = cv2.GC_FGD
+        gc[inside & (p > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
+        gc[inside & (p > SURE_FOREGROUND)] = cv2.GC_FGD
     if sure_foreground is not None:
-        gc[inside & sure_foreground] = cv2.GC_FGD
-    # GrabCut needs some background inside the image; a box covering everything has none.
-    if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
+        gc[inside & sure_foreground[window]] = cv2.GC_FGD
+    # GrabCut needs some background in its window; a box covering all of it has none.
+    if inside.all():
         for edge in (gc[:2, :], gc[-2:, :], gc[:, :2], gc[:, -2:]):
             edge[edge != cv2.GC_FGD] = cv2.GC_BGD
     bgd = np.zeros((1, 65), np.float64)
@@ -226,7 +246,8 @@ def grabcut_mask(
     cv2.setRNGSeed(0)  # GrabCut's GMM initialisation is random: keep results repeatable
     if (gc == cv2.GC_FGD).any() or (gc == cv2.GC_PR_FGD).any():
         cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
-    fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    fg = np.zeros((h, w), bool)
+    fg[window] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     return largest_component(fg)
 
 
