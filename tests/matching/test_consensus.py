@@ -111,3 +111,31 @@ def test_keep_inside_with_a_full_or_empty_mask_moves_nothing(empty):
     mask = np.zeros((5, 5), bool) if empty else np.ones((5, 5), bool)
     out, moved = keep_inside(np.array([[2.0, 2.0]]), mask)
     assert not moved.any() and out.tolist() == [[2.0, 2.0]]
+
+
+def test_a_ranking_keeps_its_estimate_inside_a_given_silhouette(tmp_path):
+    import cv2
+
+    from gbdb.demo import build_demo_database
+    from gbdb.matching.query import prepare_query
+    from gbdb.matching.retrieve import Matcher
+
+    lib, _, held_out = build_demo_database(tmp_path / "db", n=4)
+    # A silhouette thinned so that the limbs' ends fall outside it.
+    thin = cv2.erode(held_out.mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    query = prepare_query(held_out.image, mask=thin, rng=0)
+    ids = [i.id for i in lib.list()]
+    with Matcher(lib, workers=1) as matcher:
+        ranking = matcher.rank(query, ids, top_k=4, seed=0)
+    est = ranking.estimate
+    mp = matcher.params.match
+    free = combine(ranking.results, SKELETON, mp.consensus_k, query.height, mp.consensus_decay)
+    cols, rows = np.floor(est.joints).astype(int).T
+    assert thin[rows, cols].all()
+    outside = ~thin[
+        np.floor(free.joints[:, 1]).astype(int), np.floor(free.joints[:, 0]).astype(int)
+    ]
+    assert outside.any(), "the thinned silhouette should cut off some joint"
+    assert est.moved_inside.tolist() == outside.tolist()
+    np.testing.assert_allclose(est.joints[~outside], free.joints[~outside])
+    lib.db.dispose()
