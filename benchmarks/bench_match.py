@@ -146,8 +146,16 @@ def _worker_cpu(matcher) -> dict[int, float]:
     return {pid: _cpu_of(pid) for pid in procs}
 
 
-def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) -> None:
-    """Wall time of prepare_query + rank against the protocol's exemplars, pool kept."""
+def bench_query(
+    lib, n_queries: int, refine: str | None, workers: int, top_k, foreground: str = "mask"
+) -> None:
+    """Wall time of prepare_query + rank against the protocol's exemplars, pool kept.
+
+    ``foreground="grabcut"``: the query comes with a box only (its silhouette's, 10 % larger on
+    each side) and GrabCut, guided by the library's mean silhouette, estimates the silhouette,
+    as ``gbdb match --bbox`` does.
+    """
+    from gbdb.imageio import mask_bbox
     from gbdb.matching.query import prepare_query
     from gbdb.matching.retrieve import Matcher
 
@@ -155,7 +163,8 @@ def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) ->
     walls, counts, matched, idle = [], [], [], []
     print(
         f"\none query against the protocol's exemplars: {workers} worker(s), "
-        f"refinement: {refine or 'none'}, prefilter K: {'default' if top_k == -1 else top_k}"
+        f"refinement: {refine or 'none'}, prefilter K: {'default' if top_k == -1 else top_k}, "
+        f"query foreground: {foreground}"
     )
     with Matcher(lib, workers=workers, refine=refine) as matcher:
         for k, (q, ex_ids) in enumerate(draws):
@@ -163,7 +172,12 @@ def bench_query(lib, n_queries: int, refine: str | None, workers: int, top_k) ->
             before = _worker_cpu(matcher)
             c0 = time.process_time()
             t0 = time.perf_counter()
-            query = prepare_query(image, mask=mask)
+            if foreground == "grabcut":
+                x, y, w, h = mask_bbox(mask)
+                box = (x - 0.1 * w, y - 0.1 * h, 1.2 * w, 1.2 * h)
+                query = prepare_query(image, bbox=box, prior=lib.silhouette_prior())
+            else:
+                query = prepare_query(image, mask=mask)
             t1 = time.perf_counter()
             ranking = matcher.rank(query, ex_ids, top_k=top_k)
             t2 = time.perf_counter()
@@ -211,6 +225,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--refine", default="auto", help="auto (chains when built), chains, none")
     ap.add_argument("--mirrored", action="store_true", help="pairs: the mirrored exemplar")
     ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
+    ap.add_argument(
+        "--foreground", default="mask", choices=["mask", "grabcut"], help="query: silhouette or box"
+    )
     args = ap.parse_args(argv)
     refine = {"auto": available_refinement(), "none": None}.get(args.refine, args.refine)
     load = os.getloadavg()[0]
@@ -221,7 +238,7 @@ def main(argv: list[str] | None = None) -> None:
         if "pair" in parts:
             bench_pair(lib, args.pairs, refine, args.mirrored)
         if "query" in parts:
-            bench_query(lib, args.queries, refine, args.workers, args.top_k)
+            bench_query(lib, args.queries, refine, args.workers, args.top_k, args.foreground)
         lib.db.dispose()
 
 
