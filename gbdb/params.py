@@ -158,8 +158,10 @@ class MatchParams:
     refine_iqp_method: str = "icm"
     #: Refinement: how many trial angles per part, those of the lowest lower bound (descriptor
     #: and consistency terms alone), get the full IQP; 0 for all of them. Two rather than four:
-    #: 5.09 against 5.06 px on the tuning split, about 40 ms less per pair.
-    refine_keep_trials: int = 2
+    #: 5.09 against 5.06 px on the tuning split, about 40 ms less per pair. One rather than two
+    #: (with the weighted consensus): 4.56 against 4.66 px on the tuning split, tud-arms 5.98
+    #: both, 10-35 ms less per pair in interleaved runs on a noisy machine.
+    refine_keep_trials: int = 1
     #: Refinement: besides its seeded region, a point of a limb may also match within the seed
     #: radius of where the limb turned by the trial angle about its joint puts it. The seeded
     #: regions follow the exemplar's pose and lose a limb turned far from it (a synthetic shin
