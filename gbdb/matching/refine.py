@@ -34,8 +34,10 @@ the mean of the two parts' angles undone: a pair straddling a hinge turned by ``
 keeps a residual of ``delta / 2`` on either side, the least any single angle leaves.
 
 Speed. A lower bound of each trial's objective (every point's best descriptor plus consistency
-term alone) screens the angles: only the ``refine_keep_trials`` lowest get the IQP, which on TUD
-kept the winner of the full search in 125 of 128 parts. ``refine_articulated`` also lets a limb's
+term alone) screens the angles: only the ``refine_keep_trials`` lowest get the IQP. On TUD the
+winner of the full search was the lowest bound's angle in 79 of 128 parts and among the four
+lowest in 125; the default keeps one (the bound picks the angle, the IQP then solves the part
+at it), which on the tud-dev tuning split was as accurate as two and is faster. ``refine_articulated`` also lets a limb's
 points match where the limb turned about its joint puts them (off by default; see params).
 
 Ranking. By default the match keeps the global IQP's cost terms (``refine_rank_cost``): turning
