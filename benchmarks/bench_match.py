@@ -158,6 +158,7 @@ def bench_query(
     from gbdb.imageio import mask_bbox
     from gbdb.matching.query import prepare_query
     from gbdb.matching.retrieve import Matcher
+    from gbdb.prior import drawn_box
 
     draws = protocol_draws(lib, n_queries + 1)
     walls, counts, matched, idle = [], [], [], []
@@ -173,8 +174,7 @@ def bench_query(
             c0 = time.process_time()
             t0 = time.perf_counter()
             if foreground == "grabcut":
-                x, y, w, h = mask_bbox(mask)
-                box = (x - 0.1 * w, y - 0.1 * h, 1.2 * w, 1.2 * h)
+                box = drawn_box(mask_bbox(mask))
                 query = prepare_query(image, bbox=box, prior=lib.silhouette_prior())
             else:
                 query = prepare_query(image, mask=mask)

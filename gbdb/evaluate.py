@@ -26,12 +26,12 @@ from gbdb.formats.labels import joints_array
 from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import Matcher
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import mean_of_normalised, normalised_silhouette
+from gbdb.prior import drawn_box, mean_of_normalised, normalised_silhouette
 from gbdb.skeleton import Skeleton
 
 FOREGROUNDS = ("mask", "grabcut", "none")
-#: GrabCut queries start from the person's box enlarged by this fraction on each side.
-GRABCUT_MARGIN = 0.10
+#: GrabCut queries start from the person's box enlarged by ``gbdb.prior.BOX_MARGIN`` (10 %) on
+#: each side (``drawn_box``), the box a user would draw.
 
 
 @dataclass
@@ -270,19 +270,12 @@ def evaluate(
                     query = prepare_query(image, mask=mask, params=params)
                 elif cfg.foreground == "grabcut":
                     box = imageio.mask_bbox(mask) if not q.mask_estimated else q.bbox
-                    x, y, w, h = box
-                    grow = (
-                        x - GRABCUT_MARGIN * w,
-                        y - GRABCUT_MARGIN * h,
-                        w * (1 + 2 * GRABCUT_MARGIN),
-                        h * (1 + 2 * GRABCUT_MARGIN),
-                    )
                     # The shape prior comes from this query's exemplars only, never itself.
                     for e in ex_ids:
                         if e not in normalised:
                             normalised[e] = normalised_silhouette(library.load_mask(byid[e]))
                     prior = mean_of_normalised(normalised[e] for e in ex_ids)
-                    query = prepare_query(image, bbox=grow, params=params, prior=prior)
+                    query = prepare_query(image, bbox=drawn_box(box), params=params, prior=prior)
                 else:
                     query = prepare_query(image, params=params)
                 ranking = matcher.rank(query, ex_ids, top_k=cfg.top_k, seed=cfg.seed)

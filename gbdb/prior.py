@@ -115,6 +115,13 @@ def mean_of_normalised(silhouettes: Iterable[np.ndarray | None]) -> np.ndarray |
     return (total / n).astype(np.float32)
 
 
+def drawn_box(person: tuple[float, float, float, float], margin: float = BOX_MARGIN):
+    """The box a user draws around a person: ``margin`` of their size larger on each side
+    (the inverse of :func:`person_box`)."""
+    x, y, w, h = person
+    return (x - margin * w, y - margin * h, w * (1 + 2 * margin), h * (1 + 2 * margin))
+
+
 def person_box(bbox: tuple[float, float, float, float], margin: float = BOX_MARGIN):
     """The person's own box inside a box drawn ``margin`` of their size larger on each side."""
     x, y, w, h = bbox

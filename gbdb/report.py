@@ -224,15 +224,13 @@ def best_dict(run: MatchRun) -> dict:
     out = result_dict(best, run.skeleton)
     out["exemplar_joints"] = out.pop("joints")
     out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
-    weights = estimate.weights if estimate.weights is not None else np.ones(len(estimate.members))
     out["consensus_of"] = [
         {"exemplar": e, "mirrored": m, "weight": _num(w)}
-        for (e, m), w in zip(estimate.members, weights, strict=True)
+        for (e, m), w in zip(estimate.members, estimate.weights, strict=True)
     ]
-    moved = estimate.moved_inside
-    out["moved_inside"] = (
-        [] if moved is None else [n for n, f in zip(run.skeleton.joints, moved, strict=True) if f]
-    )
+    out["moved_inside"] = [
+        n for n, f in zip(run.skeleton.joints, estimate.moved_inside, strict=True) if f
+    ]
     out["mean_confidence"] = _num(mean_confidence(estimate))
     return out
 

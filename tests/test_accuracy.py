@@ -89,7 +89,7 @@ def test_shape_prior_makes_grabcut_find_the_person(arms_library):
     """On TUD's low-contrast frames GrabCut from a bare box misses most of the person; the mean
     silhouette of other sequences' exemplars, laid into the box, guides it to the person."""
     from gbdb import imageio
-    from gbdb.prior import mean_silhouette, place_prior
+    from gbdb.prior import drawn_box, mean_silhouette, place_prior
 
     infos = arms_library.list()
     bare, guided = [], []
@@ -97,8 +97,7 @@ def test_shape_prior_makes_grabcut_find_the_person(arms_library):
         others = [i for i in infos if i.sequence != q.sequence]
         prior = mean_silhouette(arms_library.load_mask(i) for i in others[::3])
         image, truth = arms_library.load_image(q), arms_library.load_mask(q)
-        x, y, w, h = imageio.mask_bbox(truth)
-        box = (x - 0.1 * w, y - 0.1 * h, 1.2 * w, 1.2 * h)
+        box = drawn_box(imageio.mask_bbox(truth))
         placed = place_prior(prior, box, truth.shape)
 
         bare.append(_iou(imageio.grabcut_mask(image, box), truth))

@@ -7,6 +7,7 @@ import numpy as np
 from gbdb.imageio import encode_png
 from gbdb.prior import (
     PRIOR_SIZE,
+    drawn_box,
     mean_silhouette,
     person_box,
     place_prior,
@@ -92,16 +93,20 @@ def test_box_only_exemplar_uses_the_library_prior(library, walkers):
     assert info.mask_estimated and iou > 0.5
 
 
+def _box_query_inputs(walkers):
+    """A walker, the mean silhouette of two others, and the walker's box as a user draws it."""
+    from gbdb.imageio import mask_bbox
+
+    fig = walkers[2]
+    return fig, mean_silhouette(w.mask for w in walkers[:2]), drawn_box(mask_bbox(fig.mask))
+
+
 def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
     """GrabCut may miss the legs or take in scenery; the drawn box, not the estimated
     silhouette, says where the person is and how tall (the whole-body alignment uses it)."""
     from gbdb.matching.query import SCALE_PER_HEIGHT, prepare_query
 
-    fig = walkers[2]
-    prior = mean_silhouette(w.mask for w in walkers[:2])
-    ys, xs = np.nonzero(fig.mask)
-    w, h = xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()
-    box = (xs.min() - 0.1 * w, ys.min() - 0.1 * h, 1.2 * w, 1.2 * h)
+    fig, prior, box = _box_query_inputs(walkers)
     query = prepare_query(fig.image, bbox=box, prior=prior)
     assert query.foreground == "grabcut"
     np.testing.assert_allclose(query.bbox, person_box(box), atol=1e-9)
@@ -118,11 +123,7 @@ def test_a_box_query_ranks_by_grabcuts_own_silhouette(walkers):
     from gbdb.matching.query import prepare_query
     from gbdb.prior import shape_code
 
-    fig = walkers[2]
-    prior = mean_silhouette(w.mask for w in walkers[:2])
-    ys, xs = np.nonzero(fig.mask)
-    w, h = xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()
-    box = (xs.min() - 0.1 * w, ys.min() - 0.1 * h, 1.2 * w, 1.2 * h)
+    fig, prior, box = _box_query_inputs(walkers)
     query = prepare_query(fig.image, bbox=box, prior=prior)
     placed = place_prior(prior, box, fig.mask.shape)
     own = grabcut_mask(fig.image, box, prior=placed)

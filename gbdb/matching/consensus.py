@@ -20,7 +20,7 @@ joints are first put in the side assignment closer to the best match's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,9 +51,9 @@ class PoseEstimate:
     joints: np.ndarray
     confidence: np.ndarray
     spread: np.ndarray
-    members: list[tuple[int, bool]] = field(default_factory=list)
-    weights: np.ndarray | None = None
-    moved_inside: np.ndarray | None = None
+    members: list[tuple[int, bool]]
+    weights: np.ndarray
+    moved_inside: np.ndarray
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -164,18 +164,18 @@ def keep_inside(joints: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.nd
     moved : (J,) bool
     """
     out = np.array(joints, dtype=np.float64, copy=True)
-    moved = np.zeros(len(out), bool)
     h, w = mask.shape
+    placed = np.isfinite(out).all(axis=1)
+    cols = np.floor(np.where(placed, out[:, 0], -1)).astype(np.int64)
+    rows = np.floor(np.where(placed, out[:, 1], -1)).astype(np.int64)
+    in_image = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    on = np.zeros(len(out), bool)
+    on[in_image] = mask[rows[in_image], cols[in_image]]
+    moved = placed & ~on
+    if not moved.any() or not mask.any():
+        return out, np.zeros(len(out), bool)
     ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return out, moved
     centres = np.stack([xs + 0.5, ys + 0.5], axis=1)
-    for j, (x, y) in enumerate(out):
-        if not (np.isfinite(x) and np.isfinite(y)):
-            continue
-        col, row = int(np.floor(x)), int(np.floor(y))
-        if 0 <= col < w and 0 <= row < h and mask[row, col]:
-            continue
-        out[j] = centres[np.argmin((centres[:, 0] - x) ** 2 + (centres[:, 1] - y) ** 2)]
-        moved[j] = True
+    for j in np.flatnonzero(moved):
+        out[j] = centres[np.argmin(((centres - out[j]) ** 2).sum(axis=1))]
     return out, moved

@@ -15,7 +15,7 @@
    the median offset of the RANSAC inliers near it (:func:`local_joints`).
 
 The ranking combines the matches of one query (``retrieve.py``), and the estimate is the
-per-joint median of the best few (``consensus.py``).
+per-joint weighted median of the best few (``consensus.py``).
 
 The refinement with per-part rotation (3.3.2) plugs in between 3 and 4 (``refine.py``).
 

@@ -309,7 +309,7 @@ class Matcher:
             estimate = combine(
                 results, skeleton, mp.consensus_k, query.height, decay=mp.consensus_decay
             )
-            if estimate is not None and query.foreground == "mask" and query.mask is not None:
+            if estimate is not None and query.foreground == "mask":
                 # Only a given silhouette bounds the joints: an estimated one (GrabCut,
                 # background subtraction) may cut off the very limb (tud-arms with GrabCut
                 # silhouettes: 9.06 -> 9.10 px when bounded by them).
