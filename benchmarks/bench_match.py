@@ -175,7 +175,7 @@ def bench_query(
             t0 = time.perf_counter()
             if foreground == "grabcut":
                 box = drawn_box(mask_bbox(mask))
-                query = prepare_query(image, bbox=box, prior=lib.silhouette_prior())
+                query = prepare_query(image, bbox=box, prior=lib.shape_prior())
             else:
                 query = prepare_query(image, mask=mask)
             t1 = time.perf_counter()

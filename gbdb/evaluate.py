@@ -26,7 +26,7 @@ from gbdb.formats.labels import joints_array
 from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import Matcher
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import drawn_box, mean_of_normalised, normalised_silhouette
+from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect
 from gbdb.skeleton import Skeleton
 
 FOREGROUNDS = ("mask", "grabcut", "none")
@@ -232,7 +232,7 @@ def evaluate(
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
     byid = {i.id: i for i in infos}
-    normalised: dict[int, np.ndarray | None] = {}  # exemplars' normalised silhouettes, read once
+    normalised: dict[int, tuple | None] = {}  # exemplars' normalised silhouettes, read once
     templates = sorted({i.template for i in infos})
     if len(templates) > 1:
         raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
@@ -273,8 +273,8 @@ def evaluate(
                     # The shape prior comes from this query's exemplars only, never itself.
                     for e in ex_ids:
                         if e not in normalised:
-                            normalised[e] = normalised_silhouette(library.load_mask(byid[e]))
-                    prior = mean_of_normalised(normalised[e] for e in ex_ids)
+                            normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
+                    prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
                     query = prepare_query(image, bbox=drawn_box(box), params=params, prior=prior)
                 else:
                     query = prepare_query(image, params=params)

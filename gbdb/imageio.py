@@ -16,7 +16,7 @@ import numpy as np
 from PIL import Image
 
 from gbdb.errors import InputError, NotFoundError
-from gbdb.prior import PROBABLE_FOREGROUND, SURE_FOREGROUND
+from gbdb.prior import PROBABLE_FOREGROUND, SURE_BACKGROUND, SURE_FOREGROUND
 
 #: How much of the box's size around it (each side) GrabCut sees. A local background colour
 #: model separates a walker from the wall behind better than the whole street's, and the
@@ -192,8 +192,9 @@ def grabcut_mask(
     prior : (H, W) float in [0, 1], optional
         How likely each pixel is the person (``gbdb.prior.place_prior``): above
         ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
-        as probable foreground and the rest of the box as probable background. Without a prior
-        the whole box starts as probable foreground.
+        as probable foreground, below ``SURE_BACKGROUND`` it is fixed as background and the
+        rest of the box starts as probable background. Without a prior the whole box starts as
+        probable foreground.
     sure_foreground : (H, W) bool, optional
         Pixels known to be the person (the labelled limbs), fixed as foreground.
     context : float or None
@@ -233,6 +234,7 @@ def grabcut_mask(
     else:
         p = prior[window]
         gc[inside] = cv2.GC_PR_BGD
+        gc[inside & (p < SURE_BACKGROUND)] = cv2.GC_BGD
         gc[inside & (p > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
         gc[inside & (p > SURE_FOREGROUND)] = cv2.GC_FGD
     if sure_foreground is not None:

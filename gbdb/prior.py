@@ -21,6 +21,7 @@ graph cuts. SIGGRAPH 2004.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -33,6 +34,17 @@ BOX_MARGIN = 0.10
 #: Prior probability above which a pixel is marked surely foreground, and above which probably.
 SURE_FOREGROUND = 0.8
 PROBABLE_FOREGROUND = 0.15
+#: Prior probability below which a pixel of the drawn box is marked surely background: hardly
+#: any exemplar's silhouette reaches it (the box's margin, where the prior is zero, included).
+#: Without it GrabCut took in whole stretches of a textured wall; on the tud-dev tuning split
+#: (55 queries) the silhouette IoU went from 0.724 to 0.772 and GrabCut-query accuracy from
+#: 5.99 to 5.80 px (0.01: 0.773, 0.06: 0.770, 0.1: 0.760; the person's box alone, margin
+#: left probable: 0.763 and 5.89 px).
+SURE_BACKGROUND = 0.03
+#: How many exemplars, those whose box is closest in shape (width over height) to the query's,
+#: make the prior laid into a box. A wide box is a long stride or a reaching arm, and a prior
+#: averaged over every pose puts the torso where the stride's back leg is.
+PRIOR_NEAREST = 30
 
 
 def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
@@ -158,6 +170,105 @@ def place_prior(
     if xs1 > xs0 and ys1 > ys0:
         out[ys0:ys1, xs0:xs1] = resized[ys0 - y0 : ys1 - y0, xs0 - x0 : xs1 - x0]
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class ShapePrior:
+    """Box-normalised silhouettes of exemplars, to lay a prior into a query's box.
+
+    Attributes
+    ----------
+    silhouettes : (N, 128, 64) float32 in [0, 1]
+        :func:`normalised_silhouette` of each exemplar.
+    aspects : (N,) float
+        Width over height of each exemplar's silhouette box.
+    """
+
+    silhouettes: np.ndarray
+    aspects: np.ndarray
+
+    @classmethod
+    def from_masks(cls, masks: Iterable[np.ndarray]) -> ShapePrior | None:
+        """The prior of some silhouettes ((H, W) bool each); None when all are empty."""
+        return cls.from_normalised(normalised_with_aspect(m) for m in masks)
+
+    @classmethod
+    def from_normalised(cls, items: Iterable[tuple[np.ndarray, float] | None]) -> ShapePrior | None:
+        """The prior of (normalised silhouette, aspect) pairs; None entries are skipped."""
+        kept = [it for it in items if it is not None]
+        if not kept:
+            return None
+        return cls(
+            np.stack([np.asarray(s, np.float32) for s, _ in kept]),
+            np.array([a for _, a in kept], np.float64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.silhouettes)
+
+    def mean(self) -> np.ndarray:
+        """(128, 64) float32, the mean of all silhouettes and their mirror images."""
+        return mean_of_normalised(self.silhouettes)
+
+    def nearest(self, bbox: tuple[float, float, float, float], n: int = PRIOR_NEAREST):
+        """The silhouettes whose box is most like the person's inside ``bbox`` (as drawn).
+
+        Returns
+        -------
+        (n', 128, 64) float32, closest first, n' = min(n, N)
+        """
+        _, _, w, h = person_box(bbox)
+        aspect = max(w, 1e-6) / max(h, 1e-6)
+        order = np.argsort(np.abs(np.log(np.maximum(self.aspects, 1e-6) / aspect)), kind="stable")
+        return self.silhouettes[order[:n]]
+
+    def for_box(self, bbox: tuple[float, float, float, float], n: int = PRIOR_NEAREST):
+        """The two priors for a drawn box: symmetric, and facing one way.
+
+        Returns
+        -------
+        symmetric : (128, 64) float32
+            The mean of the ``n`` nearest silhouettes and their mirror images.
+        facing : (128, 64) float32
+            The mean of the same silhouettes, each turned (mirrored or not) to agree with the
+            others (:func:`facing_mean`); its mirror image faces the other way.
+        """
+        near = self.nearest(bbox, n)
+        return mean_of_normalised(near), facing_mean(near)
+
+
+def normalised_with_aspect(mask: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """:func:`normalised_silhouette` of an (H, W) bool mask and its box's width over height;
+    None for an empty mask."""
+    crop = _crop(mask)
+    if crop is None:
+        return None
+    return normalised_silhouette(crop), crop.shape[1] / crop.shape[0]
+
+
+def facing_mean(silhouettes: np.ndarray, iterations: int = 4) -> np.ndarray:
+    """The mean of silhouettes each mirrored or not so that they all face the same way.
+
+    A symmetric prior (a silhouette averaged with its mirror image) puts the head in the middle
+    of the box even when a long stride puts it near one side; one that faces a way keeps it
+    there. Starting from the first silhouette, each is flipped when its mirror image agrees
+    better (a larger overlap) with the current mean, and the mean is taken again.
+
+    Parameters
+    ----------
+    silhouettes : (N, 128, 64) float, N >= 1
+
+    Returns
+    -------
+    (128, 64) float32
+    """
+    s = np.asarray(silhouettes, np.float32)
+    ref = s[0]
+    for _ in range(iterations):
+        flip = (s * ref).sum((1, 2)) < (s[:, :, ::-1] * ref).sum((1, 2))
+        turned = np.where(flip[:, None, None], s[:, :, ::-1], s)
+        ref = turned.mean(0)
+    return ref.astype(np.float32)
 
 
 def skeleton_foreground(

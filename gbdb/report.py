@@ -145,8 +145,8 @@ def run_match(
         The foreground is empty or the image has no edges (from :func:`prepare_query`).
     """
     t0 = time.perf_counter()
-    # A box alone is turned into a silhouette by GrabCut guided by the exemplars' mean shape.
-    prior = library.silhouette_prior() if mask is None and background is None else None
+    # A box alone is turned into a silhouette by GrabCut guided by the exemplars' shapes.
+    prior = library.shape_prior() if mask is None and background is None else None
     query = prepare_query(
         image,
         mask=mask,

@@ -86,25 +86,33 @@ def test_no_query_matches_its_own_sequence(arms_library):
 
 
 def test_shape_prior_makes_grabcut_find_the_person(arms_library):
-    """On TUD's low-contrast frames GrabCut from a bare box misses most of the person; the mean
-    silhouette of other sequences' exemplars, laid into the box, guides it to the person."""
+    """On TUD's low-contrast frames GrabCut from a bare box misses most of the person; the
+    silhouettes of other sequences' exemplars, laid into the box, guide it to the person, and
+    those shaped like the box and facing the person's way guide it better than the mean of all
+    (gbdb.segment)."""
     from gbdb import imageio
-    from gbdb.prior import drawn_box, mean_silhouette, place_prior
+    from gbdb.prior import ShapePrior, drawn_box, place_prior
+    from gbdb.segment import estimate_silhouette
 
     infos = arms_library.list()
-    bare, guided = [], []
+    bare, mean, facing = [], [], []
     for q in infos[::10]:
         others = [i for i in infos if i.sequence != q.sequence]
-        prior = mean_silhouette(arms_library.load_mask(i) for i in others[::3])
+        prior = ShapePrior.from_masks(arms_library.load_mask(i) for i in others[::3])
         image, truth = arms_library.load_image(q), arms_library.load_mask(q)
         box = drawn_box(imageio.mask_bbox(truth))
-        placed = place_prior(prior, box, truth.shape)
+        placed = place_prior(prior.mean(), box, truth.shape)
 
         bare.append(_iou(imageio.grabcut_mask(image, box), truth))
-        guided.append(_iou(imageio.grabcut_mask(image, box, prior=placed), truth))
-    print(f"GrabCut IoU: bare box {np.mean(bare):.2f}, with the shape prior {np.mean(guided):.2f}")
-    assert np.mean(guided) > 0.5
-    assert np.mean(guided) > np.mean(bare) + 0.2
+        mean.append(_iou(imageio.grabcut_mask(image, box, prior=placed), truth))
+        facing.append(_iou(estimate_silhouette(image, box, prior), truth))
+    print(
+        f"GrabCut IoU: bare box {np.mean(bare):.2f}, with the mean silhouette "
+        f"{np.mean(mean):.2f}, with the nearest facing the person's way {np.mean(facing):.2f}"
+    )
+    assert np.mean(mean) > 0.5
+    assert np.mean(mean) > np.mean(bare) + 0.2
+    assert np.mean(facing) > np.mean(mean) + 0.03
 
 
 def _iou(a, b):

@@ -1,4 +1,5 @@
-"""The GrabCut shape priors: the library's mean silhouette and the labelled limbs."""
+"""The GrabCut shape priors: the exemplars' silhouettes (nearest in box shape, facing the
+person's way) and the labelled limbs."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ import numpy as np
 from gbdb.imageio import encode_png
 from gbdb.prior import (
     PRIOR_SIZE,
+    SURE_BACKGROUND,
+    ShapePrior,
     drawn_box,
+    facing_mean,
     mean_silhouette,
     person_box,
     place_prior,
@@ -66,16 +70,19 @@ def test_skeleton_foreground_draws_only_labelled_limbs():
 def test_library_prior_ignores_estimated_silhouettes(library, walkers):
     from gbdb.demo import figure_joints
 
-    assert library.silhouette_prior() is None
+    assert library.shape_prior() is None
     given = walkers[0]
     library.add_exemplar(encode_png(given.image), mask=given.mask)
-    first = library.silhouette_prior()
-    np.testing.assert_allclose(first, mean_silhouette([given.mask]), atol=1e-6)
+    first = library.shape_prior()
+    assert len(first) == 1
+    np.testing.assert_allclose(first.mean(), mean_silhouette([given.mask]), atol=1e-6)
     # an exemplar whose silhouette GrabCut estimated does not feed the prior
     other = walkers[1]
     info = library.add_exemplar(encode_png(other.image), joints=figure_joints(other))
     assert info.mask_estimated
-    np.testing.assert_allclose(library.silhouette_prior(), first, atol=1e-6)
+    again = library.shape_prior()
+    assert len(again) == 1
+    np.testing.assert_allclose(again.silhouettes, first.silhouettes, atol=1e-6)
 
 
 def test_box_only_exemplar_uses_the_library_prior(library, walkers):
@@ -94,11 +101,11 @@ def test_box_only_exemplar_uses_the_library_prior(library, walkers):
 
 
 def _box_query_inputs(walkers):
-    """A walker, the mean silhouette of two others, and the walker's box as a user draws it."""
+    """A walker, the shape prior of two others, and the walker's box as a user draws it."""
     from gbdb.imageio import mask_bbox
 
     fig = walkers[2]
-    return fig, mean_silhouette(w.mask for w in walkers[:2]), drawn_box(mask_bbox(fig.mask))
+    return fig, ShapePrior.from_masks(w.mask for w in walkers[:2]), drawn_box(mask_bbox(fig.mask))
 
 
 def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
@@ -113,21 +120,71 @@ def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
     assert query.height == query.bbox[3]
     assert abs(query.features.scale - SCALE_PER_HEIGHT * query.height) < 1e-6
     # the prior's likely region stays in the search area even where GrabCut lets it go
-    placed = place_prior(prior, box, fig.mask.shape)
+    placed = place_prior(prior.mean(), box, fig.mask.shape)
     assert query.mask[placed > 0.5].all()
 
 
 def test_a_box_query_ranks_by_grabcuts_own_silhouette(walkers):
     """The shape that ranks is GrabCut's output, not the search area widened by the prior."""
-    from gbdb.imageio import grabcut_mask
     from gbdb.matching.query import prepare_query
     from gbdb.prior import shape_code
+    from gbdb.segment import estimate_silhouette
 
     fig, prior, box = _box_query_inputs(walkers)
     query = prepare_query(fig.image, bbox=box, prior=prior)
-    placed = place_prior(prior, box, fig.mask.shape)
-    own = grabcut_mask(fig.image, box, prior=placed)
+    own = estimate_silhouette(fig.image, box, prior)
     np.testing.assert_array_equal(query.shape, shape_code(own))
+    assert (query.mask & ~own).any(), "the search area is wider than GrabCut's own output"
     # a plate-subtracted silhouette is not ranked by shape (not measured)
     plate = np.zeros_like(fig.image)
     assert prepare_query(fig.image, background=plate).shape is None
+
+
+def test_facing_mean_turns_every_silhouette_the_same_way():
+    from gbdb.prior import normalised_silhouette
+
+    lopsided = normalised_silhouette(_person())
+    # the same shape, half of the copies mirrored: the symmetric mean loses which way it faces
+    stack = np.stack([lopsided, lopsided[:, ::-1], lopsided, lopsided[:, ::-1]])
+    facing = facing_mean(stack)
+    np.testing.assert_allclose(facing, lopsided, atol=1e-6)
+    assert np.abs(facing - facing[:, ::-1]).max() > 0.9
+
+
+def test_the_prior_for_a_box_comes_from_the_exemplars_shaped_like_it():
+    narrow = _person(shape=(120, 120), box=(50, 10, 20, 100))  # 0.2 wide per unit of height
+    wide = _person(shape=(120, 120), box=(10, 10, 100, 100))  # square
+    prior = ShapePrior.from_masks([narrow] * 3 + [wide] * 3)
+    assert len(prior) == 6
+    np.testing.assert_allclose(prior.aspects, [0.2] * 3 + [1.0] * 3)
+    # a square drawn box (10 % margin each side) holds a square person
+    near = prior.nearest(drawn_box((0.0, 0.0, 50.0, 50.0)), n=3)
+    np.testing.assert_allclose(near, prior.silhouettes[3:])
+    near = prior.nearest(drawn_box((0.0, 0.0, 11.0, 50.0)), n=2)
+    np.testing.assert_allclose(near, prior.silhouettes[:2])
+    symmetric, facing = prior.for_box(drawn_box((0.0, 0.0, 50.0, 50.0)), n=3)
+    np.testing.assert_allclose(symmetric, symmetric[:, ::-1], atol=1e-6)
+    np.testing.assert_allclose(facing, prior.silhouettes[3], atol=1e-6)
+    assert ShapePrior.from_masks([np.zeros((5, 5), bool)]) is None
+
+
+def test_grabcut_never_takes_what_no_exemplar_reaches():
+    """A pixel of the box where the prior is below SURE_BACKGROUND stays background even in
+    the person's colour (a wall the colour of their coat)."""
+    from gbdb.imageio import grabcut_mask
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 60, (120, 120, 3)).astype(np.uint8)
+    image[20:100, 40:80] = (200, 30, 30)  # the person
+    image[20:50, 80:100] = (200, 30, 30)  # scenery of the same colour, touching them
+    prior = np.zeros((120, 120), np.float32)
+    prior[20:100, 40:80] = 0.9
+    prior[20:50, 80:100] = SURE_BACKGROUND / 2
+    free = prior.copy()
+    free[20:50, 80:100] = SURE_BACKGROUND * 2
+    box = (30.0, 10.0, 80.0, 100.0)
+    held = grabcut_mask(image, box, prior=prior)
+    loose = grabcut_mask(image, box, prior=free)
+    assert held[25:95, 45:75].all()
+    assert not held[20:50, 80:100].any()
+    assert loose[25:45, 85:95].all(), "just above the threshold GrabCut may take it"

@@ -12,13 +12,15 @@ from gbdb.errors import InputError
 from gbdb.features import extract_features
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import person_box, place_prior, shape_code
+from gbdb.prior import ShapePrior, person_box, place_prior, shape_code
+from gbdb.segment import estimate_person
 
 #: With no foreground the person's height is unknown: take this fraction of the image height.
 NO_FOREGROUND_HEIGHT = 0.8
 #: A person's scale (sqrt of the silhouette's area) per pixel of height: 0.417 on average over
 #: the tud-dev tuning split's silhouettes (people walking, seen from the side).
 SCALE_PER_HEIGHT = 0.417
+_WIDEN = "mean"
 
 
 def prepare_query(
@@ -29,7 +31,7 @@ def prepare_query(
     bbox: tuple[float, float, float, float] | None = None,
     params: Params = DEFAULT,
     rng: int = 0,
-    prior: np.ndarray | None = None,
+    prior: ShapePrior | None = None,
 ) -> Query:
     """Features of a query image with the best foreground it comes with.
 
@@ -39,9 +41,9 @@ def prepare_query(
     mask : (H, W) bool, the person's silhouette
     background : (H, W, 3) uint8, an empty plate of the scene (background subtraction)
     bbox : (x, y, w, h), a box around the person: GrabCut estimates the silhouette
-    prior : (128, 64) float, a mean silhouette (``Library.silhouette_prior``) that guides
-        GrabCut inside ``bbox``; without it GrabCut starts from the bare box, which fails on
-        low-contrast scenes (``gbdb.prior``)
+    prior : ShapePrior, the exemplars' silhouettes (``Library.shape_prior``) that guide
+        GrabCut inside ``bbox`` (``gbdb.segment``); without it GrabCut starts from the bare
+        box, which fails on low-contrast scenes
     params : Params
     rng : seed of the sampling
 
@@ -68,10 +70,12 @@ def prepare_query(
         fg, how = imageio.mask_from_background(image, background), "background"
         shape = None
     elif bbox is not None:
-        placed = None if prior is None else place_prior(prior, bbox, (h, w))
-        fg, how = imageio.grabcut_mask(image, bbox, prior=placed), "grabcut"
+        fg, placed = estimate_person(image, bbox, prior)
+        how = "grabcut"
         # GrabCut's own silhouette ranks; the search area below may be wider.
         shape = shape_code(fg)
+        if placed is not None and _WIDEN == "mean":
+            placed = place_prior(prior.mean(), bbox, (h, w))
         if placed is not None:
             # GrabCut misses parts whose colours match the scene (dark legs before a dark
             # car); the prior's likely region keeps their edges in the search area.

@@ -34,7 +34,8 @@ from gbdb.errors import (
 from gbdb.formats.labels import JointLabel, joints_array, validate_joints
 from gbdb.params import DEFAULT, Params, descriptor_hash
 from gbdb.partmasks import default_part_masks
-from gbdb.prior import mean_silhouette, place_prior, skeleton_foreground
+from gbdb.prior import ShapePrior, skeleton_foreground
+from gbdb.segment import estimate_silhouette
 from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import Database
@@ -368,15 +369,15 @@ class Library:
         shape = (info.height, info.width)
         return {p: imageio.load_mask(f, shape) for p, f in info.part_mask_files.items()}
 
-    def silhouette_prior(self, max_masks: int = PRIOR_MASKS) -> np.ndarray | None:
-        """The mean of the exemplars' given silhouettes, for GrabCut (``gbdb.prior``).
+    def shape_prior(self, max_masks: int = PRIOR_MASKS) -> ShapePrior | None:
+        """The exemplars' given silhouettes, for GrabCut (``gbdb.prior``, ``gbdb.segment``).
 
         Only silhouettes that were not themselves estimated count. At most ``max_masks`` are
         read, evenly spaced by id so the result does not depend on when it is asked.
 
         Returns
         -------
-        (128, 64) float32 in [0, 1], or None when no exemplar has a given silhouette
+        ShapePrior, or None when no exemplar has a given silhouette
         """
         infos = [i for i in self.list() if not i.mask_estimated]
         if not infos:
@@ -385,7 +386,7 @@ class Library:
         chosen = infos[::step]
         key = (max_masks, tuple(i.id for i in chosen))
         if self._prior_cache is None or self._prior_cache[0] != key:
-            self._prior_cache = (key, mean_silhouette(self.load_mask(i) for i in chosen))
+            self._prior_cache = (key, ShapePrior.from_masks(self.load_mask(i) for i in chosen))
         return self._prior_cache[1]
 
     # -- adding ------------------------------------------------------------------------------
@@ -585,7 +586,8 @@ class Library:
         """GrabCut inside ``box``, guided by the labelled limbs and the shape prior.
 
         The limbs between labelled joints are surely the person. A box drawn around the person
-        also gets the library's mean silhouette laid into it; a box derived from the joints
+        also gets the library's shape prior laid into it (``gbdb.segment``); a box derived from
+        the joints
         does not (the head top and the feet lie past their joints, so the person does not fill
         it the way the prior assumes).
         """
@@ -595,11 +597,8 @@ class Library:
             jxy, _ = joints_array(joints, skel)
             limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
             sure = skeleton_foreground(jxy, limbs, (h, w), box[3])
-        prior = None
-        if not from_joints:
-            mean = self.silhouette_prior()
-            prior = None if mean is None else place_prior(mean, box, (h, w))
-        return imageio.grabcut_mask(pixels, box, prior=prior, sure_foreground=sure)
+        prior = None if from_joints else self.shape_prior()
+        return estimate_silhouette(pixels, box, prior, sure_foreground=sure)
 
     def _extract(self, pixels: np.ndarray, silhouette: np.ndarray, image_sha: str):
         from gbdb.features import extract_features
