@@ -43,7 +43,11 @@ PROBABLE_FOREGROUND = 0.15
 SURE_BACKGROUND = 0.03
 #: How many exemplars, those whose box is closest in shape (width over height) to the query's,
 #: make the prior laid into a box. A wide box is a long stride or a reaching arm, and a prior
-#: averaged over every pose puts the torso where the stride's back leg is.
+#: averaged over every pose puts the torso where the stride's back leg is. Tuning split IoU
+#: (with the prior facing the person's way, ``gbdb.segment``): 0.776 at 5, 0.793 at 10, 0.800
+#: at 15, 0.790 at 20, 0.789 at 30, 0.772 with all (35-56) exemplars; but GrabCut-query
+#: accuracy 5.68 px at 15 against 5.35 at 30, whose wider likely region (it also widens the
+#: search area) keeps more of a limb's edges.
 PRIOR_NEAREST = 30
 
 

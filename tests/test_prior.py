@@ -119,9 +119,13 @@ def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
     np.testing.assert_allclose(query.bbox, person_box(box), atol=1e-9)
     assert query.height == query.bbox[3]
     assert abs(query.features.scale - SCALE_PER_HEIGHT * query.height) < 1e-6
-    # the prior's likely region stays in the search area even where GrabCut lets it go
-    placed = place_prior(prior.mean(), box, fig.mask.shape)
+    # the likely region of the prior that guided GrabCut stays in the search area even where
+    # GrabCut lets it go
+    from gbdb.segment import estimate_person
+
+    own, placed = estimate_person(fig.image, box, prior)
     assert query.mask[placed > 0.5].all()
+    assert query.mask[own].all()
 
 
 def test_a_box_query_ranks_by_grabcuts_own_silhouette(walkers):
@@ -188,3 +192,25 @@ def test_grabcut_never_takes_what_no_exemplar_reaches():
     assert held[25:95, 45:75].all()
     assert not held[20:50, 80:100].any()
     assert loose[25:45, 85:95].all(), "just above the threshold GrabCut may take it"
+
+
+def test_grabcut_is_guided_by_the_prior_facing_the_persons_way():
+    """Exemplars all facing one way, a person facing the other: the rough first pass tells,
+    and the second pass runs with the prior turned to the person."""
+    from gbdb.imageio import mask_bbox
+    from gbdb.segment import estimate_person
+
+    rng = np.random.default_rng(1)
+    truth = _person(shape=(120, 100), box=(30, 15, 40, 90))  # top half on its left side
+    image = rng.integers(0, 80, (120, 100, 3)).astype(np.uint8)
+    image[truth] = (40, 40, 220)
+    others = [
+        _person(shape=(120, 100), box=b)[:, ::-1] for b in ((20, 10, 40, 90), (25, 5, 44, 99))
+    ]
+    prior = ShapePrior.from_masks(others)
+    box = drawn_box(mask_bbox(truth))
+    mask, placed = estimate_person(image, box, prior)
+    x, y, w, h = (int(v) for v in mask_bbox(truth))
+    left, right = placed[y : y + h // 2, x : x + w // 2], placed[y : y + h // 2, x + w // 2 : x + w]
+    assert left.mean() > right.mean() + 0.5, "the prior faces the person, not the exemplars"
+    assert (mask & truth).sum() / (mask | truth).sum() > 0.9

@@ -12,7 +12,7 @@ from gbdb.errors import InputError
 from gbdb.features import extract_features
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import ShapePrior, person_box, place_prior, shape_code
+from gbdb.prior import ShapePrior, person_box, shape_code
 from gbdb.segment import estimate_person
 
 #: With no foreground the person's height is unknown: take this fraction of the image height.
@@ -20,7 +20,6 @@ NO_FOREGROUND_HEIGHT = 0.8
 #: A person's scale (sqrt of the silhouette's area) per pixel of height: 0.417 on average over
 #: the tud-dev tuning split's silhouettes (people walking, seen from the side).
 SCALE_PER_HEIGHT = 0.417
-_WIDEN = "mean"
 
 
 def prepare_query(
@@ -74,11 +73,11 @@ def prepare_query(
         how = "grabcut"
         # GrabCut's own silhouette ranks; the search area below may be wider.
         shape = shape_code(fg)
-        if placed is not None and _WIDEN == "mean":
-            placed = place_prior(prior.mean(), bbox, (h, w))
         if placed is not None:
             # GrabCut misses parts whose colours match the scene (dark legs before a dark
-            # car); the prior's likely region keeps their edges in the search area.
+            # car); the likely region of the prior that guided it (shaped like the box and
+            # facing the person's way) keeps their edges in the search area. The symmetric
+            # mean of all exemplars here instead: tuning split 5.74 px against 5.35.
             fg = fg | (placed > 0.5)
     else:
         fg, how, shape = None, "none", None
