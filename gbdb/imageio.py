@@ -182,6 +182,7 @@ def grabcut_mask(
     prior: np.ndarray | None = None,
     sure_foreground: np.ndarray | None = None,
     context: float | None = GRABCUT_CONTEXT,
+    sure_background: float = SURE_BACKGROUND,
 ) -> np.ndarray:
     """Estimate a person's silhouette from a box with OpenCV's GrabCut.
 
@@ -192,7 +193,7 @@ def grabcut_mask(
     prior : (H, W) float in [0, 1], optional
         How likely each pixel is the person (``gbdb.prior.place_prior``): above
         ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
-        as probable foreground, below ``SURE_BACKGROUND`` it is fixed as background and the
+        as probable foreground, below ``sure_background`` it is fixed as background and the
         rest of the box starts as probable background. Without a prior the whole box starts as
         probable foreground.
     sure_foreground : (H, W) bool, optional
@@ -200,6 +201,8 @@ def grabcut_mask(
     context : float or None
         GrabCut sees only the box and this fraction of its size around it on each side, so
         its background colours are those near the person (None: the whole image).
+    sure_background : float
+        See ``prior``; 0 fixes none of the box as background.
 
     Returns
     -------
@@ -234,7 +237,7 @@ def grabcut_mask(
     else:
         p = prior[window]
         gc[inside] = cv2.GC_PR_BGD
-        gc[inside & (p < SURE_BACKGROUND)] = cv2.GC_BGD
+        gc[inside & (p < sure_background)] = cv2.GC_BGD
         gc[inside & (p > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
         gc[inside & (p > SURE_FOREGROUND)] = cv2.GC_FGD
     if sure_foreground is not None:

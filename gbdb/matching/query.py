@@ -20,6 +20,9 @@ NO_FOREGROUND_HEIGHT = 0.8
 #: A person's scale (sqrt of the silhouette's area) per pixel of height: 0.417 on average over
 #: the tud-dev tuning split's silhouettes (people walking, seen from the side).
 SCALE_PER_HEIGHT = 0.417
+#: A box query's search area: GrabCut's silhouette and where the prior exceeds this. Tuning
+#: split: 5.61 px at 0.3, 5.37 at 0.5, 5.68 at 0.7.
+LIKELY_PRIOR = 0.5
 
 
 def prepare_query(
@@ -78,7 +81,7 @@ def prepare_query(
             # car); the likely region of the prior that guided it (shaped like the box and
             # facing the person's way) keeps their edges in the search area. The symmetric
             # mean of all exemplars here instead: tuning split 5.74 px against 5.35.
-            fg = fg | (placed > 0.5)
+            fg = fg | (placed > LIKELY_PRIOR)
     else:
         fg, how, shape = None, "none", None
     if fg is not None and not fg.any():
