@@ -68,7 +68,11 @@ def add_exemplar(
         Path | None, typer.Option(help="Empty background plate for background subtraction.")
     ] = None,
     bbox: Annotated[
-        str | None, typer.Option(help="Person box x,y,w,h (GrabCut estimates the silhouette).")
+        str | None,
+        typer.Option(
+            help="Person box x,y,w,h, drawn about 10 % larger than the person each side "
+            "(GrabCut estimates the silhouette)."
+        ),
     ] = None,
     labels: Annotated[
         str | None,

@@ -58,7 +58,11 @@ def match(
         Path | None, typer.Option(help="Empty background plate: background subtraction.")
     ] = None,
     bbox: Annotated[
-        str | None, typer.Option(help="Person box x,y,w,h: GrabCut estimates the silhouette.")
+        str | None,
+        typer.Option(
+            help="Person box x,y,w,h, drawn about 10 % larger than the person each side: "
+            "GrabCut estimates the silhouette."
+        ),
     ] = None,
     top: Annotated[int, typer.Option("--top", help="Runners-up to list.")] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result JSON.")] = False,

@@ -4,11 +4,14 @@ OpenCV's GrabCut started from a bare rectangle separates a person poorly when th
 person and the scene overlap: on the TUD frames (small, low contrast) a rectangle alone gave a
 silhouette IoU of 0.09 on average against the hand-drawn masks. Two priors fix most of that:
 
-- The **mean silhouette** of the library's exemplars (box-normalised, averaged with its mirror
-  image), laid into the person's box: where it is near certain the pixel is marked foreground,
-  where it is likely the pixel starts as probable foreground, and the rest of the box as probable
-  background. On tud-arms this lifted the IoU from 0.09 to 0.65 (``benchmarks/README.md``). It
-  improves as users add exemplars with real silhouettes.
+- The **exemplars' silhouettes** (box-normalised), averaged and laid into the person's box:
+  where the mean is near certain the pixel is marked foreground, where it is likely the pixel
+  starts as probable foreground, where hardly any silhouette reaches it is marked background,
+  and the rest of the box starts as probable background. :class:`ShapePrior` keeps them and
+  picks those shaped most like the box; ``gbdb.segment`` turns their mean to face the person's
+  way. On tud-arms the mean of all (averaged with its mirror image) lifted the IoU from 0.09
+  to 0.62, the nearest facing the person's way to 0.74 (``benchmarks/README.md``). It improves
+  as users add exemplars with real silhouettes.
 - The **labelled skeleton**: when an exemplar's joints are known, the limbs between them are
   surely the person, so they are marked foreground.
 

@@ -10,7 +10,8 @@ prior facing that way.
 
 Silhouette IoU against the hand-drawn masks (``benchmarks/README.md``): on the tud-dev tuning
 split 0.772 with the symmetric mean of all exemplars, 0.781 with the 30 nearest in box shape,
-0.789 with those facing the chosen way (0.795 had the way been chosen by the truth).
+0.789 with those facing the chosen way (0.795 had the way been chosen by the truth); on
+tud-arms, with its long strides and reaching arms, 0.652, 0.691 and 0.739.
 
 References
 ----------
