@@ -16,6 +16,8 @@ ACCURACY_BOUND = 6.8
 #: Spearman correlation of joint confidence and error on the same run (measured -0.41) must
 #: stay below this.
 SPEARMAN_BOUND = -0.2
+#: The same 12 queries given only their boxes (GrabCut silhouettes), measured 9.25 px.
+GRABCUT_ACCURACY_BOUND = 9.8
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +74,15 @@ def test_confidence_goes_down_as_the_error_goes_up(small_report):
     rho = spearmanr(confidence[placed], errors[placed]).statistic
     print(f"Spearman rho of confidence and error over {placed.sum()} joints: {rho:.2f}")
     assert rho < SPEARMAN_BOUND
+
+
+def test_small_protocol_run_from_boxes_stays_accurate(arms_library):
+    """Box queries: GrabCut with the exemplars' facing prior, the size from the box."""
+    report = small_eval(arms_library, foreground="grabcut")
+    assert len(report.outcomes) == 12 and all(not o.reason for o in report.outcomes)
+    mean = report.mean_error()
+    print(f"mean error on 12 tud-arms box queries: {mean:.2f} px")
+    assert mean <= GRABCUT_ACCURACY_BOUND
 
 
 def test_no_query_matches_its_own_sequence(arms_library):
