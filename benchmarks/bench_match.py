@@ -152,7 +152,7 @@ def bench_query(
     """Wall time of prepare_query + rank against the protocol's exemplars, pool kept.
 
     ``foreground="grabcut"``: the query comes with a box only (its silhouette's, 10 % larger on
-    each side) and GrabCut, guided by the library's mean silhouette, estimates the silhouette,
+    each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates the silhouette,
     as ``gbdb match --bbox`` does.
     """
     from gbdb.imageio import mask_bbox

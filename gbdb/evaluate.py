@@ -29,9 +29,9 @@ from gbdb.params import DEFAULT, Params
 from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect
 from gbdb.skeleton import Skeleton
 
+#: Query foregrounds of the protocol. "grabcut" starts from the person's box enlarged by
+#: ``gbdb.prior.BOX_MARGIN`` (10 %) on each side (``drawn_box``), the box a user would draw.
 FOREGROUNDS = ("mask", "grabcut", "none")
-#: GrabCut queries start from the person's box enlarged by ``gbdb.prior.BOX_MARGIN`` (10 %) on
-#: each side (``drawn_box``), the box a user would draw.
 
 
 @dataclass

@@ -66,8 +66,11 @@ def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
     (128, 64) float32 in [0, 1], or None for an empty mask
     """
     crop = _crop(mask)
-    if crop is None:
-        return None
+    return None if crop is None else _resized(crop)
+
+
+def _resized(crop: np.ndarray) -> np.ndarray:
+    """A silhouette already cropped to its box, resized to ``PRIOR_SIZE`` (float32)."""
     return cv2.resize(crop.astype(np.float32), PRIOR_SIZE, interpolation=cv2.INTER_AREA)
 
 
@@ -250,7 +253,7 @@ def normalised_with_aspect(mask: np.ndarray) -> tuple[np.ndarray, float] | None:
     crop = _crop(mask)
     if crop is None:
         return None
-    return normalised_silhouette(crop), crop.shape[1] / crop.shape[0]
+    return _resized(crop), crop.shape[1] / crop.shape[0]
 
 
 def facing_mean(silhouettes: np.ndarray, iterations: int = 4) -> np.ndarray:

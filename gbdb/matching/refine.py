@@ -37,8 +37,9 @@ Speed. A lower bound of each trial's objective (every point's best descriptor pl
 term alone) screens the angles: only the ``refine_keep_trials`` lowest get the IQP. On TUD the
 winner of the full search was the lowest bound's angle in 79 of 128 parts and among the four
 lowest in 125; the default keeps one (the bound picks the angle, the IQP then solves the part
-at it), which on the tud-dev tuning split was as accurate as two and is faster. ``refine_articulated`` also lets a limb's
-points match where the limb turned about its joint puts them (off by default; see params).
+at it), which on the tud-dev tuning split was as accurate as two and is faster.
+``refine_articulated`` also lets a limb's points match where the limb turned about its joint
+puts them (off by default; see params).
 
 Ranking. By default the match keeps the global IQP's cost terms (``refine_rank_cost``): turning
 limbs lowers the cost of a poor exemplar as much as a good one's, and on the tud-dev tuning split
