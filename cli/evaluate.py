@@ -44,6 +44,13 @@ def evaluate_command(
         typer.Option(help="Only queries of these sequences (repeat, or comma-separated)."),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the exemplar draw and the matching.")] = 0,
+    draws: Annotated[
+        int,
+        typer.Option(
+            help="Exemplar draws to pool, seeds --seed, --seed + 1, ...: one draw's mean moves "
+            "with its seed by tenths of a pixel."
+        ),
+    ] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     foreground: Annotated[
         str,
@@ -82,7 +89,7 @@ def evaluate_command(
     """
     from gbdb.cli.match import StderrProgress, refine_option
 
-    from gbdb.evaluate import FOREGROUNDS, EvalConfig, evaluate
+    from gbdb.evaluate import FOREGROUNDS, EvalConfig, evaluate_draws
     from gbdb.params import DEFAULT
     from gbdb.report import with_mirror
 
@@ -95,6 +102,8 @@ def evaluate_command(
             raise typer.BadParameter("must be at least 1", param_hint=name)
     if workers < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--workers")
+    if draws < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--draws")
     if max_queries is not None and max_queries < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--max-queries")
     if top_k is not None and all_exemplars:
@@ -118,7 +127,7 @@ def evaluate_command(
     library = open_library(db)
     bar = StderrProgress("evaluating")
     try:
-        report = evaluate(library, cfg, params, progress=bar)
+        report = evaluate_draws(library, cfg, params, draws, progress=bar)
     finally:
         bar.close()
     if as_json:
@@ -140,9 +149,14 @@ def format_report(report) -> str:
     if cfg.all_others:
         protocol = "every image of another sequence is an exemplar (--all)"
     else:
+        seeds = (
+            f"seeds {report.draws[0][0]}-{report.draws[-1][0]}"
+            if report.draws
+            else f"seed {cfg.seed}"
+        )
         protocol = (
             f"up to {cfg.per_sequence} frames from each of {cfg.sequences} random other "
-            f"sequences (seed {cfg.seed})"
+            f"sequences ({seeds})"
         )
     lines = [
         f"queries: {n}; exemplars per query: {protocol}",
@@ -158,6 +172,13 @@ def format_report(report) -> str:
         lines.append(
             "side-swap scoring: each image scored under the better of its two side "
             f"assignments (the template's sides are not left/right); swapped in {swapped} of {n}"
+        )
+    if report.draws:
+        means = np.array([m for _, m in report.draws])
+        each = ", ".join(f"{m:.2f}" for m in means)
+        lines.append(
+            f"{len(means)} exemplar draws pooled, each query once per draw; mean per draw "
+            f"{each} px (spread {means.std(ddof=1):.2f} px)"
         )
     lines.append("")
     lines.append(format_table(report))

@@ -16,7 +16,7 @@ import math
 import re
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -72,6 +72,9 @@ class EvalReport:
     config: EvalConfig
     seconds: float = 0.0
     groups: dict[str, list[int]] = field(default_factory=dict)
+    #: (seed, mean px) of each exemplar draw when this report pools several
+    #: (:func:`evaluate_draws`); empty for a single draw.
+    draws: list[tuple[int, float]] = field(default_factory=list)
 
     @property
     def errors(self) -> np.ndarray:
@@ -135,6 +138,7 @@ class EvalReport:
             "foreground": self.config.foreground,
             "side_swap": self.config.side_swap,
             "table": self.table(),
+            "draws": [{"seed": seed, "mean": round(mean, 4)} for seed, mean in self.draws],
             "per_query": [
                 {
                     "query": o.query_id,
@@ -308,6 +312,58 @@ def evaluate(
                 progress(k + 1, len(queries))
     report.seconds = time.perf_counter() - t_all
     return report
+
+
+def evaluate_draws(
+    library,
+    cfg: EvalConfig,
+    params: Params = DEFAULT,
+    draws: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> EvalReport:
+    """The protocol under several exemplar draws, pooled into one report.
+
+    A draw's mean moves with its seed about as much as most settings move it (the tud-dev
+    tuning split with GrabCut silhouettes: 5.37 px at seed 0, 5.88 at seed 1), so settings are
+    better compared over several.
+
+    Parameters
+    ----------
+    cfg : EvalConfig
+        Draw k uses seed ``cfg.seed + k``.
+    draws : int, at least 1
+
+    Returns
+    -------
+    EvalReport
+        Every draw's outcomes (a query counts once per draw, also in the bootstrap interval),
+        with ``draws`` holding each draw's seed and mean.
+
+    Raises
+    ------
+    InputError
+        If ``draws`` is below 1, or as :func:`evaluate`.
+    """
+    if draws < 1:
+        raise InputError(f"draws must be at least 1, got {draws}")
+    reports = []
+    for k in range(draws):
+        step = None
+        if progress is not None:
+
+            def step(done: int, total: int, k: int = k) -> None:
+                progress(k * total + done, draws * total)
+
+        reports.append(evaluate(library, replace(cfg, seed=cfg.seed + k), params, step))
+    first = reports[0]
+    return EvalReport(
+        joints=first.joints,
+        outcomes=[o for r in reports for o in r.outcomes],
+        config=first.config,
+        seconds=sum(r.seconds for r in reports),
+        groups=first.groups,
+        draws=[(r.config.seed, r.mean_error()) for r in reports] if draws > 1 else [],
+    )
 
 
 def format_table(report: EvalReport) -> str:

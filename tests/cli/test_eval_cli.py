@@ -66,3 +66,27 @@ def test_eval_usage_errors(capsys, db):
     assert run(capsys, "eval", "--db", db, "--foreground", "magic")[0] == 2
     assert run(capsys, "eval", "--db", db, "--per-sequence", "0")[0] == 2
     assert run(capsys, "eval", "--db", db, "--top-k", "2", "--all-exemplars")[0] == 2
+
+
+def test_eval_pools_several_exemplar_draws(capsys, db):
+    """--draws 2 runs the seeds 0 and 1 and pools them: each draw's mean is what a run with
+    that seed alone gives, and every query counts once per draw."""
+    protocol = ["--per-sequence", "2", "--sequences", "1"]
+    args = [*protocol, "--json", *FAST]
+    code, out, err = run(capsys, "eval", "--db", db, "--draws", "2", *args)
+    assert code == 0, err
+    pooled = json.loads(out)
+    assert pooled["queries"] == 4
+    assert [d["seed"] for d in pooled["draws"]] == [0, 1]
+    for seed, draw in zip((0, 1), pooled["draws"], strict=True):
+        code, out, err = run(capsys, "eval", "--db", db, "--seed", str(seed), *args)
+        assert code == 0, err
+        single = json.loads(out)
+        assert single["draws"] == []
+        assert draw["mean"] == pytest.approx(
+            {r["group"]: r for r in single["table"]}["mean"]["mean"], abs=1e-3
+        )
+    code, out, err = run(capsys, "eval", "--db", db, "--draws", "2", *protocol, *FAST)
+    assert code == 0, err
+    assert "seeds 0-1" in out and "2 exemplar draws pooled" in out
+    assert run(capsys, "eval", "--db", db, "--draws", "0")[0] == 2
