@@ -31,7 +31,7 @@ class Ranking:
     ----------
     results : list of MatchResult, ok ones sorted by cost, then the failed ones
     considered : int, exemplars in the database that could be matched (labelled)
-    prefilter : list of (exemplar id, mirrored, shape distance) in prefilter order
+    prefilter : list of (exemplar id, mirrored, descriptor distance) in prefilter order
     fully_matched : list of (exemplar id, mirrored) that got the full match
     estimate : PoseEstimate or None, the pose combined from the best matches
         (``params.match.consensus_k`` of them)
