@@ -14,8 +14,10 @@ issue's protocol), and its shape prior comes from the protocol's draw of exempla
 - ``mean prior``: the symmetric mean of the draw's silhouettes laid into the box, nothing fixed as
   background (the second session's GrabCut);
 - ``+ sure background``: the same with the box's pixels under ``SURE_BACKGROUND`` fixed;
-- ``facing prior (default)``: ``gbdb.segment.estimate_silhouette``, the two passes with the
-  prior of the exemplars nearest in box shape, facing the person's way.
+- ``facing prior, one GrabCut``: the two passes with the prior of the exemplars nearest in
+  box shape, facing the person's way (the fourth session's);
+- ``+ the legs' own (default)``: ``gbdb.segment.estimate_silhouette``, which then re-estimates
+  the lower half of the box with a GrabCut of its own.
 
 Times are wall clock per query, OpenCV pinned to one thread. Data: TUD Pedestrians
 (``../shared/data/tud/tud-arms.json``, Andriluka, Roth, Schiele, CVPR 2008), imported into a
@@ -45,7 +47,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 def main(argv: list[str] | None = None) -> None:
     from bench_match import open_tud
 
-    from gbdb import imageio
+    from gbdb import imageio, segment
     from gbdb.evaluate import EvalConfig, select_exemplars
     from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect, place_prior
     from gbdb.segment import estimate_silhouette
@@ -54,6 +56,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--step", type=int, default=1, help="every step-th query")
     ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
     args = ap.parse_args(argv)
+
+    def one_grabcut(image, box, prior):
+        # The fourth session's: the whole box in one GrabCut, legs included.
+        legs_from, segment.LEGS_FROM = segment.LEGS_FROM, 1.0
+        try:
+            return estimate_silhouette(image, box, prior)
+        finally:
+            segment.LEGS_FROM = legs_from
 
     def mean_prior(image, box, prior, sure_background):
         placed = place_prior(prior.mean(), box, image.shape[:2])
@@ -65,7 +75,8 @@ def main(argv: list[str] | None = None) -> None:
         "+ sure background": lambda image, box, prior: mean_prior(
             image, box, prior, imageio.SURE_BACKGROUND
         ),
-        "facing prior (default)": estimate_silhouette,
+        "facing prior, one GrabCut": one_grabcut,
+        "+ the legs' own (default)": estimate_silhouette,
     }
     ious: dict[str, list[float]] = {k: [] for k in ways}
     secs: dict[str, list[float]] = {k: [] for k in ways}

@@ -183,6 +183,7 @@ def grabcut_mask(
     sure_foreground: np.ndarray | None = None,
     context: float | None = GRABCUT_CONTEXT,
     sure_background: float = SURE_BACKGROUND,
+    largest: bool = True,
 ) -> np.ndarray:
     """Estimate a person's silhouette from a box with OpenCV's GrabCut.
 
@@ -203,10 +204,12 @@ def grabcut_mask(
         its background colours are those near the person (None: the whole image).
     sure_background : float
         See ``prior``; 0 fixes none of the box as background.
+    largest : bool
+        Keep only the largest foreground component (False: all of them).
 
     Returns
     -------
-    mask : (H, W) bool, the largest foreground component inside the box.
+    mask : (H, W) bool, the (largest) foreground component(s) inside the box.
 
     References
     ----------
@@ -253,7 +256,7 @@ def grabcut_mask(
         cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
     fg = np.zeros((h, w), bool)
     fg[window] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-    return largest_component(fg)
+    return largest_component(fg) if largest else fg
 
 
 def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:

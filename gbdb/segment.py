@@ -6,12 +6,15 @@ mirror image cannot know which way the person faces, and for a long stride it pu
 over the middle of the box, where the back leg and the scenery behind it are: GrabCut then
 fixes a stretch of wall as foreground and loses the head. So GrabCut runs twice: first with
 the symmetric prior, whose rough silhouette says which way the person faces, then with the
-prior facing that way.
+prior facing that way. Last, the legs get a GrabCut of their own, with colour models that
+have not learnt the shirt (a white shirt made a white car seen between the legs pass for the
+person).
 
 Silhouette IoU against the hand-drawn masks (``benchmarks/README.md``): on the tud-dev tuning
 split 0.772 with the symmetric mean of all exemplars, 0.781 with the 30 nearest in box shape,
-0.789 with those facing the chosen way (0.795 had the way been chosen by the truth); on
-tud-arms, with its long strides and reaching arms, 0.652, 0.691 and 0.739.
+0.789 with those facing the chosen way (0.795 had the way been chosen by the truth), 0.801
+with the legs' own pass; on tud-arms, with its long strides and reaching arms, 0.652, 0.691,
+0.739 and 0.758.
 
 References
 ----------
@@ -24,11 +27,16 @@ from __future__ import annotations
 import numpy as np
 
 from gbdb import imageio
+from gbdb.errors import InputError
 from gbdb.prior import ShapePrior, normalised_silhouette, place_prior
 
 #: GrabCut iterations of the first pass, which only has to say which way the person faces: on
 #: the tuning split 1, 2, 3 and 5 chose the same way for all 55 queries.
 ROUGH_ITERATIONS = 1
+#: The box's lower part, from this fraction of its height down, gets a GrabCut of its own
+#: (:func:`_legs_pass`). Tuning split: IoU 0.790 -> 0.801 (below the split 0.783 -> 0.802;
+#: 0.4: 0.798, 0.6: 0.799), GrabCut queries 5.64 -> 5.54 px over three exemplar draws.
+LEGS_FROM = 0.5
 
 
 def estimate_silhouette(
@@ -87,4 +95,53 @@ def estimate_person(
         facing = facing[:, ::-1]
     placed = place_prior(facing, bbox, shape)
     mask = imageio.grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground)
-    return mask, placed
+    return _legs_pass(image, bbox, placed, mask, sure_foreground), placed
+
+
+def _legs_pass(
+    image: np.ndarray,
+    bbox: tuple[float, float, float, float],
+    placed: np.ndarray,
+    mask: np.ndarray,
+    sure_foreground: np.ndarray | None,
+) -> np.ndarray:
+    """The silhouette with its lower part (the legs) re-estimated by a GrabCut of their own.
+
+    One GrabCut over the whole box models the person's colours with the shirt's among them, so
+    a white car or a grey road seen between a stride's legs passes for the person. Below
+    ``LEGS_FROM`` of the box the colour models are learnt afresh from the legs and the scenery
+    around them (the window stops at the split, so the shirt is in neither), with the same
+    prior.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    bbox : (x, y, w, h), the box as drawn
+    placed : (H, W) float32, the prior laid into the image
+    mask : (H, W) bool, the whole box's silhouette
+    sure_foreground : (H, W) bool or None
+
+    Returns
+    -------
+    (H, W) bool, the largest component of the upper part of ``mask`` joined with the legs
+    """
+    top = int(np.clip(np.floor(bbox[1] + LEGS_FROM * bbox[3]), 0, image.shape[0]))
+    bottom = int(np.clip(np.ceil(bbox[1] + bbox[3]), 0, image.shape[0]))
+    if bottom - top < 4:
+        return mask
+    lower_box = (bbox[0], 0.0, bbox[2], float(bottom - top))
+    try:
+        legs = imageio.grabcut_mask(
+            image[top:],
+            lower_box,
+            prior=placed[top:],
+            sure_foreground=None if sure_foreground is None else sure_foreground[top:],
+            largest=False,  # two legs apart below the hips are two components
+        )
+    except InputError:
+        return mask
+    if not legs.any():
+        return mask
+    out = mask.copy()
+    out[top:] = legs
+    return imageio.largest_component(out)

@@ -16,7 +16,8 @@ ACCURACY_BOUND = 6.8
 #: Spearman correlation of joint confidence and error on the same run (measured -0.41) must
 #: stay below this.
 SPEARMAN_BOUND = -0.2
-#: The same 12 queries given only their boxes (GrabCut silhouettes), measured 9.25 px.
+#: The same 12 queries given only their boxes (GrabCut silhouettes, the legs in a pass of
+#: their own), measured 9.17 px (9.25 with one GrabCut per box).
 GRABCUT_ACCURACY_BOUND = 9.8
 
 

@@ -214,3 +214,31 @@ def test_grabcut_is_guided_by_the_prior_facing_the_persons_way():
     left, right = placed[y : y + h // 2, x : x + w // 2], placed[y : y + h // 2, x + w // 2 : x + w]
     assert left.mean() > right.mean() + 0.5, "the prior faces the person, not the exemplars"
     assert (mask & truth).sum() / (mask | truth).sum() > 0.9
+
+
+def test_the_legs_get_a_grabcut_of_their_own_and_both_are_kept():
+    """Below LEGS_FROM of the box GrabCut runs again on the legs alone: two legs apart below
+    the hips are two components there, and both stay; above the split nothing changes."""
+    from gbdb.imageio import grabcut_mask
+    from gbdb.segment import LEGS_FROM, _legs_pass
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 60, (160, 120, 3)).astype(np.uint8)
+    truth = np.zeros((160, 120), bool)
+    truth[20:82, 45:75] = True  # shirt and hips
+    truth[75:145, 40:53] = True  # the legs, apart from row 82 down
+    truth[75:145, 67:80] = True
+    image[truth] = (40, 40, 120)
+    image[20:70, 45:75] = (235, 235, 235)
+    placed = np.where(truth, 0.9, 0.0).astype(np.float32)
+    placed[95:145, 53:67] = 0.5  # between the legs some exemplars have a leg
+    box = (34.0, 14.0, 52.0, 137.0)
+    split = int(box[1] + LEGS_FROM * box[3])
+    assert split == 82 and not truth[split:, 53:67].any(), "the legs are apart below the split"
+    whole = grabcut_mask(image, box, prior=placed)
+    legs = _legs_pass(image, box, placed, whole, None)
+    assert (legs[:split] == whole[:split]).all()
+    assert legs[100:140, 42:51].all() and legs[100:140, 69:78].all(), "both legs kept"
+    assert (legs & truth).sum() / (legs | truth).sum() > 0.95
+    # A box too short to split is left as it was.
+    assert (_legs_pass(image, (34.0, 150.0, 52.0, 6.0), placed, whole, None) == whole).all()
