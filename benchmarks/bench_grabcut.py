@@ -47,10 +47,10 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 def main(argv: list[str] | None = None) -> None:
     from bench_match import open_tud
 
-    from gbdb import imageio, segment
+    from gbdb import imageio
     from gbdb.evaluate import EvalConfig, select_exemplars
     from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect, place_prior
-    from gbdb.segment import estimate_silhouette
+    from gbdb.segment import estimate_person, estimate_silhouette
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=int, default=1, help="every step-th query")
@@ -59,11 +59,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def one_grabcut(image, box, prior):
         # The fourth session's: the whole box in one GrabCut, legs included.
-        legs_from, segment.LEGS_FROM = segment.LEGS_FROM, 1.0
-        try:
-            return estimate_silhouette(image, box, prior)
-        finally:
-            segment.LEGS_FROM = legs_from
+        return estimate_person(image, box, prior, legs_from=None)[0]
 
     def mean_prior(image, box, prior, sure_background):
         placed = place_prior(prior.mean(), box, image.shape[:2])

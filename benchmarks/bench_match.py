@@ -152,8 +152,8 @@ def bench_query(
     """Wall time of prepare_query + rank against the protocol's exemplars, pool kept.
 
     ``foreground="grabcut"``: the query comes with a box only (its silhouette's, 10 % larger on
-    each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates the silhouette,
-    as ``gbdb match --bbox`` does.
+    each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates
+    the silhouette, as ``gbdb match --bbox`` does.
     """
     from gbdb.imageio import mask_bbox
     from gbdb.matching.query import prepare_query

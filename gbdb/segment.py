@@ -46,7 +46,7 @@ def estimate_silhouette(
     *,
     sure_foreground: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The person inside a drawn box (:func:`estimate_person` without the prior)."""
+    """The person inside a drawn box: the mask of :func:`estimate_person` alone."""
     return estimate_person(image, bbox, prior, sure_foreground=sure_foreground)[0]
 
 
@@ -56,6 +56,7 @@ def estimate_person(
     prior: ShapePrior | None,
     *,
     sure_foreground: np.ndarray | None = None,
+    legs_from: float | None = LEGS_FROM,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The person inside a drawn box, and the prior that guided GrabCut to it.
 
@@ -67,6 +68,9 @@ def estimate_person(
         The exemplars' silhouettes; None runs GrabCut from the bare box.
     sure_foreground : (H, W) bool, optional
         Pixels known to be the person (labelled limbs).
+    legs_from : float or None
+        Where the legs' own GrabCut starts, a fraction of the box's height
+        (:func:`_legs_pass`); None keeps the whole box's silhouette.
 
     Returns
     -------
@@ -95,7 +99,9 @@ def estimate_person(
         facing = facing[:, ::-1]
     placed = place_prior(facing, bbox, shape)
     mask = imageio.grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground)
-    return _legs_pass(image, bbox, placed, mask, sure_foreground), placed
+    if legs_from is not None:
+        mask = _legs_pass(image, bbox, placed, mask, sure_foreground, legs_from)
+    return mask, placed
 
 
 def _legs_pass(
@@ -104,12 +110,13 @@ def _legs_pass(
     placed: np.ndarray,
     mask: np.ndarray,
     sure_foreground: np.ndarray | None,
+    legs_from: float = LEGS_FROM,
 ) -> np.ndarray:
     """The silhouette with its lower part (the legs) re-estimated by a GrabCut of their own.
 
     One GrabCut over the whole box models the person's colours with the shirt's among them, so
     a white car or a grey road seen between a stride's legs passes for the person. Below
-    ``LEGS_FROM`` of the box the colour models are learnt afresh from the legs and the scenery
+    ``legs_from`` of the box the colour models are learnt afresh from the legs and the scenery
     around them (the window stops at the split, so the shirt is in neither), with the same
     prior.
 
@@ -120,12 +127,13 @@ def _legs_pass(
     placed : (H, W) float32, the prior laid into the image
     mask : (H, W) bool, the whole box's silhouette
     sure_foreground : (H, W) bool or None
+    legs_from : float, where the lower part starts, a fraction of the box's height
 
     Returns
     -------
     (H, W) bool, the largest component of the upper part of ``mask`` joined with the legs
     """
-    top = int(np.clip(np.floor(bbox[1] + LEGS_FROM * bbox[3]), 0, image.shape[0]))
+    top = int(np.clip(np.floor(bbox[1] + legs_from * bbox[3]), 0, image.shape[0]))
     bottom = int(np.clip(np.ceil(bbox[1] + bbox[3]), 0, image.shape[0]))
     if bottom - top < 4:
         return mask
