@@ -129,8 +129,8 @@ class MatchParams:
     #: held by the guard; gbdb.matching.match.local_joints).
     joint_transfer: str = "local"
     local_radius: float = 0.07
-    #: The estimate is the per-joint weighted median of the best consensus_k matches' joints
-    #: (sides aligned to the best), the match at rank r (0 for the best) weighing
+    #: The estimate is the per-joint weighted geometric median of the best consensus_k matches'
+    #: joints (sides aligned to the best), the match at rank r (0 for the best) weighing
     #: consensus_decay ** r; consensus_k = 1 keeps the single best exemplar, as in the paper
     #: (gbdb.matching.consensus). Tuning split, plain median: 6.28 px at k = 1, 5.25 at 3, 5.05
     #: at 5, 4.86 at 7, 4.95 at 12, 6.31 at 20; weighted: 4.73 at k = 15 and decay 0.85, within

@@ -9,6 +9,11 @@ outvoting the head of the ranking. On the tud-dev tuning split the mean error we
 6.28 px (best match alone) to 4.86 px (plain median of 7) and 4.73 px (``k = 15``, decay
 0.85). The spread of the members around the estimate also says how sure it is.
 
+The median is the geometric one (the point nearest to all members in summed distance), not
+the median of each coordinate: members spread along a swinging limb pull the estimate along
+it, whatever the limb's direction in the image. Tuning split, averaged over three exemplar
+draws: 4.70 -> 4.66 px with given silhouettes, 5.53 -> 5.51 with GrabCut's.
+
 A given silhouette bounds the estimate: a joint the members put outside it is moved to the
 nearest silhouette pixel (``keep_inside``; tuning split 4.73 -> 4.66 px, mostly feet and
 knees of swinging legs).
@@ -88,6 +93,41 @@ def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     return float(values[order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
+def weighted_geometric_median(
+    points: np.ndarray, weights: np.ndarray, iterations: int = 20
+) -> np.ndarray:
+    """The point minimising the weighted sum of Euclidean distances to ``points``.
+
+    Weiszfeld's iteration, started at the per-coordinate weighted median. Where the estimate
+    sits on members, it stays there when their weight outweighs the others' pull (then that
+    point is the minimum), else it steps by the others alone (Vardi and Zhang, PNAS 2000).
+    Unlike the per-coordinate median it does not depend on the image's axes: members either
+    side of a limb's direction pull along it, not across.
+
+    Parameters
+    ----------
+    points : (N, 2) float, N >= 1
+    weights : (N,) float > 0
+    iterations : Weiszfeld steps (the estimate moves by well under a pixel after 20)
+
+    Returns
+    -------
+    (2,) float
+    """
+    x = np.array([weighted_median(points[:, 0], weights), weighted_median(points[:, 1], weights)])
+    for _ in range(iterations):
+        dist = np.linalg.norm(points - x, axis=1)
+        on = dist < 1e-6
+        off = ~on
+        if not off.any():
+            break
+        pull = weights[off] / dist[off]
+        if on.any() and np.linalg.norm(pull @ (points[off] - x)) <= weights[on].sum():
+            break
+        x = pull @ points[off] / pull.sum()
+    return x
+
+
 def combine(
     results: list[MatchResult],
     skeleton: Skeleton,
@@ -95,7 +135,7 @@ def combine(
     height: float,
     decay: float = 1.0,
 ) -> PoseEstimate | None:
-    """The per-joint weighted median of the first ``k`` successful results (sorted best first).
+    """The per-joint weighted geometric median of the first ``k`` successful results (best first).
 
     Parameters
     ----------
@@ -129,7 +169,7 @@ def combine(
         pts, w = stack[placed[:, j], j], weights[placed[:, j]]
         if len(pts) == 0:
             continue
-        joints[j] = [weighted_median(pts[:, 0], w), weighted_median(pts[:, 1], w)]
+        joints[j] = weighted_geometric_median(pts, w)
         spread[j] = weighted_median(np.linalg.norm(pts - joints[j], axis=1), w)
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
     scale = SPREAD_SCALE * max(float(height), 1.0)

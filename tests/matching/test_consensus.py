@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gbdb.matching.consensus import combine, keep_inside, weighted_median
+from gbdb.matching.consensus import (
+    combine,
+    keep_inside,
+    weighted_geometric_median,
+    weighted_median,
+)
 from gbdb.matching.match import MatchResult
 from gbdb.skeleton import load_template
 
@@ -33,6 +38,34 @@ def test_weighted_median_is_a_proposed_value():
     assert weighted_median(np.array([4.0, 1.0, 3.0, 2.0]), np.ones(4)) == 2.0
     # one heavy vote outweighs the others together
     assert weighted_median(np.array([10.0, 0.0, 1.0, 2.0]), np.array([4.0, 1, 1, 1])) == 10.0
+
+
+def test_the_geometric_median_turns_with_the_members():
+    """Unlike the median of each coordinate, the estimate does not depend on the image's axes:
+    turn the members and it turns with them."""
+    pts = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [7.0, 9.0]])
+    w = np.array([1.0, 1.0, 1.0, 0.5])
+    turn = np.radians(30.0)
+    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    est = weighted_geometric_median(pts, w)
+    np.testing.assert_allclose(weighted_geometric_median(pts @ rot.T, w), rot @ est, atol=0.05)
+
+    def per_axis(p):
+        return np.array([weighted_median(p[:, 0], w), weighted_median(p[:, 1], w)])
+
+    assert np.linalg.norm(per_axis(pts @ rot.T) - rot @ per_axis(pts)) > 1.0
+
+    # it is the point of least summed distance
+    def cost(x):
+        return (w * np.linalg.norm(pts - x, axis=1)).sum()
+
+    for step in ([0.3, 0.0], [0.0, 0.3], [-0.3, 0.0], [0.0, -0.3]):
+        assert cost(est) <= cost(est + np.array(step))
+
+
+def test_a_member_outweighing_the_others_is_the_estimate_exactly():
+    pts = np.array([[5.0, 5.0], [0.0, 0.0], [10.0, 1.0]])
+    np.testing.assert_array_equal(weighted_geometric_median(pts, np.array([3.0, 1, 1])), [5, 5])
 
 
 def test_plain_median_drops_one_wrong_member():
