@@ -129,6 +129,10 @@ class MatchParams:
     #: held by the guard; gbdb.matching.match.local_joints).
     joint_transfer: str = "local"
     local_radius: float = 0.07
+    #: Above this fraction of the box's height from its top (the head and shoulders), the
+    #: whole-body alignment carries x about the silhouettes' row middles rather than by their
+    #: boxes (gbdb.matching.centres); 0 for the boxes alone.
+    upper_body_centred: float = 0.35
     #: The estimate is the per-joint weighted geometric median of the best consensus_k matches'
     #: joints (sides aligned to the best), the match at rank r (0 for the best) weighing
     #: consensus_decay ** r; consensus_k = 1 keeps the single best exemplar, as in the paper

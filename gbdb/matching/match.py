@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from gbdb.errors import InputError
 from gbdb.features import Features
 from gbdb.matching import iqp
+from gbdb.matching.centres import at_rows
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
 from gbdb.prior import shape_overlap
@@ -43,6 +44,8 @@ from gbdb.skeleton import Skeleton
 
 #: Seeds whose offsets predict where an exemplar point lies in the query.
 N_PREDICTING_SEEDS = 5
+#: Height (fraction of the box) over which the row-centred and the box alignment blend.
+CENTRE_RAMP = 0.05
 #: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]).
 MIN_COST_SCALE = 0.05
 
@@ -72,6 +75,9 @@ class Query:
     #: was given or GrabCut estimated it (ranked with less weight, ``MatchParams``); None for
     #: background subtraction (not measured) or no foreground, and then it does not rank
     shape: np.ndarray | None = None
+    #: (H,) float, the middle column of the silhouette on each row (GrabCut's own for a box,
+    #: not the wider search area; ``gbdb.matching.centres.row_centres``), or None without one
+    centres: np.ndarray | None = None
 
 
 @dataclass
@@ -89,6 +95,8 @@ class Exemplar:
     mirrored : bool, whether this is the exemplar flipped left-right
     box : (x, y, w, h) of the silhouette, or None when unknown
     shape : (96, 48) bool, the box-normalised silhouette (``gbdb.prior.shape_code``), or None
+    centres : (H,) float, the silhouette's middle column on each image row
+        (``gbdb.matching.centres.row_centres``), or None when unknown
     """
 
     id: int
@@ -105,6 +113,7 @@ class Exemplar:
     image_size: tuple[int, int] = (0, 0)
     box: tuple[float, float, float, float] | None = None
     shape: np.ndarray | None = None
+    centres: np.ndarray | None = None
 
 
 @dataclass
@@ -260,8 +269,11 @@ def whole_body_map(
     With both silhouettes' boxes known, the exemplar's box is mapped onto the query's (a scale
     per axis and a shift): on the tud-dev tuning split this alone places joints better than the
     per-part transforms on average (7.8 against 9.4 px for the best-ranked exemplar), because it
-    cannot be thrown by a part's outlier matches. Without a query silhouette, one similarity
-    fitted by RANSAC to all matched points stands in for it.
+    cannot be thrown by a part's outlier matches. Near the top of the person (above
+    ``params.match.upper_body_centred`` of the box) x is carried instead about the two
+    silhouettes' row middles, at the vertical scale, since the box's width follows the stride
+    and the arms, not the head and shoulders (``gbdb.matching.centres``). Without a query
+    silhouette, one similarity fitted by RANSAC to all matched points stands in for it.
 
     Parameters
     ----------
@@ -276,9 +288,26 @@ def whole_body_map(
         ex, ey, ew, eh = ebox
         qx, qy, qw, qh = qbox
         sx, sy = qw / max(ew, 1e-6), qh / max(eh, 1e-6)
+        upper = params.match.upper_body_centred
+        centred = upper > 0 and query.centres is not None and exemplar.centres is not None
 
         def by_box(xy: np.ndarray) -> np.ndarray:
-            return np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)
+            out = np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)
+            if not centred:
+                return out
+            # Near the top, x is carried about the row's middle (gbdb.matching.centres),
+            # blending into the box's over a twentieth of the height below ``upper``.
+            v = (xy[:, 1] - ey) / max(eh, 1e-6)
+            share = np.clip((upper - np.nan_to_num(v, nan=1.0)) / CENTRE_RAMP + 0.5, 0.0, 1.0)
+            # About the middle, offsets scale with the person's height: the box's width
+            # grows with the stride, the shoulders' span does not.
+            about_row = (
+                at_rows(query.centres, out[:, 1])
+                + (xy[:, 0] - at_rows(exemplar.centres, xy[:, 1])) * sy
+            )
+            use = (share > 0) & np.isfinite(about_row)
+            out[use, 0] = share[use] * about_row[use] + (1.0 - share[use]) * out[use, 0]
+            return out
 
         return by_box
     tol = params.match.ransac_tol * max(query.features.scale, 1e-6)

@@ -10,6 +10,7 @@ import numpy as np
 from gbdb import imageio
 from gbdb.errors import InputError
 from gbdb.features import extract_features
+from gbdb.matching.centres import row_centres
 from gbdb.matching.match import Query
 from gbdb.params import DEFAULT, Params
 from gbdb.prior import ShapePrior, person_box, shape_code
@@ -68,14 +69,19 @@ def prepare_query(
             )
         fg, how = mask.astype(bool), "mask"
         shape = shape_code(fg)
+        outline = fg
     elif background is not None:
         fg, how = imageio.mask_from_background(image, background), "background"
         shape = None
+        outline = fg
     elif bbox is not None:
         fg, placed = estimate_person(image, bbox, prior)
         how = "grabcut"
-        # GrabCut's own silhouette ranks; the search area below may be wider.
+        # GrabCut's own silhouette ranks and aligns the upper body (tuning split 5.50 ->
+        # 5.48 px over three draws against the search area's); the search area below may be
+        # wider.
         shape = shape_code(fg)
+        outline = fg
         if placed is not None:
             # GrabCut misses parts whose colours match the scene (dark legs before a dark
             # car); the likely region of the prior that guided it (shaped like the box and
@@ -83,7 +89,7 @@ def prepare_query(
             # mean of all exemplars here instead: tuning split 5.74 px against 5.35.
             fg = fg | (placed > LIKELY_PRIOR)
     else:
-        fg, how, shape = None, "none", None
+        fg, how, shape, outline = None, "none", None, None
     if fg is not None and not fg.any():
         raise InputError(f"the query's foreground ({how}) is empty: nothing to match")
     if fg is not None and how == "grabcut":
@@ -118,4 +124,5 @@ def prepare_query(
         height=height,
         bbox=box,
         shape=shape,
+        centres=None if outline is None else row_centres(outline, height),
     )

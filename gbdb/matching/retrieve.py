@@ -17,6 +17,7 @@ import numpy as np
 
 from gbdb import imageio
 from gbdb.formats.labels import joints_array
+from gbdb.matching.centres import row_centres
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
 from gbdb.params import DEFAULT, Params
@@ -82,6 +83,7 @@ def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
         image_size=ex.image_size,
         box=None if ex.box is None else (width - ex.box[0] - ex.box[2], *ex.box[1:]),
         shape=None if ex.shape is None else ex.shape[:, ::-1].copy(),
+        centres=None if ex.centres is None else width - ex.centres,
     )
 
 
@@ -106,6 +108,7 @@ class ExemplarSource:
             self._skeletons[info.template] = skel
             feats, parts = self.library.load_features(info)
             mask = self.library.load_mask(info)
+            box = imageio.mask_bbox(mask)
             jxy, _ = joints_array(info.joints, skel)
             ex = Exemplar(
                 id=info.id,
@@ -119,8 +122,9 @@ class ExemplarSource:
                 image_file=str(info.image_file),
                 mask_file=str(info.mask_file),
                 image_size=(info.height, info.width),
-                box=imageio.mask_bbox(mask),
+                box=box,
                 shape=shape_code(mask),
+                centres=None if box is None else row_centres(mask, box[3]),
             )
         if len(self._cache) > 4096:
             self._cache.clear()
