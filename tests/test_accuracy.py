@@ -8,16 +8,18 @@ import pytest
 
 pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
 
-#: Mean joint error (px) on the 12 queries below: measured 6.22 px on 2026-12-13 (joints by
-#: their neighbourhood's matches, guarded; rank-weighted median of the best 15, kept inside
-#: the silhouette; refinement with one screened angle per part), bound with a margin of about
-#: 10 %. With two screened angles it measured 6.02, before the weighted consensus 6.57.
+#: Mean joint error (px) on the 12 queries below: measured 6.12 px on 2026-12-13 (joints by
+#: their neighbourhood's matches, guarded, the upper body by the rows' middles; rank-weighted
+#: geometric median of the best 15, kept inside the silhouette; refinement with one screened
+#: angle per part), bound with a margin of about 10 %. Before the geometric median and the
+#: rows' middles 6.22; with two screened angles 6.02, before the weighted consensus 6.57.
 ACCURACY_BOUND = 6.8
-#: Spearman correlation of joint confidence and error on the same run (measured -0.41) must
+#: Spearman correlation of joint confidence and error on the same run (measured -0.45) must
 #: stay below this.
 SPEARMAN_BOUND = -0.2
 #: The same 12 queries given only their boxes (GrabCut silhouettes, the legs in a pass of
-#: their own), measured 9.17 px (9.25 with one GrabCut per box).
+#: their own), measured 9.37 px (9.17 before the geometric median and the rows' middles, which
+#: gain on the 100 queries of tud-arms; 9.25 with one GrabCut per box).
 GRABCUT_ACCURACY_BOUND = 9.8
 
 
