@@ -319,7 +319,8 @@ def format_match(doc: dict) -> str:
             f"{m['exemplar']}{' (mirrored)' if m['mirrored'] else ''}" for m in members
         )
         lines.append(
-            f"joints: the weighted median of the best {len(members)} matches (exemplars {names})"
+            f"joints: the weighted geometric median of the best {len(members)} matches "
+            f"(exemplars {names})"
         )
     if best.get("moved_inside"):
         lines.append(f"moved into the silhouette: {', '.join(best['moved_inside'])}")

@@ -6,10 +6,11 @@ little about where the head and shoulders are: a walker whose back leg reaches f
 his head off the middle of his box. Near the top of a person a row of the silhouette holds only
 the head or the shoulders, so that row's middle is where the upper body is, and offsets from
 it scale with the person's height, not with the box's width. On the tud-dev tuning split (55
-queries) carrying the top third of the body so took the neck from 5.1 to 4.6 px and the head
-from 4.1 to 3.9 at the default exemplar draw, and the mean over three draws from 4.70 to 4.65
-px (GrabCut silhouettes: 5.53 to 5.52). Lower down the rows also hold the hands and both legs,
-and their middles moved the hips the wrong way (6.2 -> 6.4 px with the top 45 %).
+queries) carrying the body above 0.35 of its box so took the neck from 5.1 to 4.6 px and the
+head from 4.1 to 3.9 at the default exemplar draw; with the geometric median of
+``gbdb.matching.consensus``, the mean over three draws went from 4.66 to 4.59 px (GrabCut
+silhouettes: 5.51 to 5.49). Lower down the rows also hold the hands and both legs, and their
+middles moved the hips the wrong way (6.2 -> 6.4 px with the top 45 %).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import numpy as np
 #: Rows averaged on each side of a row, as a fraction of the person's box height: one row's
 #: middle jumps with the outline's pixels, a band's follows the body.
 CENTRE_BAND = 0.05
+#: Height (fraction of the box) over which the row-middle and the box alignment blend.
+CENTRE_RAMP = 0.05
 
 
 def row_centres(mask: np.ndarray, height: float) -> np.ndarray:
@@ -36,13 +39,17 @@ def row_centres(mask: np.ndarray, height: float) -> np.ndarray:
     """
     m = np.asarray(mask, bool)
     band = max(1, int(round(CENTRE_BAND * max(float(height), 1.0))))
-    kernel = np.ones(2 * band + 1)
-    counts = np.convolve(m.sum(axis=1).astype(np.float64), kernel, mode="same")
-    sums = np.convolve(
-        (m * (np.arange(m.shape[1], dtype=np.float64) + 0.5)).sum(axis=1), kernel, mode="same"
-    )
+    counts = _band_sums(m.sum(axis=1).astype(np.float64), band)
+    sums = _band_sums((m * (np.arange(m.shape[1], dtype=np.float64) + 0.5)).sum(axis=1), band)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(counts > 0, sums / counts, np.nan)
+
+
+def _band_sums(values: np.ndarray, band: int) -> np.ndarray:
+    """(H,) sums of ``values`` over rows ``i - band`` to ``i + band`` (clipped to the array)."""
+    cum = np.concatenate([[0.0], np.cumsum(values)])
+    i = np.arange(len(values))
+    return cum[np.minimum(i + band + 1, len(values))] - cum[np.maximum(i - band, 0)]
 
 
 def at_rows(centres: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -62,4 +69,49 @@ def at_rows(centres: np.ndarray, y: np.ndarray) -> np.ndarray:
     inside = (rows >= 0) & (rows < len(centres))
     out = np.full(len(y), np.nan)
     out[inside] = centres[rows[inside]]
+    return out
+
+
+def centre_upper_body(
+    xy: np.ndarray,
+    by_box: np.ndarray,
+    exemplar_box: tuple[float, float, float, float],
+    exemplar_centres: np.ndarray,
+    query_centres: np.ndarray,
+    scale: float,
+    upper: float,
+) -> np.ndarray:
+    """Exemplar points carried to the query, x about the row middles near the top of the box.
+
+    A point's share of the row-middle position is 1 down to ``upper - CENTRE_RAMP / 2`` of the
+    exemplar's box height and 0 from ``upper + CENTRE_RAMP / 2``, linear between. Where either
+    silhouette has no middle at the point's row (a joint labelled off the silhouette's band),
+    the box's x stands.
+
+    Parameters
+    ----------
+    xy : (K, 2) float, exemplar pixels, NaN allowed
+    by_box : (K, 2) float, the same points carried by the boxes alone
+    exemplar_box : (x, y, w, h) of the exemplar's silhouette
+    exemplar_centres, query_centres : (H_e,), (H_q,) float, from :func:`row_centres`
+    scale : query pixels per exemplar pixel (the boxes' height ratio)
+    upper : fraction of the box's height the blend is centred on; 0 leaves ``by_box`` as is
+
+    Returns
+    -------
+    (K, 2) float, ``by_box`` with x replaced or blended where the share is positive
+    """
+    out = np.array(by_box, dtype=np.float64, copy=True)
+    if upper <= 0:
+        return out
+    _, ey, _, eh = exemplar_box
+    v = (xy[:, 1] - ey) / max(eh, 1e-6)
+    share = np.clip((upper - np.nan_to_num(v, nan=1.0)) / CENTRE_RAMP + 0.5, 0.0, 1.0)
+    # About the middle, offsets scale with the person's height: the box's width grows with
+    # the stride, the shoulders' span does not.
+    about_row = (
+        at_rows(query_centres, out[:, 1]) + (xy[:, 0] - at_rows(exemplar_centres, xy[:, 1])) * scale
+    )
+    use = (share > 0) & np.isfinite(about_row)
+    out[use, 0] = share[use] * about_row[use] + (1.0 - share[use]) * out[use, 0]
     return out

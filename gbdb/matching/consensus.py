@@ -2,12 +2,12 @@
 
 The match cost ranks exemplars only moderately well: the exemplar whose deformed joints are
 closest to the truth is typically not the top-ranked one but among the first few
-(``../shared/CALIBRATION.md``: median rank 4). The median of the top ``k`` matches' joints,
-per joint and coordinate, keeps what most of them agree on and drops a single wrong one.
-Weighing the match at rank ``r`` by ``decay ** r`` lets more members vote without the tail
-outvoting the head of the ranking. On the tud-dev tuning split the mean error went from
-6.28 px (best match alone) to 4.86 px (plain median of 7) and 4.73 px (``k = 15``, decay
-0.85). The spread of the members around the estimate also says how sure it is.
+(``../shared/CALIBRATION.md``: median rank 4). The median of the top ``k`` matches' joints
+keeps what most of them agree on and drops a single wrong one. Weighing the match at rank
+``r`` by ``decay ** r`` lets more members vote without the tail outvoting the head of the
+ranking. On the tud-dev tuning split the mean error went from 6.28 px (best match alone) to
+4.86 px (plain median of 7, per coordinate) and 4.73 px (``k = 15``, decay 0.85). The spread
+of the members around the estimate also says how sure it is.
 
 The median is the geometric one (the point nearest to all members in summed distance), not
 the median of each coordinate: members spread along a swinging limb pull the estimate along
@@ -94,37 +94,51 @@ def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
 
 
 def weighted_geometric_median(
-    points: np.ndarray, weights: np.ndarray, iterations: int = 20
+    points: np.ndarray, weights: np.ndarray, iterations: int = 100, tol: float = 1e-3
 ) -> np.ndarray:
     """The point minimising the weighted sum of Euclidean distances to ``points``.
 
-    Weiszfeld's iteration, started at the per-coordinate weighted median. Where the estimate
-    sits on members, it stays there when their weight outweighs the others' pull (then that
-    point is the minimum), else it steps by the others alone (Vardi and Zhang, PNAS 2000).
-    Unlike the per-coordinate median it does not depend on the image's axes: members either
-    side of a limb's direction pull along it, not across.
+    Weiszfeld's iteration, started at the per-coordinate weighted median, with Vardi and
+    Zhang's step where the estimate sits on members (PNAS 97, 2000): it stays there when
+    their weight outweighs the others' pull, which makes that point the minimum, and otherwise
+    moves by a step damped by their weight, which keeps the sum decreasing. Unlike the
+    per-coordinate median it does not depend on the image's axes: members either side of a
+    limb's direction pull along it, not across.
 
     Parameters
     ----------
     points : (N, 2) float, N >= 1
-    weights : (N,) float > 0
-    iterations : Weiszfeld steps (the estimate moves by well under a pixel after 20)
+    weights : (N,) float >= 0, not all zero
+    iterations : int, most steps taken
+    tol : float, the iteration stops once a step moves the estimate less than this (pixels)
 
     Returns
     -------
     (2,) float
     """
+    keep = weights > 0
+    points, weights = points[keep], weights[keep]
     x = np.array([weighted_median(points[:, 0], weights), weighted_median(points[:, 1], weights)])
-    for _ in range(iterations):
+    for _ in range(int(iterations)):
         dist = np.linalg.norm(points - x, axis=1)
-        on = dist < 1e-6
+        on = dist < 1e-9
         off = ~on
         if not off.any():
             break
         pull = weights[off] / dist[off]
-        if on.any() and np.linalg.norm(pull @ (points[off] - x)) <= weights[on].sum():
+        target = pull @ points[off] / pull.sum()
+        step_to = target
+        if on.any():
+            # r: the size of the others' pull; eta: the weight sitting on the estimate.
+            r = np.linalg.norm(pull @ (points[off] - x))
+            eta = weights[on].sum()
+            if r <= eta:
+                break
+            step_to = (1.0 - eta / r) * target + (eta / r) * x
+        moved = np.linalg.norm(step_to - x)
+        x = step_to
+        if moved < tol:
             break
-        x = pull @ points[off] / pull.sum()
     return x
 
 

@@ -9,13 +9,14 @@
 3. The correspondence IQP over all exemplar points with those candidates.
 4. Deformation (3.4): per-part similarity transforms by relaxing RANSAC; joints moved by their
    parts' transforms, but never more than ``deform_guard`` of the person's height from where
-   the whole-body alignment (the exemplar's silhouette box onto the query's) puts them: a part
+   the whole-body alignment (the exemplar's silhouette box onto the query's, the upper body by
+   the silhouettes' row middles) puts them: a part
    with few true matches otherwise throws its joints far off (``docs/architecture.md``). By
    default (``joint_transfer="local"``) a joint is moved not by its part's similarity but by
    the median offset of the RANSAC inliers near it (:func:`local_joints`).
 
 The ranking combines the matches of one query (``retrieve.py``), and the estimate is the
-per-joint weighted median of the best few (``consensus.py``).
+per-joint weighted geometric median of the best few (``consensus.py``).
 
 The refinement with per-part rotation (3.3.2) plugs in between 3 and 4 (``refine.py``).
 
@@ -36,7 +37,7 @@ from scipy.spatial import cKDTree
 from gbdb.errors import InputError
 from gbdb.features import Features
 from gbdb.matching import iqp
-from gbdb.matching.centres import at_rows
+from gbdb.matching.centres import centre_upper_body
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
 from gbdb.prior import shape_overlap
@@ -44,8 +45,6 @@ from gbdb.skeleton import Skeleton
 
 #: Seeds whose offsets predict where an exemplar point lies in the query.
 N_PREDICTING_SEEDS = 5
-#: Height (fraction of the box) over which the row-centred and the box alignment blend.
-CENTRE_RAMP = 0.05
 #: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]).
 MIN_COST_SCALE = 0.05
 
@@ -75,8 +74,9 @@ class Query:
     #: was given or GrabCut estimated it (ranked with less weight, ``MatchParams``); None for
     #: background subtraction (not measured) or no foreground, and then it does not rank
     shape: np.ndarray | None = None
-    #: (H,) float, the middle column of the silhouette on each row (GrabCut's own for a box,
-    #: not the wider search area; ``gbdb.matching.centres.row_centres``), or None without one
+    #: (H,) float, the silhouette's mean column on each row, averaged over a band of rows, in
+    #: pixel coordinates (GrabCut's own silhouette for a box, not the wider search area;
+    #: ``gbdb.matching.centres.row_centres``), or None without one
     centres: np.ndarray | None = None
 
 
@@ -295,19 +295,7 @@ def whole_body_map(
             out = np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)
             if not centred:
                 return out
-            # Near the top, x is carried about the row's middle (gbdb.matching.centres),
-            # blending into the box's over a twentieth of the height below ``upper``.
-            v = (xy[:, 1] - ey) / max(eh, 1e-6)
-            share = np.clip((upper - np.nan_to_num(v, nan=1.0)) / CENTRE_RAMP + 0.5, 0.0, 1.0)
-            # About the middle, offsets scale with the person's height: the box's width
-            # grows with the stride, the shoulders' span does not.
-            about_row = (
-                at_rows(query.centres, out[:, 1])
-                + (xy[:, 0] - at_rows(exemplar.centres, xy[:, 1])) * sy
-            )
-            use = (share > 0) & np.isfinite(about_row)
-            out[use, 0] = share[use] * about_row[use] + (1.0 - share[use]) * out[use, 0]
-            return out
+            return centre_upper_body(xy, out, ebox, exemplar.centres, query.centres, sy, upper)
 
         return by_box
     tol = params.match.ransac_tol * max(query.features.scale, 1e-6)

@@ -78,7 +78,7 @@ def prepare_query(
         fg, placed = estimate_person(image, bbox, prior)
         how = "grabcut"
         # GrabCut's own silhouette ranks and aligns the upper body (tuning split 5.50 ->
-        # 5.48 px over three draws against the search area's); the search area below may be
+        # 5.49 px over three draws against the search area's); the search area below may be
         # wider.
         shape = shape_code(fg)
         outline = fg

@@ -68,6 +68,17 @@ def test_a_member_outweighing_the_others_is_the_estimate_exactly():
     np.testing.assert_array_equal(weighted_geometric_median(pts, np.array([3.0, 1, 1])), [5, 5])
 
 
+def test_combine_takes_the_geometric_median_of_each_joint():
+    offsets = [np.array([0.0, 0.0]), np.array([10.0, 0.0]), np.array([0.0, 10.0])]
+    members = [result(pose(0) + d, i + 1) for i, d in enumerate(offsets)]
+    est = combine(members, SKELETON, k=3, height=200.0)
+    corner = np.array([0.0, 0.0])
+    fermat = weighted_geometric_median(np.stack(offsets), np.ones(3))
+    # each coordinate's median would be the corner; the least summed distance is inside
+    assert np.linalg.norm(fermat - corner) > 2.0
+    np.testing.assert_allclose(est.joints - pose(0), np.tile(fermat, (N_JOINTS, 1)), atol=1e-6)
+
+
 def test_plain_median_drops_one_wrong_member():
     members = [result(pose(0), 1), result(pose(100), 2), result(pose(1), 3)]
     est = combine(members, SKELETON, k=3, height=200.0)
