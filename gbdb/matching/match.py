@@ -10,10 +10,10 @@
 4. Deformation (3.4): per-part similarity transforms by relaxing RANSAC; joints moved by their
    parts' transforms, but never more than ``deform_guard`` of the person's height from where
    the whole-body alignment (the exemplar's silhouette box onto the query's, the upper body by
-   the silhouettes' row middles) puts them: a part
-   with few true matches otherwise throws its joints far off (``docs/architecture.md``). By
-   default (``joint_transfer="local"``) a joint is moved not by its part's similarity but by
-   the median offset of the RANSAC inliers near it (:func:`local_joints`).
+   the silhouettes' row middles) puts them: a part with few true matches otherwise throws its
+   joints far off (``docs/architecture.md``). By default (``joint_transfer="local"``) a joint
+   is moved not by its part's similarity but by the median offset of the RANSAC inliers near
+   it (:func:`local_joints`).
 
 The ranking combines the matches of one query (``retrieve.py``), and the estimate is the
 per-joint weighted geometric median of the best few (``consensus.py``).
@@ -289,7 +289,7 @@ def whole_body_map(
         qx, qy, qw, qh = qbox
         sx, sy = qw / max(ew, 1e-6), qh / max(eh, 1e-6)
         upper = params.match.upper_body_centred
-        centred = upper > 0 and query.centres is not None and exemplar.centres is not None
+        centred = query.centres is not None and exemplar.centres is not None
 
         def by_box(xy: np.ndarray) -> np.ndarray:
             out = np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)

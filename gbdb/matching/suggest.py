@@ -2,7 +2,8 @@
 
 An exemplar being labelled already has its image and silhouette in the database, so it can be
 matched like any query: the best of the other labelled exemplars of its template are deformed onto
-it, and the weighted geometric median of their transferred joints is a first guess the labeller corrects.
+it, and the weighted geometric median of their transferred joints is a first guess the labeller
+corrects.
 The exemplar never matches itself (that would only hand back its own labels).
 
 The exemplars loaded for one suggestion are kept for the next (per library): loading them
