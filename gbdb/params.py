@@ -1,21 +1,86 @@
-"""Every tunable of gbdb, as frozen dataclasses.
+"""Every tunable of gbdb, as frozen, validated dataclasses.
 
 The descriptor settings (:class:`DescriptorParams` and :class:`SamplingParams`) are hashed into a
 short stable name, :func:`descriptor_hash`, stored with every descriptor file, so that a change of
 settings is detected (``gbdb reindex``) instead of silently mixing descriptors. The matcher's
-settings (:class:`MatchParams`) are not part of that hash: they are used at match time only.
+settings (:class:`MatchParams`, grouped by the stage they steer) are used at match time only and
+are not part of that hash.
+
+Every group checks itself when it is built: a string choice outside its ``Literal`` (a typo such
+as ``joint_transfer="lcoal"``) or a number outside its range raises :class:`gbdb.errors.InputError`
+at once, rather than silently taking another branch later. Why each default is what it is, with
+the figures that decided it, is in ``docs/decisions.md``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
+import math
+import typing
 from dataclasses import dataclass, field
+from typing import Literal
+
+from gbdb.errors import InputError
 
 #: Version of the descriptor computation itself; bump it when the code changes what it computes
 #: for the same parameters, so stored descriptors are recomputed.
 DESCRIPTOR_CODE_VERSION = 1
+
+IQPMethod = Literal["greedy", "icm", "ipfp"]
+RefineMode = Literal["chains", "none"]
+RefineContext = Literal["ancestors", "all"]
+RefineRankCost = Literal["global", "refined"]
+JointTransfer = Literal["local", "parts"]
+
+
+@functools.cache
+def _choices(cls: type) -> dict[str, tuple]:
+    """The allowed values of each ``Literal`` field of a settings class (``X | None`` too)."""
+    out = {}
+    for name, hint in typing.get_type_hints(cls).items():
+        args: tuple = ()
+        if typing.get_origin(hint) is Literal:
+            args = typing.get_args(hint)
+        else:
+            for arg in typing.get_args(hint):
+                if typing.get_origin(arg) is Literal:
+                    args = typing.get_args(arg) + (None,)
+        if args:
+            out[name] = args
+    return out
+
+
+class _Checked:
+    """Checks the ``Literal`` fields and the ranges in ``_RANGES`` when an instance is built."""
+
+    #: field name -> (low, high, low included); None for an open end.
+    _RANGES: typing.ClassVar[dict[str, tuple]] = {}
+
+    def __post_init__(self) -> None:
+        group = type(self).__name__
+        for name, allowed in _choices(type(self)).items():
+            value = getattr(self, name)
+            if value not in allowed:
+                names = ", ".join(repr(a) for a in allowed)
+                raise InputError(f"{group}.{name} must be one of {names}, got {value!r}")
+        for name, (low, high, closed) in self._RANGES.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            ok = ok and math.isfinite(value) if high is not None else ok and not math.isnan(value)
+            if ok and low is not None:
+                ok = value >= low if closed else value > low
+            if ok and high is not None:
+                ok = value <= high
+            if not ok:
+                lo = "-inf" if low is None else f"{low:g}"
+                hi = "inf" if high is None else f"{high:g}"
+                bracket = "[" if closed else "("
+                raise InputError(f"{group}.{name} must lie in {bracket}{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -86,102 +151,220 @@ class SamplingParams:
 
 
 @dataclass(frozen=True)
-class MatchParams:
-    """Matcher settings (sections 3.2-3.4); not part of the descriptor hash."""
+class IQPParams(_Checked):
+    """The cost of a correspondence (equations 1 and 2) and the solver that minimises it."""
 
+    #: Weight of the descriptor term against the distortion term.
     alpha: float = 0.5
+    #: Distortion (equation 2): weight of the direction change, and its constants.
     gamma: float = 0.1
     alpha_d: float = 10.0
     beta_d: float = 1.0
+    #: Length that counts as one pixel of the distortion cost, as a fraction of the person's
+    #: scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px tall,
+    #: roughly the paper's MoBo frames. See gbdb.matching.costs.
+    distortion_unit: float = 0.01
+    #: Pairwise graph: each exemplar point joined to its nearest n_neighbours within
+    #: neighbour_radius (a fraction of the person's scale).
+    n_neighbours: int = 8
+    neighbour_radius: float = 0.65
+    #: Solver of the global IQP (gbdb.matching.iqp).
+    method: IQPMethod = "ipfp"
+
+    _RANGES = {
+        "alpha": (0.0, 1.0, True),
+        "gamma": (0.0, None, True),
+        "distortion_unit": (0.0, None, False),
+        "n_neighbours": (1, None, True),
+        "neighbour_radius": (0.0, None, False),
+    }
+
+
+@dataclass(frozen=True)
+class SeedingParams(_Checked):
+    """Seeding (section 3.3.1) and the candidate regions it opens."""
+
+    #: Candidates per exemplar point (the paper's m).
     n_candidates: int = 15
+    #: Radius of a point's candidate region, a fraction of the query person's height.
     seed_radius: float = 0.1
+    #: Seeds whose offsets predict where an exemplar point lies in the query (their median).
+    n_predicting_seeds: int = 5
+
+    _RANGES = {
+        "n_candidates": (1, None, True),
+        "seed_radius": (0.0, None, False),
+        "n_predicting_seeds": (1, None, True),
+    }
+
+
+@dataclass(frozen=True)
+class RefineParams(_Checked):
+    """The chain-wise refinement with a rotation per part (section 3.3.2, gbdb.matching.refine)."""
+
+    #: "chains" runs it after the global IQP; "none" keeps the global correspondence.
+    mode: RefineMode = "chains"
+    #: Solver of the per-part problems, and of the global IQP that the refinement starts from
+    #: (None: ``IQPParams.method``). ICM runs all parts and trial angles of a depth in one
+    #: stacked pass; IPFP runs problem by problem.
+    method: IQPMethod | None = "icm"
+    #: Grid and window of the trial angles, degrees.
     rotation_step_deg: float = 15.0
     rotation_window_deg: float = 90.0
-    ransac_start_inliers: float = 0.8
-    ransac_min_inliers: float = 0.3
-    ransac_step: float = 0.1
-    ransac_trials: int = 50
-    prefilter_top_k: int = 20
-    #: Ranking score of a match: match cost + rank_dist_weight * distortion cost
-    #: - rank_confidence_weight * mean joint confidence. The deformation's confidence (how many
-    #: matched points each part's transform explains) ranks exemplars better than the IQP cost
-    #: alone (tuned on the tud-dev split outside tud-arms: 10.4 -> 7.9 px).
-    rank_dist_weight: float = 0.25
-    rank_confidence_weight: float = 0.4
-    #: ... - rank_shape_weight * the IoU of the two box-normalised silhouettes when the query
-    #: has a given silhouette. With the consensus below, 0.25 took the tuning split from 5.28
-    #: to 5.08 px.
-    rank_shape_weight: float = 0.25
-    #: The same for a silhouette GrabCut estimated from a box (its own output, without the
-    #: prior's likely region that widens the search area). Rougher, so it weighs less: tuning
-    #: split with GrabCut silhouettes 6.26 px without it, 6.11 at 0.05, 6.02 at 0.1, 6.14 at
-    #: 0.15, 6.31 at 0.25.
-    rank_estimated_shape_weight: float = 0.1
-    mirror: bool = True
+    #: How many trial angles per part, those of the lowest lower bound (descriptor and
+    #: consistency terms alone), get the full IQP; None for all of them.
+    keep_trials: int | None = 1
+    #: Besides its seeded region, a point of a limb may also match within the seed radius of
+    #: where the limb turned by the trial angle about its joint puts it.
+    articulated: bool = False
+    #: The consistency term of a part counts its edges to the matched points of its ancestors
+    #: only ("ancestors", the paper's independent chains) or to every other point at its
+    #: current match ("all").
+    context: RefineContext = "ancestors"
+    #: The cost terms a refined match is ranked by: those of the global IQP ("global"; the
+    #: refinement then moves only the correspondence the deformation uses) or of the refined
+    #: correspondence ("refined"). Turned limbs lower the cost of poor exemplars too.
+    rank_cost: RefineRankCost = "global"
+    #: Parent points nearest a joint that place it in the query.
+    n_predicting_points: int = 5
+
+    _RANGES = {
+        "rotation_step_deg": (0.0, 360.0, False),
+        "rotation_window_deg": (0.0, None, True),
+        "keep_trials": (1, None, True),
+        "n_predicting_points": (1, None, True),
+    }
+
+
+@dataclass(frozen=True)
+class RansacParams(_Checked):
+    """The per-part similarity transforms by relaxing RANSAC (section 3.4, gbdb.matching.deform)."""
+
+    #: Share of a part's points a transform must explain, from start_inliers down to
+    #: min_inliers in steps of step, with trials random pairs at each requirement.
+    start_inliers: float = 0.8
+    min_inliers: float = 0.3
+    step: float = 0.1
+    trials: int = 50
+    #: Inlier tolerance, a fraction of the person's scale.
+    tol: float = 0.1
+    #: Fewer matched points than this and a part's RANSAC fails (two fix a similarity exactly,
+    #: so a third is the least that can vote).
+    min_points: int = 3
+
+    _RANGES = {
+        "start_inliers": (0.0, 1.0, True),
+        "min_inliers": (0.0, 1.0, True),
+        "step": (0.0, 1.0, False),
+        "trials": (1, None, True),
+        "tol": (0.0, None, False),
+        "min_points": (2, None, True),
+    }
+
+
+@dataclass(frozen=True)
+class TransferParams(_Checked):
+    """How the best exemplars' joints are carried onto the query (gbdb.matching.match)."""
+
+    #: "parts": each joint by its parts' similarity, as in the paper; "local": the whole-body
+    #: position moved by the median offset of the RANSAC inliers within local_radius of the
+    #: person's height around the joint. Both are held by the guard.
+    method: JointTransfer = "local"
     #: A part's transform may move a joint at most this far (a fraction of the person's height)
-    #: from where the whole-body alignment puts it; past that the part fit is taken to be
-    #: wrong (arms inside the silhouette have few true matches) and the joint keeps the
-    #: whole-body position. Tuned on the tud-dev split outside tud-arms (gbdb.matching.match).
+    #: from where the whole-body alignment puts it; past that the part fit is taken to be wrong
+    #: (arms inside the silhouette have few true matches) and the joint keeps the whole-body
+    #: position.
     deform_guard: float = 0.08
-    #: How joints are carried onto the query: "parts" (each by its parts' similarity, as in the
-    #: paper, held by the guard) or "local" (the whole-body position moved by the median offset
-    #: of the RANSAC inliers within local_radius of the person's height around the joint, also
-    #: held by the guard; gbdb.matching.match.local_joints).
-    joint_transfer: str = "local"
     local_radius: float = 0.07
     #: Above this fraction of the box's height from its top (the head and shoulders), the
     #: whole-body alignment carries x about the silhouettes' row middles rather than by their
     #: boxes (gbdb.matching.centres); 0 for the boxes alone.
     upper_body_centred: float = 0.35
-    #: The estimate is the per-joint weighted geometric median of the best consensus_k matches'
-    #: joints (sides aligned to the best), the match at rank r (0 for the best) weighing
-    #: consensus_decay ** r; consensus_k = 1 keeps the single best exemplar, as in the paper
-    #: (gbdb.matching.consensus). Tuning split, plain median: 6.28 px at k = 1, 5.25 at 3, 5.05
-    #: at 5, 4.86 at 7, 4.95 at 12, 6.31 at 20; weighted: 4.73 at k = 15 and decay 0.85, within
-    #: 0.1 px of it over k 9-20 and decay 0.8-0.9.
-    consensus_k: int = 15
-    consensus_decay: float = 0.85
-    #: Length that counts as one pixel of the distortion cost (equation 2), as a fraction of the
-    #: person's scale (sqrt of the silhouette's area): 0.01 is a pixel of a person about 260 px
-    #: tall, roughly the paper's MoBo frames. See gbdb.matching.costs.
-    distortion_unit: float = 0.01
-    #: Pairwise graph of the IQP: each exemplar point joined to its nearest n_neighbours within
-    #: neighbour_radius (a fraction of the person's scale).
-    n_neighbours: int = 8
-    neighbour_radius: float = 0.65
-    #: IQP solver: "greedy", "icm" or "ipfp" (gbdb.matching.iqp).
-    iqp_method: str = "ipfp"
-    #: RANSAC inlier tolerance for the per-part transforms, as a fraction of the person's scale.
-    ransac_tol: float = 0.1
-    #: Fewer matched points than this and a part's RANSAC fails (two fix a similarity exactly,
-    #: so a third is the least that can vote).
-    ransac_min_points: int = 3
-    #: Refinement (section 3.3.2, gbdb.matching.refine): IQP solver of the per-part problems
-    #: ("" for iqp_method). ICM runs all parts and trial angles of a depth in one stacked pass;
-    #: IPFP runs problem by problem, several times slower for no measured gain.
-    refine_iqp_method: str = "icm"
-    #: Refinement: how many trial angles per part, those of the lowest lower bound (descriptor
-    #: and consistency terms alone), get the full IQP; 0 for all of them. Two rather than four:
-    #: 5.09 against 5.06 px on the tuning split, about 40 ms less per pair. One rather than two
-    #: (with the weighted consensus): 4.56 against 4.66 px on the tuning split, tud-arms 5.98
-    #: both, 10-35 ms less per pair in interleaved runs on a noisy machine.
-    refine_keep_trials: int = 1
-    #: Refinement: besides its seeded region, a point of a limb may also match within the seed
-    #: radius of where the limb turned by the trial angle about its joint puts it. The seeded
-    #: regions follow the exemplar's pose and lose a limb turned far from it (a synthetic shin
-    #: turned 45 degrees); on 30 tud-dev queries they lowered the mean (12.6 px against 13.7
-    #: off) only through a few failed queries, and raised the median per query (7.2 against
-    #: 6.7): the extra regions let wrong angles reach the other leg. Off until tuned further.
-    refine_articulated: bool = False
-    #: Refinement: the consistency term of a part counts its edges to the matched points of its
-    #: ancestors only ("ancestors", the paper's independent chains) or to every other point at
-    #: its current match ("all": siblings and other chains as the global IQP matched them).
-    refine_context: str = "ancestors"
-    #: Refinement: the cost terms a refined match is ranked by: "refined" (chain_cost of the
-    #: refined correspondence) or "global" (the global IQP's; the refinement then moves only
-    #: the correspondence the deformation uses). Turned limbs lower the cost of poor exemplars
-    #: too: on 30 tud-dev queries "global" gave 12.0 px, "refined" 13.7 (no refinement 14.2).
-    refine_rank_cost: str = "global"
+    #: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]),
+    #: so that a near perfect match is not judged against nothing.
+    min_cost_scale: float = 0.05
+
+    _RANGES = {
+        "deform_guard": (0.0, None, True),
+        "local_radius": (0.0, None, False),
+        "upper_body_centred": (0.0, 1.0, True),
+        "min_cost_scale": (0.0, None, False),
+    }
+
+
+@dataclass(frozen=True)
+class RankingParams(_Checked):
+    """Which exemplars are matched, and how their matches are ranked (gbdb.matching.retrieve).
+
+    A match's score (lower is better) is its match cost + dist_weight * distortion cost -
+    confidence_weight * mean joint confidence - shape_weight * the IoU of the two
+    box-normalised silhouettes (estimated_shape_weight when the query's silhouette was
+    estimated from a box).
+    """
+
+    #: Exemplar sides fully matched after the prefilter; None for all of them.
+    prefilter_top_k: int | None = 20
+    #: Also match each exemplar mirrored left-right.
+    mirror: bool = True
+    dist_weight: float = 0.25
+    confidence_weight: float = 0.4
+    shape_weight: float = 0.25
+    estimated_shape_weight: float = 0.1
+
+    _RANGES = {"prefilter_top_k": (1, None, True)}
+
+
+@dataclass(frozen=True)
+class ConsensusParams(_Checked):
+    """The estimate from the best matches (gbdb.matching.consensus).
+
+    The per-joint weighted geometric median of the best ``k`` matches' joints (sides aligned to
+    the best), the match at rank r (0 for the best) weighing ``decay ** r``; ``k = 1`` keeps the
+    single best exemplar, as in the paper.
+    """
+
+    k: int = 15
+    decay: float = 0.85
+    #: Spread (median distance of the members' joints to the median, a fraction of the person's
+    #: height) at which a joint's agreement factor is one half.
+    spread_scale: float = 0.03
+
+    _RANGES = {"k": (1, None, True), "decay": (0.0, 1.0, False), "spread_scale": (0.0, None, False)}
+
+
+@dataclass(frozen=True)
+class QueryParams(_Checked):
+    """What is assumed of a query's person when the foreground does not say it."""
+
+    #: With no foreground the person is taken to be this fraction of the image height tall.
+    no_foreground_height: float = 0.8
+    #: A person's scale (sqrt of the silhouette's area) per pixel of height, for queries whose
+    #: silhouette does not give it (a box, or nothing): the mean over walking people seen from
+    #: the side.
+    scale_per_height: float = 0.417
+    #: A box query's search area: GrabCut's silhouette and where the shape prior that guided
+    #: it exceeds this.
+    likely_prior: float = 0.5
+
+    _RANGES = {
+        "no_foreground_height": (0.0, 1.0, False),
+        "scale_per_height": (0.0, None, False),
+        "likely_prior": (0.0, 1.0, True),
+    }
+
+
+@dataclass(frozen=True)
+class MatchParams(_Checked):
+    """Matcher settings (sections 3.2-3.4), one group per stage; not part of the descriptor hash."""
+
+    iqp: IQPParams = field(default_factory=IQPParams)
+    seeding: SeedingParams = field(default_factory=SeedingParams)
+    refine: RefineParams = field(default_factory=RefineParams)
+    ransac: RansacParams = field(default_factory=RansacParams)
+    transfer: TransferParams = field(default_factory=TransferParams)
+    ranking: RankingParams = field(default_factory=RankingParams)
+    consensus: ConsensusParams = field(default_factory=ConsensusParams)
+    query: QueryParams = field(default_factory=QueryParams)
 
 
 @dataclass(frozen=True)
@@ -191,6 +374,43 @@ class Params:
     descriptor: DescriptorParams = field(default_factory=DescriptorParams)
     sampling: SamplingParams = field(default_factory=SamplingParams)
     match: MatchParams = field(default_factory=MatchParams)
+
+
+def override(settings, **changes):
+    """A copy of frozen settings with some fields changed, nested groups by dotted names.
+
+    Parameters
+    ----------
+    settings : Params or any settings group
+    **changes : field name (``"__"`` for a dot: ``match__refine__mode="none"``) -> new value
+
+    Returns
+    -------
+    The same type, validated again.
+
+    Raises
+    ------
+    InputError
+        An unknown field, or a value the group refuses.
+
+    Examples
+    --------
+    >>> override(DEFAULT, match__transfer__method="parts").match.transfer.method
+    'parts'
+    """
+    out = settings
+    for dotted, value in changes.items():
+        out = _set(out, dotted.split("__"), value)
+    return out
+
+
+def _set(settings, path: list[str], value):
+    names = {f.name for f in dataclasses.fields(settings)}
+    if path[0] not in names:
+        raise InputError(f"{type(settings).__name__} has no setting {path[0]!r}")
+    if len(path) > 1:
+        value = _set(getattr(settings, path[0]), path[1:], value)
+    return dataclasses.replace(settings, **{path[0]: value})
 
 
 def descriptor_hash(descriptor: DescriptorParams, sampling: SamplingParams) -> str:
