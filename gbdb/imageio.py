@@ -1,4 +1,4 @@
-"""Reading and checking images and masks, and estimating a foreground.
+"""Reading, checking and encoding images and masks.
 
 Images are decoded fully with Pillow before OpenCV sees them: OpenCV silently returns a partly
 grey picture for a truncated JPEG, and Pillow's full decode raises instead. A pixel limit guards
@@ -16,14 +16,6 @@ import numpy as np
 from PIL import Image
 
 from gbdb.errors import InputError, NotFoundError
-from gbdb.prior import PROBABLE_FOREGROUND, SURE_BACKGROUND, SURE_FOREGROUND
-
-#: How much of the box's size around it (each side) GrabCut sees. A local background colour
-#: model separates a walker from the wall behind better than the whole street's, and the
-#: graph is smaller: on the tud-dev tuning split (28 queries, mean-shape prior) the
-#: silhouette IoU went from 0.704 (whole image) to 0.722, at 0.6 of the time; 0.5 and 1.0
-#: gave 0.715 and 0.713.
-GRABCUT_CONTEXT = 0.25
 
 #: Largest image accepted, in pixels (about 8000 x 8000).
 MAX_PIXELS = 64_000_000
@@ -137,136 +129,3 @@ def encode_png(array: np.ndarray) -> bytes:
     if not ok:
         raise InputError("could not encode PNG")
     return buf.tobytes()
-
-
-def mask_from_background(image: np.ndarray, background: np.ndarray, threshold: float = 30.0):
-    """Foreground by background subtraction against an empty plate of the same scene.
-
-    Parameters
-    ----------
-    image, background : (H, W, 3) uint8
-    threshold : float
-        Colour distance (0-441) above which a pixel is foreground.
-
-    Returns
-    -------
-    mask : (H, W) bool, the largest connected foreground blob after a small opening and closing.
-    """
-    if image.shape != background.shape:
-        raise InputError(
-            f"background plate size {background.shape[1]} x {background.shape[0]} does not match "
-            f"the image's {image.shape[1]} x {image.shape[0]}"
-        )
-    diff = np.linalg.norm(image.astype(np.float32) - background.astype(np.float32), axis=2)
-    fg = (cv2.GaussianBlur(diff, (5, 5), 0) > threshold).astype(np.uint8)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel)
-    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
-    return largest_component(fg.astype(bool))
-
-
-def largest_component(mask: np.ndarray) -> np.ndarray:
-    """The largest 8-connected component of a (H, W) bool mask (empty stays empty)."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return np.zeros(mask.shape, bool)
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return labels == best
-
-
-def grabcut_mask(
-    image: np.ndarray,
-    bbox: tuple[float, float, float, float],
-    iterations: int = 5,
-    *,
-    prior: np.ndarray | None = None,
-    sure_foreground: np.ndarray | None = None,
-    context: float | None = GRABCUT_CONTEXT,
-    sure_background: float = SURE_BACKGROUND,
-    largest: bool = True,
-) -> np.ndarray:
-    """Estimate a person's silhouette from a box with OpenCV's GrabCut.
-
-    Parameters
-    ----------
-    image : (H, W, 3) uint8 RGB
-    bbox : (x, y, w, h) in pixels; clipped to the image. Outside it is background.
-    prior : (H, W) float in [0, 1], optional
-        How likely each pixel is the person (``gbdb.prior.place_prior``): above
-        ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
-        as probable foreground, below ``sure_background`` it is fixed as background and the
-        rest of the box starts as probable background. Without a prior the whole box starts as
-        probable foreground.
-    sure_foreground : (H, W) bool, optional
-        Pixels known to be the person (the labelled limbs), fixed as foreground.
-    context : float or None
-        GrabCut sees only the box and this fraction of its size around it on each side, so
-        its background colours are those near the person (None: the whole image).
-    sure_background : float
-        See ``prior``; 0 fixes none of the box as background.
-    largest : bool
-        Keep only the largest foreground component (False: all of them).
-
-    Returns
-    -------
-    mask : (H, W) bool, the (largest) foreground component(s) inside the box.
-
-    References
-    ----------
-    C. Rother, V. Kolmogorov, A. Blake. "GrabCut": interactive foreground extraction using
-    iterated graph cuts. SIGGRAPH 2004.
-    """
-    h, w = image.shape[:2]
-    x0 = int(np.clip(np.floor(bbox[0]), 0, w - 1))
-    y0 = int(np.clip(np.floor(bbox[1]), 0, h - 1))
-    x1 = int(np.clip(np.ceil(bbox[0] + bbox[2]), x0 + 1, w))
-    y1 = int(np.clip(np.ceil(bbox[1] + bbox[3]), y0 + 1, h))
-    if x1 - x0 < 4 or y1 - y0 < 4:
-        raise InputError(f"box {bbox} is too small for GrabCut")
-    # The window GrabCut works in: the box and some context around it.
-    if context is None:
-        wx0, wy0, wx1, wy1 = 0, 0, w, h
-    else:
-        mx, my = context * (x1 - x0), context * (y1 - y0)
-        wx0, wy0 = int(max(0, np.floor(x0 - mx))), int(max(0, np.floor(y0 - my)))
-        wx1, wy1 = int(min(w, np.ceil(x1 + mx))), int(min(h, np.ceil(y1 + my)))
-    window = (slice(wy0, wy1), slice(wx0, wx1))
-    bgr = cv2.cvtColor(np.ascontiguousarray(image[window]), cv2.COLOR_RGB2BGR)
-    gc = np.full(bgr.shape[:2], cv2.GC_BGD, np.uint8)
-    inside = np.zeros(bgr.shape[:2], bool)
-    inside[y0 - wy0 : y1 - wy0, x0 - wx0 : x1 - wx0] = True
-    if prior is None:
-        gc[inside] = cv2.GC_PR_FGD
-    else:
-        p = prior[window]
-        gc[inside] = cv2.GC_PR_BGD
-        gc[inside & (p < sure_background)] = cv2.GC_BGD
-        gc[inside & (p > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
-        gc[inside & (p > SURE_FOREGROUND)] = cv2.GC_FGD
-    if sure_foreground is not None:
-        gc[inside & sure_foreground[window]] = cv2.GC_FGD
-    # GrabCut needs some background in its window; a box covering all of it has none.
-    if inside.all():
-        for edge in (gc[:2, :], gc[-2:, :], gc[:, :2], gc[:, -2:]):
-            edge[edge != cv2.GC_FGD] = cv2.GC_BGD
-    bgd = np.zeros((1, 65), np.float64)
-    fgd = np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(0)  # GrabCut's GMM initialisation is random: keep results repeatable
-    if (gc == cv2.GC_FGD).any() or (gc == cv2.GC_PR_FGD).any():
-        cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
-    fg = np.zeros((h, w), bool)
-    fg[window] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-    return largest_component(fg) if largest else fg
-
-
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    """(x, y, w, h) of a mask's foreground, or None when it is empty."""
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return None
-    return (
-        float(xs.min()),
-        float(ys.min()),
-        float(xs.max() + 1 - xs.min()),
-        float(ys.max() + 1 - ys.min()),
-    )

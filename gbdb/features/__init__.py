@@ -10,9 +10,10 @@ The public API::
 """
 
 from gbdb.features.blur import ChannelStack, descriptors, prepare_rotations, rotated_descriptors
-from gbdb.features.cost import gb_costs
-from gbdb.features.extract import Features, descriptor_dim, extract_features
-from gbdb.features.labels import label_points
+from gbdb.features.distance import gb_costs
+from gbdb.features.extract import descriptor_dim, extract_features
+from gbdb.features.point_parts import label_points
+from gbdb.featureset import Features
 
 __all__ = [
     "ChannelStack",

@@ -328,7 +328,7 @@ def prepare_rotations(
     scale : float, optional
         The person's scale in original pixels (default: sqrt of the mask's area).
     angle_step : float, optional
-        Step of the rotation grid in radians; default ``params.match.rotation_step_deg``.
+        Step of the rotation grid in radians; default ``params.match.refine.rotation_step_deg``.
 
     Returns
     -------
@@ -339,7 +339,7 @@ def prepare_rotations(
     grey, mask = ch.check_image(image, mask)
     norm = ch.normalise(grey, mask, params.descriptor, params.sampling, bbox=bbox, scale=scale)
     if angle_step is None:
-        angle_step = math.radians(params.match.rotation_step_deg)
+        angle_step = math.radians(params.match.refine.rotation_step_deg)
     return build_stack(norm, params, angle_step=angle_step)
 
 

@@ -294,8 +294,8 @@ def oriented_channels(
     for a, phi in enumerate(np.asarray(angles, dtype=np.float64)):
         r = cv2.addWeighted(ix, math.cos(phi), iy, math.sin(phi), 0.0)
         if dp.absolute:
-            # tanh(y) = (1 - e^-2y) / (1 + e^-2y) for y >= 0, with OpenCV's vectorised exp: numpy's
-            # tanh was a third of the time of preparing rotations.
+            # tanh(y) = (1 - e^-2y) / (1 + e^-2y) for y >= 0, with OpenCV's vectorised exp, which
+            # is several times faster than numpy's tanh.
             np.abs(r, out=r)
             r *= -2.0 * gain
             e = cv2.exp(r)

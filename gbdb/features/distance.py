@@ -1,8 +1,11 @@
-"""Geometric blur matching costs ``GBC_theta(p, q)`` for many angles and candidate pairs at once.
+"""The descriptor cost: the L2 distance between descriptors scaled to unit length.
 
-Chen et al. (section 3.1) use the L2 distance between descriptors, with the exemplar's descriptor
-pre-rotated by theta. Here the costs of every angle and every candidate pair come from one batched
-matrix product, ``|a - b|^2 = |a|^2 + |b|^2 - 2 a.b``, so nothing loops over points or angles.
+Chen et al. (section 3.1) compare geometric blur descriptors by their L2 distance, the exemplar's
+pre-rotated by theta. Scaled to unit length first, a descriptor's cost does not depend on how much
+edge its region holds, and ``|a - b| = sqrt(2 - 2 a.b)`` turns every cost of a query into one
+matrix product. Every stage that compares descriptors (the prefilter, the global match, the
+refinement's rotated costs) goes through :func:`unit_rows` and :func:`unit_costs`, so their costs
+are on one scale.
 
 References
 ----------
@@ -18,6 +21,43 @@ import numpy as np
 from gbdb.errors import InputError
 
 _EPS = np.float32(1e-6)
+
+
+def unit_rows(d: np.ndarray) -> np.ndarray:
+    """Descriptors scaled to unit length along the last axis; zero rows stay zero.
+
+    Parameters
+    ----------
+    d : (..., D) float
+
+    Returns
+    -------
+    (..., D) float32
+    """
+    d = np.asarray(d, np.float32)
+    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), _EPS)
+
+
+def unit_costs(similarity: np.ndarray) -> np.ndarray:
+    """Normalised L2 costs ``sqrt(2 - 2 s)`` from cosines between unit descriptors, in [0, 2].
+
+    Rounding can push a cosine of identical descriptors past one; the cost is then zero.
+    """
+    return np.sqrt(np.maximum(2.0 - 2.0 * similarity, 0.0))
+
+
+def descriptor_costs(exemplar_desc: np.ndarray, query_desc: np.ndarray) -> np.ndarray:
+    """The cost of every exemplar point to every query point.
+
+    Parameters
+    ----------
+    exemplar_desc : (N, D), query_desc : (M, D)
+
+    Returns
+    -------
+    (N, M) float32 in [0, 2]
+    """
+    return unit_costs(unit_rows(exemplar_desc) @ unit_rows(query_desc).T)
 
 
 def gb_costs(

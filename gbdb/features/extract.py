@@ -2,53 +2,20 @@
 
 This is what an exemplar stores when it is added and what a query computes once: the unrotated
 descriptors at points sampled along the foreground's edges. Rotated descriptors are read at match
-time from :func:`gbdb.features.prepare_rotations` (see ``benchmarks/README.md`` for why they are not
+time from :func:`gbdb.features.prepare_rotations` (see ``docs/decisions.md`` for why they are not
 stored).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from gbdb.errors import InputError
 from gbdb.features import blur, channels, sampling
+from gbdb.featureset import Features, empty_features
 from gbdb.params import DEFAULT, Params, descriptor_hash
-
-
-@dataclass(frozen=True, eq=False)
-class Features:
-    """Sample points and geometric blur descriptors of one image.
-
-    Attributes
-    ----------
-    xy : (N, 2) float32 ndarray
-        Sample points in original image pixels (origin at the top-left pixel's corner).
-    descriptors : (N, D) float32 ndarray
-        Unrotated descriptors, D = channels x orientations x radii (4 x 12 x 4 = 192).
-    initial : (K,) int64 ndarray
-        Indices into ``xy`` of the initialiser subset P0, spread evenly (K <= N).
-    scale : float
-        The person's scale in original pixels (sqrt of the silhouette's area); 0 for an empty mask.
-    param_hash : str
-        :func:`gbdb.params.descriptor_hash` of the settings that made them.
-    """
-
-    xy: np.ndarray
-    descriptors: np.ndarray
-    initial: np.ndarray
-    scale: float
-    param_hash: str
-
-    def __len__(self) -> int:
-        return len(self.xy)
-
-    @property
-    def empty(self) -> bool:
-        """No sample points (blank image or empty mask)."""
-        return len(self.xy) == 0
 
 
 def n_points(role: str, params: Params) -> int:
@@ -123,14 +90,3 @@ def descriptor_dim(params: Params) -> int:
     """D = channels x orientations x radii."""
     dp = params.descriptor
     return len(dp.channel_angles_deg) * dp.n_orientations * dp.n_radii
-
-
-def empty_features(scale: float, param_hash: str, *, dim: int = 192) -> Features:
-    """A Features with no points."""
-    return Features(
-        np.zeros((0, 2), np.float32),
-        np.zeros((0, dim), np.float32),
-        np.zeros(0, np.int64),
-        float(scale),
-        param_hash,
-    )

@@ -1,20 +1,14 @@
 """A person's silhouette from a box: GrabCut guided by a shape prior that faces their way.
 
-The prior laid into the box (``gbdb.prior``) comes from the exemplars whose boxes are shaped most
-like this one, since a wide box is a long stride or a reaching arm. A prior averaged with its
+The prior laid into the box (``gbdb.segmentation.prior``) comes from the exemplars whose boxes
+are shaped most like this one, since a wide box is a long stride or a reaching arm. A prior averaged with its
 mirror image cannot know which way the person faces, and for a long stride it puts the torso
 over the middle of the box, where the back leg and the scenery behind it are: GrabCut then
 fixes a stretch of wall as foreground and loses the head. So GrabCut runs twice: first with
 the symmetric prior, whose rough silhouette says which way the person faces, then with the
 prior facing that way. Last, the legs get a GrabCut of their own, with colour models that
 have not learnt the shirt (a white shirt made a white car seen between the legs pass for the
-person).
-
-Silhouette IoU against the hand-drawn masks (``benchmarks/README.md``): on the tud-dev tuning
-split 0.772 with the symmetric mean of all exemplars, 0.781 with the 30 nearest in box shape,
-0.789 with those facing the chosen way (0.795 had the way been chosen by the truth), 0.801
-with the legs' own pass; on tud-arms, with its long strides and reaching arms, 0.652, 0.691,
-0.739 and 0.758.
+person). ``benchmarks/bench_grabcut.py`` measures each step against hand-drawn silhouettes.
 
 References
 ----------
@@ -26,16 +20,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from gbdb import imageio
 from gbdb.errors import InputError
-from gbdb.prior import ShapePrior, normalised_silhouette, place_prior
+from gbdb.segmentation.grabcut import grabcut_mask
+from gbdb.segmentation.prior import ShapePrior, normalised_silhouette, place_prior
+from gbdb.silhouette import largest_component
 
-#: GrabCut iterations of the first pass, which only has to say which way the person faces: on
-#: the tuning split 1, 2, 3 and 5 chose the same way for all 55 queries.
+#: GrabCut iterations of the first pass, which only has to say which way the person faces (more
+#: iterations choose the same way).
 ROUGH_ITERATIONS = 1
 #: The box's lower part, from this fraction of its height down, gets a GrabCut of its own
-#: (:func:`_legs_pass`). Tuning split: IoU 0.790 -> 0.801 (below the split 0.783 -> 0.802;
-#: 0.4: 0.798, 0.6: 0.799), GrabCut queries 5.64 -> 5.54 px over three exemplar draws.
+#: (:func:`_legs_pass`): about where the hips are in a standing person's box.
 LEGS_FROM = 0.5
 
 
@@ -63,7 +57,7 @@ def estimate_person(
     Parameters
     ----------
     image : (H, W, 3) uint8 RGB
-    bbox : (x, y, w, h), the box as drawn (``gbdb.prior.BOX_MARGIN`` larger than the person)
+    bbox : (x, y, w, h), the box as drawn (``gbdb.segmentation.prior.BOX_MARGIN`` larger than the person)
     prior : ShapePrior or None
         The exemplars' silhouettes; None runs GrabCut from the bare box.
     sure_foreground : (H, W) bool, optional
@@ -85,10 +79,10 @@ def estimate_person(
     """
     shape = image.shape[:2]
     if prior is None:
-        return imageio.grabcut_mask(image, bbox, sure_foreground=sure_foreground), None
+        return grabcut_mask(image, bbox, sure_foreground=sure_foreground), None
     symmetric, facing = prior.for_box(bbox)
     placed = place_prior(symmetric, bbox, shape)
-    rough = imageio.grabcut_mask(
+    rough = grabcut_mask(
         image, bbox, ROUGH_ITERATIONS, prior=placed, sure_foreground=sure_foreground
     )
     seen = normalised_silhouette(rough)
@@ -98,7 +92,7 @@ def estimate_person(
     if (seen * facing[:, ::-1]).sum() > (seen * facing).sum():
         facing = facing[:, ::-1]
     placed = place_prior(facing, bbox, shape)
-    mask = imageio.grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground)
+    mask = grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground)
     if legs_from is not None:
         mask = _legs_pass(image, bbox, placed, mask, sure_foreground, legs_from)
     return mask, placed
@@ -139,7 +133,7 @@ def _legs_pass(
         return mask
     lower_box = (bbox[0], 0.0, bbox[2], float(bottom - top))
     try:
-        legs = imageio.grabcut_mask(
+        legs = grabcut_mask(
             image[top:],
             lower_box,
             prior=placed[top:],
@@ -152,4 +146,4 @@ def _legs_pass(
         return mask
     out = mask.copy()
     out[top:] = legs
-    return imageio.largest_component(out)
+    return largest_component(out)

@@ -1,17 +1,15 @@
 """Shape priors that tell GrabCut where a person probably is.
 
 OpenCV's GrabCut started from a bare rectangle separates a person poorly when the colours of the
-person and the scene overlap: on the TUD frames (small, low contrast) a rectangle alone gave a
-silhouette IoU of 0.09 on average against the hand-drawn masks. Two priors fix most of that:
+person and the scene overlap (small, low-contrast frames). Two priors fix most of that:
 
 - The **exemplars' silhouettes** (box-normalised), averaged and laid into the person's box:
   where the mean is near certain the pixel is marked foreground, where it is likely the pixel
   starts as probable foreground, where hardly any silhouette reaches it is marked background,
   and the rest of the box starts as probable background. :class:`ShapePrior` keeps them and
-  picks those shaped most like the box; ``gbdb.segment`` turns their mean to face the person's
-  way. On tud-arms the mean of all (averaged with its mirror image) lifted the IoU from 0.09
-  to 0.62, the nearest facing the person's way to 0.74 (``benchmarks/README.md``). It improves
-  as users add exemplars with real silhouettes.
+  picks those shaped most like the box; ``gbdb.segmentation.person`` turns their mean to face
+  the person's way. It improves as users add exemplars with real silhouettes; the silhouettes'
+  overlap with hand-drawn ones is measured by ``benchmarks/bench_grabcut.py``.
 - The **labelled skeleton**: when an exemplar's joints are known, the limbs between them are
   surely the person, so they are marked foreground.
 
@@ -29,6 +27,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from gbdb.silhouette import crop_to_box
+
 #: (width, height) of the normalised mean silhouette.
 PRIOR_SIZE = (64, 128)
 #: A box given for GrabCut is taken to be this fraction of the person's size larger on each
@@ -39,18 +39,13 @@ SURE_FOREGROUND = 0.8
 PROBABLE_FOREGROUND = 0.15
 #: Prior probability below which a pixel of the drawn box is marked surely background: hardly
 #: any exemplar's silhouette reaches it (the box's margin, where the prior is zero, included).
-#: Without it GrabCut took in whole stretches of a textured wall; on the tud-dev tuning split
-#: (55 queries) the silhouette IoU went from 0.724 to 0.772 and GrabCut-query accuracy from
-#: 5.99 to 5.80 px (0.01: 0.773, 0.06: 0.770, 0.1: 0.760; the person's box alone, margin
-#: left probable: 0.763 and 5.89 px).
+#: Without it GrabCut takes in whole stretches of a textured wall.
 SURE_BACKGROUND = 0.03
 #: How many exemplars, those whose box is closest in shape (width over height) to the query's,
 #: make the prior laid into a box. A wide box is a long stride or a reaching arm, and a prior
-#: averaged over every pose puts the torso where the stride's back leg is. Tuning split IoU
-#: (with the prior facing the person's way, ``gbdb.segment``): 0.776 at 5, 0.793 at 10, 0.800
-#: at 15, 0.790 at 20, 0.789 at 30, 0.772 with all (35-56) exemplars; but GrabCut-query
-#: accuracy 5.68 px at 15 against 5.35 at 30, whose wider likely region (it also widens the
-#: search area) keeps more of a limb's edges.
+#: averaged over every pose puts the torso where the stride's back leg is. Fewer than this fit
+#: the silhouette a little better, but their narrower likely region (which also widens a box
+#: query's search area) keeps fewer of a limb's edges.
 PRIOR_NEAREST = 30
 
 
@@ -65,50 +60,13 @@ def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
     -------
     (128, 64) float32 in [0, 1], or None for an empty mask
     """
-    crop = _crop(mask)
+    crop = crop_to_box(mask)
     return None if crop is None else _resized(crop)
 
 
 def _resized(crop: np.ndarray) -> np.ndarray:
     """A silhouette already cropped to its box, resized to ``PRIOR_SIZE`` (float32)."""
     return cv2.resize(crop.astype(np.float32), PRIOR_SIZE, interpolation=cv2.INTER_AREA)
-
-
-def _crop(mask: np.ndarray) -> np.ndarray | None:
-    """``mask`` cropped to its bounding box, None when empty."""
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return None
-    return mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
-
-
-#: (width, height) of the box-normalised silhouettes compared for ranking.
-SHAPE_SIZE = (48, 96)
-
-
-def shape_code(mask: np.ndarray) -> np.ndarray | None:
-    """A silhouette cropped to its box and resized to ``SHAPE_SIZE``, for comparing shapes.
-
-    A cell is set when any of its pixels is foreground, so thin limbs survive the resize.
-
-    Parameters
-    ----------
-    mask : (H, W) bool
-
-    Returns
-    -------
-    (96, 48) bool, or None for an empty mask
-    """
-    crop = _crop(mask)
-    if crop is None:
-        return None
-    return cv2.resize(crop.astype(np.uint8), SHAPE_SIZE, interpolation=cv2.INTER_AREA) > 0
-
-
-def shape_overlap(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two shape codes (:func:`shape_code`), in [0, 1]."""
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 0.0
 
 
 def mean_silhouette(masks: Iterable[np.ndarray]) -> np.ndarray | None:
@@ -250,7 +208,7 @@ class ShapePrior:
 def normalised_with_aspect(mask: np.ndarray) -> tuple[np.ndarray, float] | None:
     """:func:`normalised_silhouette` of an (H, W) bool mask and its box's width over height;
     None for an empty mask."""
-    crop = _crop(mask)
+    crop = crop_to_box(mask)
     if crop is None:
         return None
     return _resized(crop), crop.shape[1] / crop.shape[0]
