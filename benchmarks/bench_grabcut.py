@@ -49,8 +49,8 @@ def main(argv: list[str] | None = None) -> None:
 
     from gbdb import imageio
     from gbdb.evaluate import EvalConfig, select_exemplars
-    from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect, place_prior
-    from gbdb.segment import estimate_person, estimate_silhouette
+    from gbdb.segmentation.person import estimate_person, estimate_silhouette
+    from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect, place_prior
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=int, default=1, help="every step-th query")

@@ -44,6 +44,8 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gbdb import pipeline
+
 cv2.setNumThreads(1)
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -90,8 +92,9 @@ def _ms(values) -> str:
 
 def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
     """Median stage times of match_exemplar over ``n_pairs`` query-exemplar pairs."""
-    from gbdb.matching.match import match_exemplar
     from gbdb.matching.query import prepare_query
+
+    from gbdb.matching.match import match_exemplar
     from gbdb.matching.retrieve import ExemplarSource, _refiner
 
     refine_fn = _refiner(refine)
@@ -155,10 +158,11 @@ def bench_query(
     each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates
     the silhouette, as ``gbdb match --bbox`` does.
     """
-    from gbdb.imageio import mask_bbox
     from gbdb.matching.query import prepare_query
+
     from gbdb.matching.retrieve import Matcher
-    from gbdb.prior import drawn_box
+    from gbdb.segmentation.prior import drawn_box
+    from gbdb.silhouette import mask_bbox
 
     draws = protocol_draws(lib, n_queries + 1)
     walls, counts, matched, idle = [], [], [], []
@@ -175,7 +179,7 @@ def bench_query(
             t0 = time.perf_counter()
             if foreground == "grabcut":
                 box = drawn_box(mask_bbox(mask))
-                query = prepare_query(image, bbox=box, prior=lib.shape_prior())
+                query = prepare_query(image, bbox=box, prior=pipeline.shape_prior(lib))
             else:
                 query = prepare_query(image, mask=mask)
             t1 = time.perf_counter()

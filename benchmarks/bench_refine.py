@@ -38,13 +38,13 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from gbdb.matching.query import prepare_query  # noqa: E402
 
 from gbdb.evaluate import EvalConfig, evaluate, format_table, joint_groups, score_joints  # noqa: E402
 from gbdb.formats.coco import import_coco  # noqa: E402
-from gbdb.formats.labels import joints_array  # noqa: E402
+from gbdb.joints import joints_array  # noqa: E402
 from gbdb.matching import refine as R  # noqa: E402
 from gbdb.matching.match import match_exemplar  # noqa: E402
-from gbdb.matching.query import prepare_query  # noqa: E402
 from gbdb.matching.retrieve import ExemplarSource  # noqa: E402
 from gbdb.params import DEFAULT, Params  # noqa: E402
 from gbdb.store.database import init_database  # noqa: E402

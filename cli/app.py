@@ -5,9 +5,8 @@ from __future__ import annotations
 import os
 import sys
 
-# gbdb's matrices are small: one BLAS thread is faster than two fighting over two cores (measured:
-# `gbdb match --workers 1` 13.6 s with OpenBLAS's default threads, 6.9 s with one). Set before
-# numpy loads; the user's own setting wins.
+# gbdb's matrices are small: one BLAS thread is faster than several fighting over the cores the
+# worker processes already use. Set before numpy loads; the user's own setting wins.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -27,19 +26,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from gbdb.cli import demo, exemplars, io, maintenance
+    from gbdb.cli import demo, evaluate, exemplars, io, label, maintenance, match
 
-    maintenance.register(app)
-    exemplars.register(app)
-    io.register(app)
-    demo.register(app)
-    for optional in ("match", "evaluate", "label"):
-        try:
-            module = __import__(f"gbdb.cli.{optional}", fromlist=["register"])
-        except ModuleNotFoundError as exc:
-            if exc.name != f"gbdb.cli.{optional}":
-                raise
-            continue
+    for module in (maintenance, exemplars, io, demo, match, evaluate, label):
         module.register(app)
 
 

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from gbdb.params import DEFAULT
+from gbdb.params import DEFAULT, Params, override
 from gbdb.store.database import Database, open_database, resolve_db_path
 from gbdb.store.library import Library
 
@@ -29,7 +29,8 @@ TopKOption = Annotated[
     int | None,
     typer.Option(
         "--top-k",
-        help=f"Exemplars kept by the prefilter (default {DEFAULT.match.prefilter_top_k}).",
+        help="Exemplar sides fully matched after the prefilter "
+        f"(default {DEFAULT.match.ranking.prefilter_top_k}).",
     ),
 ]
 AllExemplarsOption = Annotated[
@@ -39,8 +40,42 @@ NoMirrorOption = Annotated[
     bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
 ]
 RefineOption = Annotated[
-    str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
+    str | None,
+    typer.Option(
+        help="Refinement with a rotation per limb: chains or none (default: chains).",
+        show_default=False,
+    ),
 ]
+
+
+def match_settings(
+    use: str,
+    *,
+    top_k: int | None = None,
+    all_exemplars: bool = False,
+    no_mirror: bool = False,
+    refine: str | None = None,
+) -> Params:
+    """The settings of a command that matches: its use's defaults with the options applied.
+
+    A bad value (a refinement that does not exist, a prefilter below one) is a usage error.
+    """
+    from gbdb.errors import InputError
+    from gbdb.pipeline import settings_for
+
+    if top_k is not None and all_exemplars:
+        raise typer.BadParameter("give --top-k or --all-exemplars, not both")
+    changes: dict = {"match__ranking__mirror": not no_mirror}
+    if all_exemplars:
+        changes["match__ranking__prefilter_top_k"] = None
+    elif top_k is not None:
+        changes["match__ranking__prefilter_top_k"] = top_k
+    if refine is not None:
+        changes["match__refine__mode"] = refine
+    try:
+        return override(settings_for(use), **changes)
+    except InputError as exc:
+        raise typer.BadParameter(str(exc)) from None
 
 
 def open_library(db: Path | None) -> Library:

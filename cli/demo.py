@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from gbdb.cli.common import RefineOption
 
 
 def register(app: typer.Typer) -> None:
@@ -24,9 +25,7 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
     workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
-    refine: Annotated[
-        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
-    ] = "auto",
+    refine: RefineOption = None,
 ) -> None:
     """Build a small database of synthetic walkers, match a held-out walker, show the result.
 
@@ -36,7 +35,7 @@ def demo(
 
     Example: gbdb demo --out demo-out
     """
-    from gbdb.cli.match import refine_option
+    from gbdb.cli.common import match_settings
 
     from gbdb.demo import format_demo, run_demo
 
@@ -45,7 +44,12 @@ def demo(
     with tempfile.TemporaryDirectory(prefix="gbdb-demo-") as tmp:
         path = db or Path(tmp) / "db"
         result = run_demo(
-            path, out, n, rng=seed, workers=max(1, workers), refine=refine_option(refine)
+            path,
+            out,
+            n,
+            rng=seed,
+            workers=max(1, workers),
+            params=match_settings("demo", refine=refine),
         )
     if as_json:
         typer.echo(json.dumps(result.document, indent=2))

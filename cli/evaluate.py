@@ -13,6 +13,7 @@ from gbdb.cli.common import (
     RefineOption,
     TopKOption,
     WorkersOption,
+    match_settings,
     open_library,
 )
 
@@ -55,8 +56,8 @@ def evaluate_command(
     foreground: Annotated[
         str,
         typer.Option(
-            help="Query foreground: mask (the stored silhouette), grabcut (from the person's "
-            "box enlarged by 10 %) or none."
+            help="Query foreground: mask (the stored silhouette), box (GrabCut from the "
+            "person's box enlarged by 10 %) or none."
         ),
     ] = "mask",
     workers: WorkersOption = 2,
@@ -75,7 +76,7 @@ def evaluate_command(
         ),
     ] = None,
     no_mirror: NoMirrorOption = False,
-    refine: RefineOption = "auto",
+    refine: RefineOption = None,
 ) -> None:
     """Run the evaluation protocol of Chen et al. and print the error table.
 
@@ -87,11 +88,9 @@ def evaluate_command(
 
     Example: gbdb eval --db tud-db --per-sequence 8 --sequences 7 --max-queries 20
     """
-    from gbdb.cli.match import StderrProgress, refine_option
+    from gbdb.cli.match import StderrProgress
 
     from gbdb.evaluate import FOREGROUNDS, EvalConfig, evaluate_draws
-    from gbdb.params import DEFAULT
-    from gbdb.report import with_mirror
 
     if foreground not in FOREGROUNDS:
         raise typer.BadParameter(
@@ -106,10 +105,9 @@ def evaluate_command(
         raise typer.BadParameter("must be at least 1", param_hint="--draws")
     if max_queries is not None and max_queries < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--max-queries")
-    if top_k is not None and all_exemplars:
-        raise typer.BadParameter("give --top-k or --all-exemplars, not both")
-    if top_k is not None and top_k < 1:
-        raise typer.BadParameter("must be at least 1", param_hint="--top-k")
+    params = match_settings(
+        "eval", top_k=top_k, all_exemplars=all_exemplars, no_mirror=no_mirror, refine=refine
+    )
     cfg = EvalConfig(
         per_sequence=per_sequence,
         sequences=sequences,
@@ -118,12 +116,9 @@ def evaluate_command(
         seed=seed,
         side_swap=side_swap,
         foreground=foreground,
-        top_k=None if all_exemplars else (-1 if top_k is None else top_k),
         workers=workers,
-        refine=refine_option(refine),
         max_queries=max_queries,
     )
-    params = with_mirror(DEFAULT, not no_mirror)
     library = open_library(db)
     bar = StderrProgress("evaluating")
     try:
@@ -164,7 +159,7 @@ def format_report(report) -> str:
         f"(min {min(counts)}, max {max(counts)})"
         if counts
         else "exemplars per query: none",
-        f"query foreground: {cfg.foreground}; refinement: {cfg.refine or 'none'}; "
+        f"query foreground: {cfg.foreground}; refinement: {report.refinement}; "
         f"{report.seconds:.1f} s ({report.seconds / max(n, 1):.2f} s per query)",
     ]
     if cfg.side_swap:

@@ -11,8 +11,10 @@ import numpy as np
 import typer
 from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
 
+from gbdb import pipeline
 from gbdb.errors import GbdbError, InputError
-from gbdb.formats.labels import joints_array, read_labels
+from gbdb.formats.labels_json import read_labels
+from gbdb.joints import joints_array
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -117,7 +119,8 @@ def add_exemplar(
                 lab = None
                 if labels:
                     lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
-                info = lib.add_exemplar(
+                info = pipeline.add_exemplar(
+                    lib,
                     path,
                     mask=m,
                     background=background,
@@ -213,7 +216,7 @@ def show(
     if out is not None:
         skel = lib.skeleton(info.template)
         img = lib.load_image(info)
-        picture = draw.draw_parts(img, lib.part_masks(info), skel)
+        picture = draw.draw_parts(img, pipeline.part_masks(lib, info), skel)
         xy, _ = joints_array(info.joints, skel)
         picture = draw.draw_skeleton(picture, xy, skel, sides=True)
         draw.save_png(out, picture)

@@ -14,7 +14,8 @@ import typer
 from gbdb.cli.common import DbOption, open_library
 
 from gbdb.errors import InputError
-from gbdb.formats.labels import VISIBILITIES, JointLabel, Labels, read_labels
+from gbdb.formats.labels_json import Labels, read_labels
+from gbdb.joints import VISIBILITIES, JointLabel
 
 
 def register(app: typer.Typer) -> None:

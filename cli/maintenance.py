@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 from gbdb.cli.common import DbOption, Progress, db_path, open_library
 
+from gbdb import pipeline
 from gbdb.store.database import Database, init_database
 
 
@@ -44,7 +45,7 @@ def check(
     Example: gbdb check --repair
     """
     lib = open_library(db)
-    report = lib.check(repair=repair)
+    report = pipeline.check(lib, repair=repair)
     for line in report.damaged:
         typer.echo(f"damaged: {line}")
     for path in report.orphans:
@@ -69,10 +70,10 @@ def reindex(
     Example: gbdb reindex
     """
     lib = open_library(db)
-    todo = sum(1 for e in lib.list() if force or lib.param_hash not in e.descriptor_hashes)
+    todo = len(lib.needs_descriptors(force))
     bar = Progress("reindexing", todo)
     try:
-        n = lib.reindex(progress=bar, force=force)
+        n = pipeline.reindex(lib, progress=bar, force=force)
     finally:
         bar.close()
     typer.echo(f"reindexed {n} exemplars (descriptor parameters {lib.param_hash})")

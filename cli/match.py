@@ -16,6 +16,7 @@ from gbdb.cli.common import (
     RefineOption,
     TopKOption,
     WorkersOption,
+    match_settings,
     open_library,
     parse_bbox,
 )
@@ -30,19 +31,6 @@ def register(app: typer.Typer) -> None:
 def StderrProgress(label: str) -> Progress:  # noqa: N802 (kept as the name callers use)
     """A progress bar on stderr, opened at the first report; see gbdb.cli.common.Progress."""
     return Progress(label, min_items=2)
-
-
-def refine_option(value: str) -> str | None:
-    """The refinement named by ``--refine`` (auto: chains when installed) for the Matcher."""
-    from gbdb.report import available_refinement
-
-    if value == "auto":
-        return available_refinement()
-    if value == "none":
-        return None
-    if value == "chains":
-        return value
-    raise typer.BadParameter(f"{value!r} is not auto, chains or none", param_hint="--refine")
 
 
 def match(
@@ -88,7 +76,7 @@ def match(
         Path | None,
         typer.Option(help="Queries from a COCO file: its images, ids, boxes and masks."),
     ] = None,
-    refine: RefineOption = "auto",
+    refine: RefineOption = None,
     seed: Annotated[int, typer.Option(help="Seed of the sampling and RANSAC.")] = 0,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.
@@ -99,19 +87,14 @@ def match(
 
     Example: gbdb match person.png --mask person-mask.png --out result.png --explain corr.png
     """
-    from gbdb.matching.retrieve import Matcher
-    from gbdb.params import DEFAULT
-    from gbdb.report import coco_queries, image_queries, labelled_exemplars, with_mirror
+    from gbdb.formats.coco import coco_queries, image_queries
+    from gbdb.pipeline import Matcher, candidates
 
     images = list(images or [])
     box = parse_bbox(bbox)
     n_fg = sum(x is not None for x in (mask, background, box))
     if n_fg > 1:
         raise typer.BadParameter("give at most one of --mask, --background, --bbox")
-    if top_k is not None and all_exemplars:
-        raise typer.BadParameter("give --top-k or --all-exemplars, not both")
-    if top_k is not None and top_k < 1:
-        raise typer.BadParameter("must be at least 1", param_hint="--top-k")
     if workers < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--workers")
     batch = coco is not None or len(images) > 1 or results is not None
@@ -125,15 +108,19 @@ def match(
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
         raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
-    refinement = refine_option(refine)
+    params = match_settings(
+        "batch" if batch else "match",
+        top_k=top_k,
+        all_exemplars=all_exemplars,
+        no_mirror=no_mirror,
+        refine=refine,
+    )
 
     library = open_library(db)
-    params = with_mirror(DEFAULT, not no_mirror)
-    tpl, ids = labelled_exemplars(library, template)
+    tpl, ids = candidates(library, template)
     skeleton = library.skeleton(tpl)
-    k = None if all_exemplars else (-1 if top_k is None else top_k)
-    with Matcher(library, params, workers=workers, refine=refinement) as matcher:
-        job = _Job(library, matcher, ids, skeleton, k, seed)
+    with Matcher(library, params, workers=workers) as matcher:
+        job = _Job(matcher, ids, skeleton, seed)
         if batch:
             queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
             _batch(job, queries, results, background, as_json)
@@ -145,32 +132,25 @@ def match(
 class _Job:
     """What every query of one command shares: the matcher and the exemplars to rank."""
 
-    library: object
     matcher: object
     ids: list[int]
     skeleton: object
-    top_k: int | None
     seed: int
 
     def run(self, image, name, **foreground):
-        from gbdb.report import run_match
+        from gbdb.pipeline import estimate_pose
 
-        return run_match(
-            self.library,
-            self.matcher,
-            image,
-            self.ids,
-            self.skeleton,
-            name=name,
-            top_k=self.top_k,
-            seed=self.seed,
-            **foreground,
+        return estimate_pose(
+            self.matcher, image, self.ids, self.skeleton, name=name, seed=self.seed, **foreground
         )
 
 
 def _single(job: _Job, image_path, mask, background, box, top, as_json, out, explain) -> None:
+    from gbdb.cli.match_text import format_match
+
     from gbdb import draw, imageio
-    from gbdb.report import explain_picture, format_match, match_document, result_picture
+    from gbdb.formats.match_document import match_document
+    from gbdb.pipeline.pictures import explain_picture, result_picture
 
     image = imageio.load_image(image_path)
     m = imageio.load_mask(mask, image.shape[:2]) if mask is not None else None
@@ -193,7 +173,7 @@ def _single(job: _Job, image_path, mask, background, box, top, as_json, out, exp
 
 def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None:
     from gbdb import imageio
-    from gbdb.report import coco_result, match_document
+    from gbdb.formats.match_document import coco_result, match_document
 
     plate = imageio.load_image(background) if background is not None else None
     entries, docs, skipped = [], [], []
@@ -224,7 +204,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
             bar(n + 1, len(queries))
     finally:
         bar.close()
-    from gbdb.store.library import write_atomic
+    from gbdb.fileio import write_atomic
 
     try:
         write_atomic(results, (json.dumps(entries, indent=1) + "\n").encode())

@@ -16,10 +16,12 @@ import numpy as np
 
 from gbdb import draw, synth
 from gbdb.errors import InputError
-from gbdb.formats.labels import JointLabel
-from gbdb.matching.retrieve import Matcher
-from gbdb.params import DEFAULT, Params
-from gbdb.report import MatchRun, explain_picture, match_document, result_picture, run_match
+from gbdb.formats.match_document import match_document
+from gbdb.joints import JointLabel, joints_array
+from gbdb.params import Params
+from gbdb.pipeline import Matcher, MatchRun, add_exemplar, estimate_pose, part_masks, settings_for
+from gbdb.pipeline.pictures import explain_picture, result_picture
+from gbdb.pipeline.uses import WORKERS
 from gbdb.skeleton import Skeleton, load_template
 from gbdb.store.database import init_database
 from gbdb.store.library import ExemplarInfo, Library
@@ -109,13 +111,15 @@ def build_demo_database(
     for k, fig in enumerate(figures):
         if lib.count() > k:
             continue
-        lib.add_exemplar(
+        add_exemplar(
+            lib,
             synth_png(fig),
             mask=fig.mask,
             joints=figure_joints(fig),
             sequence=f"walker-{k % 2}",
             original_name=f"walker-{k:02d}.png",
             decoded=fig.image,
+            template=fig.skeleton,
         )
     return lib, figures, held_out
 
@@ -132,10 +136,8 @@ def run_demo(
     n: int = DEFAULT_EXEMPLARS,
     *,
     rng: int = 0,
-    workers: int = 1,
-    params: Params = DEFAULT,
-    refine: str | None = None,
-    top_k: int | None = -1,
+    workers: int = WORKERS["demo"],
+    params: Params | None = None,
 ) -> DemoResult:
     """Build the demo database, match the held-out walker, score it and draw the pictures.
 
@@ -145,30 +147,27 @@ def run_demo(
     out_dir : where ``result.png``, ``explain.png`` and ``exemplars.png`` go
     n : exemplars
     rng : seed of the figures
-    workers : processes for the full matches (1: this process, quickest for a few exemplars)
-    params : matcher settings
-    refine : the refinement to run (see :class:`~gbdb.matching.retrieve.Matcher`)
-    top_k : exemplars kept by the prefilter (-1: the parameters' default, None: all)
+    workers : processes for the full matches (1: this process)
+    params : settings; None for the demo's own (:func:`gbdb.pipeline.settings_for`)
 
     Returns
     -------
     DemoResult
     """
+    params = settings_for("demo") if params is None else params
     t0 = time.perf_counter()
     lib, _, held = build_demo_database(path, n, rng)
     infos = [i for i in lib.list() if i.labelled]
     skel = lib.skeleton(infos[0].template)
     t1 = time.perf_counter()
-    with Matcher(lib, params, workers=workers, refine=refine) as matcher:
-        run = run_match(
-            lib,
+    with Matcher(lib, params, workers=workers) as matcher:
+        run = estimate_pose(
             matcher,
             held.image,
             [i.id for i in infos],
             skel,
             name="held-out walker (not in the database)",
             mask=held.mask,
-            top_k=top_k,
         )
         t2 = time.perf_counter()
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -206,12 +205,11 @@ def exemplar_sheet(lib: Library, infos: list[ExemplarInfo], skel: Skeleton) -> n
     -------
     (H, W * len(infos), 3) uint8
     """
-    from gbdb.formats.labels import joints_array
 
     tiles = []
     for info in infos:
         img = lib.load_image(info)
-        pic = draw.draw_parts(img, lib.part_masks(info), skel)
+        pic = draw.draw_parts(img, part_masks(lib, info), skel)
         xy, _ = joints_array(info.joints, skel)
         tiles.append(draw.draw_skeleton(pic, xy, skel, sides=True, scale=1))
     return np.concatenate(tiles, axis=1)

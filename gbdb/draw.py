@@ -3,6 +3,8 @@ correspondences side by side (as in the paper's Figure 3)."""
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -133,7 +135,7 @@ def draw_correspondences(
     for p in exemplar_xy:
         cv2.circle(canvas, _pt(p + off_e), 2, RED, -1)
     for q in query_xy:
-        cv2.circle(canvas, _pt(q + off_q), 2, (30, 60, 230), -1)
+        cv2.circle(canvas, _pt(q + off_q), 2, QUERY_POINT_COLOUR, -1)
     if skeleton is not None:
         for joints, off in ((exemplar_joints, off_e), (query_joints, off_q)):
             if joints is None:
@@ -142,15 +144,146 @@ def draw_correspondences(
                 pa = joints[skeleton.joint_index(a)] + off
                 pb = joints[skeleton.joint_index(b)] + off
                 if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
-                    cv2.line(canvas, _pt(pa), _pt(pb), (255, 200, 0), 2, cv2.LINE_AA)
+                    cv2.line(canvas, _pt(pa), _pt(pb), SKELETON_COLOUR, 2, cv2.LINE_AA)
     return canvas
+
+
+#: Line brightness of correspondences in the explain picture: RANSAC inliers and outliers.
+INLIER_WEIGHT = 1.0
+OUTLIER_WEIGHT = 0.25
+#: Correspondences drawn as lines in the explain picture (every matched point is drawn).
+EXPLAIN_LINES = 60
+#: Colour of the skeletons in the explain picture.
+SKELETON_COLOUR = (255, 200, 0)
+QUERY_POINT_COLOUR = (30, 60, 230)
+
+
+def _text(canvas: np.ndarray, text: str, at: tuple[int, int], colour, scale: float = 0.45) -> None:
+    """Text kept inside the canvas, white under colour so it reads on any background."""
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    x = int(np.clip(at[0], 2, max(2, canvas.shape[1] - tw - 2)))
+    y = int(np.clip(at[1], th + 2, max(th + 2, canvas.shape[0] - base - 2)))
+    for c, thick in (((255, 255, 255), 3), (colour, 1)):
+        cv2.putText(canvas, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, c, thick, cv2.LINE_AA)
+
+
+LEGEND_HEIGHT = 22
+
+
+def _legend(canvas: np.ndarray) -> np.ndarray:
+    """The canvas with a strip below saying what each mark means."""
+    strip = np.full((LEGEND_HEIGHT, canvas.shape[1], 3), 255, np.uint8)
+    y, x = LEGEND_HEIGHT // 2, 6
+    items = [
+        ("line", GREEN, "inlier match"),
+        (
+            "line",
+            tuple(int(c * OUTLIER_WEIGHT + 255 * (1 - OUTLIER_WEIGHT)) for c in GREEN),
+            "outlier",
+        ),
+        ("dot", RED, "exemplar point"),
+        ("dot", QUERY_POINT_COLOUR, "query point"),
+        ("line", SKELETON_COLOUR, "skeleton (query: the estimate)"),
+        ("text", (200, 0, 200), "part rotation, degrees"),
+    ]
+    for kind, colour, label in items:
+        if kind == "line":
+            cv2.line(strip, (x, y), (x + 16, y), colour, 2, cv2.LINE_AA)
+            x += 20
+        elif kind == "dot":
+            cv2.circle(strip, (x + 4, y), 3, colour, -1)
+            x += 12
+        else:
+            cv2.putText(strip, "+15", (x, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
+            x += 28
+        cv2.putText(strip, label, (x, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        x += cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0] + 14
+    return np.concatenate([canvas, strip], axis=0)
+
+
+def explain_picture(
+    exemplar_image: np.ndarray,
+    query_image: np.ndarray,
+    *,
+    src: np.ndarray,
+    dst: np.ndarray,
+    inliers: np.ndarray,
+    skeleton: Skeleton,
+    exemplar_joints: np.ndarray,
+    query_joints: np.ndarray,
+    part_rotations: dict[str, float] | None = None,
+    captions: tuple[str, str] = ("exemplar", "query"),
+    scale: int = 2,
+    max_lines: int = EXPLAIN_LINES,
+) -> np.ndarray:
+    """Exemplar and query side by side with the correspondences of a match (the paper's Fig. 3).
+
+    Every matched point is drawn; lines join an evenly spread subset of at most ``max_lines``
+    pairs (all of them make a solid band that hides what goes where), RANSAC inliers bright and
+    outliers faint. The exemplar is drawn with its labelled skeleton, the query with
+    ``query_joints`` (the estimate, as ``gbdb match --out`` draws it). Each part's rotation is
+    written beside the part in the query, and a legend below says what each mark means.
+
+    Parameters
+    ----------
+    exemplar_image : (H1, W1, 3) uint8, as matched (flipped when the mirrored side matched)
+    query_image : (H2, W2, 3) uint8
+    src, dst : (N, 2) matched exemplar and query points, pixels
+    inliers : (N,) bool, the matches the part transforms explain
+    skeleton : Skeleton
+    exemplar_joints, query_joints : (J, 2) float, NaN where absent
+    part_rotations : part name -> radians, or None
+    captions : the two titles
+    scale : enlargement of both images, so points and text stay readable
+    max_lines : correspondences drawn as lines
+
+    Returns
+    -------
+    (scale * max(H1, H2) + 20 + LEGEND_HEIGHT, scale * (W1 + W2) + 10, 3) uint8
+    """
+
+    def big(img):
+        return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+
+    n = len(src)
+    keep = np.unique(np.linspace(0, n - 1, min(n, max_lines)).round().astype(int)) if n else []
+    inl = np.asarray(inliers, bool)[keep]
+    canvas = draw_correspondences(
+        big(exemplar_image),
+        big(query_image),
+        src[keep] * scale,
+        dst[keep] * scale,
+        weights=np.where(inl, INLIER_WEIGHT, OUTLIER_WEIGHT),
+        exemplar_joints=exemplar_joints * scale,
+        query_joints=query_joints * scale,
+        skeleton=skeleton,
+        captions=captions,
+    )
+    offset_x = scale * exemplar_image.shape[1] + 10
+    placed: list[tuple[float, float]] = []
+    for part_name, theta in (part_rotations or {}).items():
+        if part_name not in skeleton.part_names or abs(math.degrees(theta)) < 0.5:
+            continue  # unknown to the template, or unturned: nothing worth a label
+        part = skeleton.part(part_name)
+        xy = query_joints[[skeleton.joint_index(j) for j in part.joints]]
+        xy = xy[np.isfinite(xy).all(axis=1)]
+        if not len(xy):
+            continue
+        cx, cy = xy.mean(axis=0) * scale
+        # Paired limbs often overlap in a side view: move a label down past the ones placed.
+        while any(abs(cy - py) < 14 and abs(cx - px) < 120 for px, py in placed):
+            cy += 14
+        placed.append((cx, cy))
+        text = f"{part_name} {math.degrees(theta):+.0f} deg"
+        _text(canvas, text, (int(cx + offset_x + 6), int(cy + 20)), (200, 0, 200))
+    return _legend(canvas)
 
 
 def save_png(path, image: np.ndarray) -> None:
     """Write an (H, W, 3) RGB uint8 picture."""
     from pathlib import Path
 
+    from gbdb.fileio import write_atomic
     from gbdb.imageio import encode_png
-    from gbdb.store.library import write_atomic
 
     write_atomic(Path(path), encode_png(image))

@@ -20,22 +20,39 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from gbdb import imageio
 from gbdb.errors import InputError
-from gbdb.formats.labels import joints_array
-from gbdb.matching.query import prepare_query
-from gbdb.matching.retrieve import Matcher
-from gbdb.params import DEFAULT, Params
-from gbdb.prior import ShapePrior, drawn_box, normalised_with_aspect
+from gbdb.joints import joints_array
+from gbdb.params import Params
+from gbdb.pipeline import Matcher, prepare_query, settings_for
+from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect
+from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
-#: Query foregrounds of the protocol. "grabcut" starts from the person's box enlarged by
-#: ``gbdb.prior.BOX_MARGIN`` (10 %) on each side (``drawn_box``), the box a user would draw.
-FOREGROUNDS = ("mask", "grabcut", "none")
+#: Query foregrounds of the protocol: the stored silhouette, GrabCut from the person's box
+#: enlarged by ``gbdb.segmentation.prior.BOX_MARGIN`` on each side (``drawn_box``, the box a
+#: user would draw), or none.
+FOREGROUNDS = ("mask", "box", "none")
 
 
-@dataclass
+@dataclass(frozen=True)
 class EvalConfig:
+    """Which queries the protocol runs and against which exemplars (the matcher's own settings
+    are the :class:`~gbdb.params.Params` handed to :func:`evaluate`).
+
+    Attributes
+    ----------
+    per_sequence, sequences : frames of each of so many other sequences are a query's exemplars
+    all_others : every other image is an exemplar instead
+    queries : sequence names whose exemplars are the queries (None: all)
+    seed : the exemplar draw
+    side_swap : score under the better side assignment (None: when the template's sides are
+        only consistent within a data set)
+    foreground : one of :data:`FOREGROUNDS`
+    workers : processes for the full matches
+    max_queries : stop after this many queries
+    query_ids : only these exemplars are queries
+    """
+
     per_sequence: int = 8
     sequences: int = 7
     all_others: bool = False
@@ -43,11 +60,17 @@ class EvalConfig:
     seed: int = 0
     side_swap: bool | None = None
     foreground: str = "mask"
-    top_k: int | None = -1
     workers: int = 1
-    refine: str | None = "chains"
     max_queries: int | None = None
     query_ids: list[int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.foreground not in FOREGROUNDS:
+            raise InputError(
+                f"foreground must be one of {', '.join(FOREGROUNDS)}, got {self.foreground!r}"
+            )
+        if self.workers < 1:
+            raise InputError(f"workers must be at least 1, got {self.workers}")
 
 
 @dataclass
@@ -75,6 +98,8 @@ class EvalReport:
     #: (seed, mean px) of each exemplar draw when this report pools several
     #: (:func:`evaluate_draws`); empty for a single draw.
     draws: list[tuple[int, float]] = field(default_factory=list)
+    #: The refinement the matcher ran (``RefineParams.mode``).
+    refinement: str = "chains"
 
     @property
     def errors(self) -> np.ndarray:
@@ -211,7 +236,7 @@ def score_joints(
 def person_height(info, mask: np.ndarray) -> float:
     """The box height: the silhouette's (given ones), else the annotation's box."""
     if not info.mask_estimated:
-        box = imageio.mask_bbox(mask)
+        box = mask_bbox(mask)
         if box is not None:
             return float(box[3])
     return float(info.bbox[3])
@@ -220,18 +245,20 @@ def person_height(info, mask: np.ndarray) -> float:
 def evaluate(
     library,
     cfg: EvalConfig,
-    params: Params = DEFAULT,
+    params: Params | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> EvalReport:
     """Run the protocol over the database's labelled exemplars.
+
+    ``params`` default to the evaluation's (:func:`gbdb.pipeline.settings_for`), which match
+    what ``gbdb match`` does.
 
     Raises
     ------
     InputError
         If the database has no labelled exemplars of one template, or no query is selected.
     """
-    if cfg.foreground not in FOREGROUNDS:
-        raise InputError(f"foreground must be one of {', '.join(FOREGROUNDS)}")
+    params = settings_for("eval") if params is None else params
     infos = [i for i in library.list() if i.labelled]
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
@@ -242,7 +269,7 @@ def evaluate(
         raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
     skel = library.skeleton(templates[0])
     side_swap = (not skel.true_sides) if cfg.side_swap is None else cfg.side_swap
-    cfg.side_swap = side_swap
+    cfg = replace(cfg, side_swap=side_swap)
     queries = infos
     if cfg.queries:
         wanted = set(cfg.queries)
@@ -255,10 +282,14 @@ def evaluate(
     if cfg.max_queries is not None:
         queries = queries[: cfg.max_queries]
     report = EvalReport(
-        joints=list(skel.joints), outcomes=[], config=cfg, groups=joint_groups(skel)
+        joints=list(skel.joints),
+        outcomes=[],
+        config=cfg,
+        groups=joint_groups(skel),
+        refinement=params.match.refine.mode,
     )
     t_all = time.perf_counter()
-    with Matcher(library, params, workers=cfg.workers, refine=cfg.refine) as matcher:
+    with Matcher(library, params, workers=cfg.workers) as matcher:
         for k, q in enumerate(queries):
             t0 = time.perf_counter()
             rng = np.random.default_rng([cfg.seed, q.id])
@@ -272,8 +303,8 @@ def evaluate(
             try:
                 if cfg.foreground == "mask":
                     query = prepare_query(image, mask=mask, params=params)
-                elif cfg.foreground == "grabcut":
-                    box = imageio.mask_bbox(mask) if not q.mask_estimated else q.bbox
+                elif cfg.foreground == "box":
+                    box = mask_bbox(mask) if not q.mask_estimated else q.bbox
                     # The shape prior comes from this query's exemplars only, never itself.
                     for e in ex_ids:
                         if e not in normalised:
@@ -282,7 +313,7 @@ def evaluate(
                     query = prepare_query(image, bbox=drawn_box(box), params=params, prior=prior)
                 else:
                     query = prepare_query(image, params=params)
-                ranking = matcher.rank(query, ex_ids, top_k=cfg.top_k, seed=cfg.seed)
+                ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
                 best, estimate = ranking.best, ranking.estimate
             except InputError as exc:
                 best, reason = None, str(exc)
@@ -317,14 +348,13 @@ def evaluate(
 def evaluate_draws(
     library,
     cfg: EvalConfig,
-    params: Params = DEFAULT,
+    params: Params | None = None,
     draws: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> EvalReport:
     """The protocol under several exemplar draws, pooled into one report.
 
-    A draw's mean moves with its seed about as much as most settings move it (the tud-dev
-    tuning split with GrabCut silhouettes: 5.37 px at seed 0, 5.88 at seed 1), so settings are
+    A draw's mean moves with its seed about as much as most settings move it, so settings are
     better compared over several.
 
     Parameters
@@ -363,6 +393,7 @@ def evaluate_draws(
         seconds=sum(r.seconds for r in reports),
         groups=first.groups,
         draws=[(r.config.seed, r.mean_error()) for r in reports] if draws > 1 else [],
+        refinement=first.refinement,
     )
 
 

@@ -8,18 +8,13 @@ import pytest
 
 pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
 
-#: Mean joint error (px) on the 12 queries below: measured 6.12 px on 2026-12-13 (joints by
-#: their neighbourhood's matches, guarded, the upper body by the rows' middles; rank-weighted
-#: geometric median of the best 15, kept inside the silhouette; refinement with one screened
-#: angle per part), bound with a margin of about 10 %. Before the geometric median and the
-#: rows' middles 6.22; with two screened angles 6.02, before the weighted consensus 6.57.
+#: Mean joint error (px) on the 12 queries below with the default settings, about 10 % above
+#: what the matcher reaches (the figure is in benchmarks/README.md), so a regression fails.
 ACCURACY_BOUND = 6.8
 #: Spearman correlation of joint confidence and error on the same run (measured -0.45) must
 #: stay below this.
 SPEARMAN_BOUND = -0.2
-#: The same 12 queries given only their boxes (GrabCut silhouettes, the legs in a pass of
-#: their own), measured 9.37 px (9.17 before the geometric median and the rows' middles, which
-#: gain on the 100 queries of tud-arms; 9.25 with one GrabCut per box).
+#: The same 12 queries given only their boxes (GrabCut silhouettes), with the same margin.
 GRABCUT_ACCURACY_BOUND = 9.8
 
 
@@ -81,7 +76,7 @@ def test_confidence_goes_down_as_the_error_goes_up(small_report):
 
 def test_small_protocol_run_from_boxes_stays_accurate(arms_library):
     """Box queries: GrabCut with the exemplars' facing prior, the size from the box."""
-    report = small_eval(arms_library, foreground="grabcut")
+    report = small_eval(arms_library, foreground="box")
     assert len(report.outcomes) == 12 and all(not o.reason for o in report.outcomes)
     mean = report.mean_error()
     print(f"mean error on 12 tud-arms box queries: {mean:.2f} px")
@@ -103,10 +98,11 @@ def test_shape_prior_makes_grabcut_find_the_person(arms_library):
     """On TUD's low-contrast frames GrabCut from a bare box misses most of the person; the
     silhouettes of other sequences' exemplars, laid into the box, guide it to the person, and
     those shaped like the box and facing the person's way guide it better than the mean of all
-    (gbdb.segment)."""
-    from gbdb import imageio
-    from gbdb.prior import ShapePrior, drawn_box, place_prior
-    from gbdb.segment import estimate_silhouette
+    (gbdb.segmentation.person)."""
+    from gbdb.segmentation.grabcut import grabcut_mask
+    from gbdb.segmentation.person import estimate_silhouette
+    from gbdb.segmentation.prior import ShapePrior, drawn_box, place_prior
+    from gbdb.silhouette import mask_bbox
 
     infos = arms_library.list()
     bare, mean, facing = [], [], []
@@ -114,11 +110,11 @@ def test_shape_prior_makes_grabcut_find_the_person(arms_library):
         others = [i for i in infos if i.sequence != q.sequence]
         prior = ShapePrior.from_masks(arms_library.load_mask(i) for i in others[::3])
         image, truth = arms_library.load_image(q), arms_library.load_mask(q)
-        box = drawn_box(imageio.mask_bbox(truth))
+        box = drawn_box(mask_bbox(truth))
         placed = place_prior(prior.mean(), box, truth.shape)
 
-        bare.append(_iou(imageio.grabcut_mask(image, box), truth))
-        mean.append(_iou(imageio.grabcut_mask(image, box, prior=placed), truth))
+        bare.append(_iou(grabcut_mask(image, box), truth))
+        mean.append(_iou(grabcut_mask(image, box, prior=placed), truth))
         facing.append(_iou(estimate_silhouette(image, box, prior), truth))
     print(
         f"GrabCut IoU: bare box {np.mean(bare):.2f}, with the mean silhouette "

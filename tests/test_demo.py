@@ -9,6 +9,8 @@ from gbdb.cli.app import main
 from gbdb.demo import build_demo_database, demo_figures, run_demo
 from gbdb.errors import InputError
 from gbdb.imageio import load_image
+from gbdb.params import override
+from gbdb.pipeline import settings_for
 
 
 def test_held_out_walker_is_not_in_the_database():
@@ -20,7 +22,8 @@ def test_held_out_walker_is_not_in_the_database():
 
 
 def test_run_demo_scores_the_match_and_draws_it(tmp_path):
-    result = run_demo(tmp_path / "db", tmp_path / "out", n=8, top_k=6)
+    params = override(settings_for("demo"), match__ranking__prefilter_top_k=6)
+    result = run_demo(tmp_path / "db", tmp_path / "out", n=8, params=params)
     assert len(result.exemplars) == 8
     assert result.run.best is not None
     errors = result.errors

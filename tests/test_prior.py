@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from gbdb import pipeline
 from gbdb.imageio import encode_png
-from gbdb.prior import (
+from gbdb.segmentation.prior import (
     PRIOR_SIZE,
     SURE_BACKGROUND,
     ShapePrior,
@@ -70,17 +71,17 @@ def test_skeleton_foreground_draws_only_labelled_limbs():
 def test_library_prior_ignores_estimated_silhouettes(library, walkers):
     from gbdb.demo import figure_joints
 
-    assert library.shape_prior() is None
+    assert pipeline.shape_prior(library) is None
     given = walkers[0]
-    library.add_exemplar(encode_png(given.image), mask=given.mask)
-    first = library.shape_prior()
+    pipeline.add_exemplar(library, encode_png(given.image), mask=given.mask)
+    first = pipeline.shape_prior(library)
     assert len(first) == 1
     np.testing.assert_allclose(first.mean(), mean_silhouette([given.mask]), atol=1e-6)
     # an exemplar whose silhouette GrabCut estimated does not feed the prior
     other = walkers[1]
-    info = library.add_exemplar(encode_png(other.image), joints=figure_joints(other))
+    info = pipeline.add_exemplar(library, encode_png(other.image), joints=figure_joints(other))
     assert info.mask_estimated
-    again = library.shape_prior()
+    again = pipeline.shape_prior(library)
     assert len(again) == 1
     np.testing.assert_allclose(again.silhouettes, first.silhouettes, atol=1e-6)
 
@@ -89,12 +90,12 @@ def test_box_only_exemplar_uses_the_library_prior(library, walkers):
     from gbdb import synth
 
     for fig in walkers[:3]:
-        library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+        pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     fig = synth.render_figure(synth.walking_pose(0.3), rng=5)
     ys, xs = np.nonzero(fig.mask)
     w, h = xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()
     box = (xs.min() - 0.1 * w, ys.min() - 0.1 * h, 1.2 * w, 1.2 * h)
-    info = library.add_exemplar(encode_png(fig.image), bbox=tuple(float(v) for v in box))
+    info = pipeline.add_exemplar(library, encode_png(fig.image), bbox=tuple(float(v) for v in box))
     est = library.load_mask(info)
     iou = (est & fig.mask).sum() / (est | fig.mask).sum()
     assert info.mask_estimated and iou > 0.5
@@ -102,7 +103,7 @@ def test_box_only_exemplar_uses_the_library_prior(library, walkers):
 
 def _box_query_inputs(walkers):
     """A walker, the shape prior of two others, and the walker's box as a user draws it."""
-    from gbdb.imageio import mask_bbox
+    from gbdb.silhouette import mask_bbox
 
     fig = walkers[2]
     return fig, ShapePrior.from_masks(w.mask for w in walkers[:2]), drawn_box(mask_bbox(fig.mask))
@@ -111,17 +112,18 @@ def _box_query_inputs(walkers):
 def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
     """GrabCut may miss the legs or take in scenery; the drawn box, not the estimated
     silhouette, says where the person is and how tall (the whole-body alignment uses it)."""
-    from gbdb.matching.query import SCALE_PER_HEIGHT, prepare_query
+    from gbdb.params import DEFAULT
+    from gbdb.pipeline import prepare_query
 
     fig, prior, box = _box_query_inputs(walkers)
-    query = prepare_query(fig.image, bbox=box, prior=prior)
-    assert query.foreground == "grabcut"
+    query = prepare_query(fig.image, bbox=box, prior=prior, params=DEFAULT)
+    assert query.foreground == "box"
     np.testing.assert_allclose(query.bbox, person_box(box), atol=1e-9)
     assert query.height == query.bbox[3]
-    assert abs(query.features.scale - SCALE_PER_HEIGHT * query.height) < 1e-6
+    assert abs(query.features.scale - DEFAULT.match.query.scale_per_height * query.height) < 1e-6
     # the likely region of the prior that guided GrabCut stays in the search area even where
     # GrabCut lets it go
-    from gbdb.segment import estimate_person
+    from gbdb.segmentation.person import estimate_person
 
     own, placed = estimate_person(fig.image, box, prior)
     assert query.mask[placed > 0.5].all()
@@ -130,22 +132,23 @@ def test_a_box_query_takes_the_persons_size_from_the_box(walkers):
 
 def test_a_box_query_ranks_by_grabcuts_own_silhouette(walkers):
     """The shape that ranks is GrabCut's output, not the search area widened by the prior."""
-    from gbdb.matching.query import prepare_query
-    from gbdb.prior import shape_code
-    from gbdb.segment import estimate_silhouette
+    from gbdb.params import DEFAULT
+    from gbdb.pipeline import prepare_query
+    from gbdb.segmentation.person import estimate_silhouette
+    from gbdb.silhouette import shape_code
 
     fig, prior, box = _box_query_inputs(walkers)
-    query = prepare_query(fig.image, bbox=box, prior=prior)
+    query = prepare_query(fig.image, bbox=box, prior=prior, params=DEFAULT)
     own = estimate_silhouette(fig.image, box, prior)
-    np.testing.assert_array_equal(query.shape, shape_code(own))
+    np.testing.assert_array_equal(query.shape_code, shape_code(own))
     assert (query.mask & ~own).any(), "the search area is wider than GrabCut's own output"
     # a plate-subtracted silhouette is not ranked by shape (not measured)
     plate = np.zeros_like(fig.image)
-    assert prepare_query(fig.image, background=plate).shape is None
+    assert prepare_query(fig.image, background=plate, params=DEFAULT).shape_code is None
 
 
 def test_facing_mean_turns_every_silhouette_the_same_way():
-    from gbdb.prior import normalised_silhouette
+    from gbdb.segmentation.prior import normalised_silhouette
 
     lopsided = normalised_silhouette(_person())
     # the same shape, half of the copies mirrored: the symmetric mean loses which way it faces
@@ -175,7 +178,7 @@ def test_the_prior_for_a_box_comes_from_the_exemplars_shaped_like_it():
 def test_grabcut_never_takes_what_no_exemplar_reaches():
     """A pixel of the box where the prior is below SURE_BACKGROUND stays background even in
     the person's colour (a wall the colour of their coat)."""
-    from gbdb.imageio import grabcut_mask
+    from gbdb.segmentation.grabcut import grabcut_mask
 
     rng = np.random.default_rng(0)
     image = rng.integers(0, 60, (120, 120, 3)).astype(np.uint8)
@@ -197,8 +200,8 @@ def test_grabcut_never_takes_what_no_exemplar_reaches():
 def test_grabcut_is_guided_by_the_prior_facing_the_persons_way():
     """Exemplars all facing one way, a person facing the other: the rough first pass tells,
     and the second pass runs with the prior turned to the person."""
-    from gbdb.imageio import mask_bbox
-    from gbdb.segment import estimate_person
+    from gbdb.segmentation.person import estimate_person
+    from gbdb.silhouette import mask_bbox
 
     rng = np.random.default_rng(1)
     truth = _person(shape=(120, 100), box=(30, 15, 40, 90))  # top half on its left side
@@ -219,8 +222,8 @@ def test_grabcut_is_guided_by_the_prior_facing_the_persons_way():
 def test_the_legs_get_a_grabcut_of_their_own_and_both_are_kept():
     """Below LEGS_FROM of the box GrabCut runs again on the legs alone: two legs apart below
     the hips are two components there, and both stay; above the split nothing changes."""
-    from gbdb.imageio import grabcut_mask
-    from gbdb.segment import LEGS_FROM, _legs_pass
+    from gbdb.segmentation.grabcut import grabcut_mask
+    from gbdb.segmentation.person import LEGS_FROM, _legs_pass
 
     rng = np.random.default_rng(0)
     image = rng.integers(0, 60, (160, 120, 3)).astype(np.uint8)

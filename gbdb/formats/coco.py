@@ -25,7 +25,8 @@ import numpy as np
 from gbdb import imageio
 from gbdb.errors import GbdbError, InputError
 from gbdb.formats import rle
-from gbdb.formats.labels import JointLabel
+from gbdb.joints import JointLabel
+from gbdb.pipeline import add_exemplar, part_masks
 from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template
 from gbdb.store.library import ExemplarInfo, Library
 
@@ -254,7 +255,8 @@ def import_coco(
             }
             if ann.get("mask_file"):
                 extra["mask_file"] = ann["mask_file"]
-            info = library.add_exemplar(
+            info = add_exemplar(
+                library,
                 data_bytes,
                 decoded=pixels,
                 mask=mask,
@@ -348,7 +350,7 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
             }
         )
         if info.edited_parts:
-            masks = library.part_masks(info, mask)
+            masks = part_masks(library, info, mask)
             ann["gbdb_part_masks"] = {p: rle.encode(masks[p]) for p in info.edited_parts}
         anns.append(ann)
     doc = {
@@ -371,3 +373,105 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
     tmp.write_text(json.dumps(doc))
     os.replace(tmp, out)
     return doc
+
+
+# -- queries to match -----------------------------------------------------------------------------
+@dataclass
+class BatchQuery:
+    """One person to match in a batch: an image and what is known of its foreground.
+
+    Attributes
+    ----------
+    name : str, for messages
+    image_file : Path
+    image_id : the id written into the results (the COCO file's, else from the file name)
+    bbox : (x, y, w, h) or None, GrabCut's starting box when there is no mask
+    mask_file : Path or None, a silhouette PNG
+    segmentation : COCO polygons or RLE, or None
+    uses_plate : whether a background plate (if one is given) applies to this query
+    """
+
+    name: str
+    image_file: object
+    image_id: object
+    bbox: tuple[float, float, float, float] | None = None
+    mask_file: object = None
+    segmentation: object = None
+    uses_plate: bool = True
+
+    def mask(self, shape: tuple[int, ...]) -> np.ndarray | None:
+        """The silhouette, (H, W) bool, for an image of ``shape``; None without one."""
+        hw = (int(shape[0]), int(shape[1]))
+        if self.mask_file is not None:
+            return imageio.load_mask(self.mask_file, hw)
+        return segmentation_mask(self.segmentation, hw, self.name)
+
+
+def image_queries(files, bbox: tuple[float, float, float, float] | None = None) -> list[BatchQuery]:
+    """Batch queries for plain image files.
+
+    The image id is the file's stem as an integer when it is one (``000123.png`` -> 123, as in
+    COCO's own file names), else the file name.
+    """
+    out = []
+    for f in files:
+        p = Path(f)
+        image_id = int(p.stem) if p.stem.isdigit() else p.name
+        out.append(BatchQuery(name=str(p), image_file=p, image_id=image_id, bbox=bbox))
+    return out
+
+
+def coco_queries(path) -> list[BatchQuery]:
+    """One batch query per person annotation of a COCO file (images without one: the image).
+
+    The silhouette is the annotation's ``mask_file``, else its ``segmentation``, else GrabCut
+    from its ``bbox``; an image without annotations is searched whole. Image files are read
+    relative to the COCO file.
+
+    Raises
+    ------
+    InputError
+        The file is missing, not JSON, or lacks ``images``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise InputError(f"{path}: expected a COCO object with a list of images")
+    base = path.parent
+    cats = [c for c in data.get("categories") or [] if isinstance(c, dict)]
+    person_ids = {c.get("id") for c in cats if c.get("keypoints")} or {c.get("id") for c in cats}
+    by_image: dict = {}
+    for ann in data.get("annotations") or []:
+        if not isinstance(ann, dict) or "image_id" not in ann:
+            raise InputError(f"{path}: an annotation without image_id")
+        if person_ids and ann.get("category_id", next(iter(person_ids))) not in person_ids:
+            continue
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    out = []
+    for img in data["images"]:
+        if not isinstance(img, dict) or "id" not in img or "file_name" not in img:
+            raise InputError(f"{path}: an image without id or file_name")
+        file = base / img["file_name"]
+        anns = by_image.get(img["id"], [])
+        if not anns:
+            out.append(BatchQuery(name=str(img["file_name"]), image_file=file, image_id=img["id"]))
+        for ann in anns:
+            box = ann.get("bbox")
+            box = tuple(float(v) for v in box) if isinstance(box, list) and len(box) == 4 else None
+            out.append(
+                BatchQuery(
+                    name=f"{img['file_name']} (annotation {ann.get('id', '?')})",
+                    image_file=file,
+                    image_id=img["id"],
+                    bbox=box,
+                    mask_file=base / ann["mask_file"] if ann.get("mask_file") else None,
+                    segmentation=ann.get("segmentation") or None,
+                    uses_plate=False,
+                )
+            )
+    return out

@@ -16,43 +16,18 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 
-from gbdb import imageio
-from gbdb.errors import GbdbError, InputError, NotFoundError
+from gbdb import imageio, pipeline
+from gbdb.errors import InputError, NotFoundError
 from gbdb.formats import rle
-from gbdb.formats.labels import (
-    Labels,
-    joints_array,
-    parse_joint,
-    parse_labels,
-    validate_joints,
-)
-from gbdb.partmasks import default_part_masks
+from gbdb.formats.labels_json import Labels, parse_labels
+from gbdb.joints import joints_array, parse_joint, validate_joints
+from gbdb.segmentation.partmasks import default_part_masks
 from gbdb.store.library import ExemplarInfo, Library
 
 #: Media types of the image files the library stores (it keeps the bytes it was given).
 IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
 Suggest = Callable[[Library, int], "dict | None"]
-
-
-class SuggestionsUnavailable(GbdbError):
-    """The matcher that suggests joints is not installed (or not yet written)."""
-
-
-def matcher_suggest(library: Library, exemplar_id: int) -> dict | None:
-    """Joints for an exemplar from the matcher, imported only when first asked for.
-
-    Raises
-    ------
-    SuggestionsUnavailable
-        If ``gbdb.matching.suggest.suggest_joints`` cannot be imported: the page then says so
-        instead of failing.
-    """
-    try:
-        from gbdb.matching.suggest import suggest_joints
-    except (ImportError, AttributeError):
-        raise SuggestionsUnavailable("suggestions need the matcher") from None
-    return suggest_joints(library, exemplar_id)
 
 
 def select_exemplars(
@@ -94,7 +69,8 @@ def apply_labels(
     """
     current = library.get(exemplar_id)
     template = labels.template if labels.template and labels.template != current.template else None
-    return library.set_labels(
+    return pipeline.set_labels(
+        library,
         exemplar_id,
         joints=labels.joints,
         part_masks=labels.part_masks or None,
@@ -139,7 +115,7 @@ class LabelSession:
     ----------
     library : the Library to read and label.
     ids : the exemplar ids shown, in page order (see :func:`select_exemplars`).
-    suggest : ``suggest(library, exemplar_id) -> dict | None``; the matcher by default. Tests
+    suggest : ``suggest(library, exemplar_id) -> dict | None``; the pipeline's by default. Tests
         pass their own.
     """
 
@@ -148,7 +124,7 @@ class LabelSession:
             raise NotFoundError("no exemplars to label")
         self.library = library
         self.ids = list(ids)
-        self.suggest = suggest or matcher_suggest
+        self.suggest = suggest or pipeline.suggest_joints
         # Saves go one at a time: two pages saving the same exemplar at once then meet the
         # version check one after the other instead of racing inside the library.
         self.save_lock = threading.Lock()
@@ -185,7 +161,7 @@ class LabelSession:
         """One exemplar: its labels, its template and every part's current mask (RLE)."""
         info = self._info(exemplar_id)
         skel = self.library.skeleton(info.template)
-        masks = self.library.part_masks(info)
+        masks = pipeline.part_masks(self.library, info)
         out = info.to_dict()
         del out["image"]  # an absolute path on the server: the page has no use for it
         out.update(

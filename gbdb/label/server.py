@@ -43,7 +43,7 @@ from importlib import resources
 from urllib.parse import parse_qs, urlsplit
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
-from gbdb.label.api import LabelSession, SuggestionsUnavailable
+from gbdb.label.api import LabelSession
 from gbdb.store.library import ConflictError
 
 #: The header scripts may send the token in (the page itself relies on the cookie).
@@ -290,8 +290,6 @@ class LabelHandler(BaseHTTPRequestHandler):
             )
         except NotFoundError as exc:
             self._json(HTTPStatus.NOT_FOUND, {"error": str(exc)})
-        except SuggestionsUnavailable as exc:
-            self._json(HTTPStatus.SERVICE_UNAVAILABLE, {"error": str(exc)})
         except InputError as exc:
             self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
         except GbdbError as exc:

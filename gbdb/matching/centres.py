@@ -5,12 +5,9 @@ scale and shift come from the widest parts of the person, the stride and the arm
 little about where the head and shoulders are: a walker whose back leg reaches far behind has
 his head off the middle of his box. Near the top of a person a row of the silhouette holds only
 the head or the shoulders, so that row's middle is where the upper body is, and offsets from
-it scale with the person's height, not with the box's width. On the tud-dev tuning split (55
-queries) carrying the body above 0.35 of its box so took the neck from 5.1 to 4.6 px and the
-head from 4.1 to 3.9 at the default exemplar draw; with the geometric median of
-``gbdb.matching.consensus``, the mean over three draws went from 4.66 to 4.59 px (GrabCut
-silhouettes: 5.51 to 5.49). Lower down the rows also hold the hands and both legs, and their
-middles moved the hips the wrong way (6.2 -> 6.4 px with the top 45 %).
+it scale with the person's height, not with the box's width. Lower down the rows also hold the
+hands and both legs, whose middles say little about the hips, so only the top of the box
+(``TransferParams.upper_body_centred``) is carried this way.
 """
 
 from __future__ import annotations

@@ -1,22 +1,19 @@
-"""One pose from the best few matches: the per-joint weighted median of their transferred joints.
+"""One pose from the best few matches: the per-joint weighted geometric median of their joints.
 
 The match cost ranks exemplars only moderately well: the exemplar whose deformed joints are
 closest to the truth is typically not the top-ranked one but among the first few
 (``../shared/CALIBRATION.md``: median rank 4). The median of the top ``k`` matches' joints
 keeps what most of them agree on and drops a single wrong one. Weighing the match at rank
 ``r`` by ``decay ** r`` lets more members vote without the tail outvoting the head of the
-ranking. On the tud-dev tuning split the mean error went from 6.28 px (best match alone) to
-4.86 px (plain median of 7, per coordinate) and 4.73 px (``k = 15``, decay 0.85). The spread
-of the members around the estimate also says how sure it is.
+ranking. The spread of the members around the estimate also says how sure it is.
 
 The median is the geometric one (the point nearest to all members in summed distance), not
 the median of each coordinate: members spread along a swinging limb pull the estimate along
-it, whatever the limb's direction in the image. Tuning split, averaged over three exemplar
-draws: 4.70 -> 4.66 px with given silhouettes, 5.53 -> 5.51 with GrabCut's.
+it, whatever the limb's direction in the image.
 
 A given silhouette bounds the estimate: a joint the members put outside it is moved to the
-nearest silhouette pixel (``keep_inside``; tuning split 4.73 -> 4.66 px, mostly feet and
-knees of swinging legs).
+nearest silhouette pixel (``keep_inside``): the members overshoot a swinging foot or wrist
+past the outline more often than they fall short of it.
 
 Exemplars whose left and right are only consistent within a data set (TUD's ``_a``/``_b``)
 may disagree with the best match about which side is which; for such skeletons each member's
@@ -30,11 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gbdb.matching.match import MatchResult
+from gbdb.params import ConsensusParams
 from gbdb.skeleton import Skeleton
-
-#: Spread (median distance of the members' joints to the median, a fraction of the person's
-#: height) at which a joint's agreement factor is one half.
-SPREAD_SCALE = 0.03
 
 
 @dataclass
@@ -148,6 +142,7 @@ def combine(
     k: int,
     height: float,
     decay: float = 1.0,
+    spread_scale: float = ConsensusParams.spread_scale,
 ) -> PoseEstimate | None:
     """The per-joint weighted geometric median of the first ``k`` successful results (best first).
 
@@ -158,6 +153,8 @@ def combine(
     k : how many to combine (1: the best match alone)
     height : the query person's height in pixels, for the agreement scale
     decay : the result at rank r (0 for the best) weighs ``decay ** r``; 1 for a plain median
+    spread_scale : the members' spread, a fraction of ``height``, at which a joint's agreement
+        factor is one half
 
     Returns
     -------
@@ -186,7 +183,7 @@ def combine(
         joints[j] = weighted_geometric_median(pts, w)
         spread[j] = weighted_median(np.linalg.norm(pts - joints[j], axis=1), w)
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
-    scale = SPREAD_SCALE * max(float(height), 1.0)
+    scale = spread_scale * max(float(height), 1.0)
     # One member has spread 0 and so agreement 1: its own confidence stands.
     agreement = np.where(np.isfinite(spread), 1.0 / (1.0 + np.nan_to_num(spread) / scale), 0.0)
     confidence = np.clip(own * agreement, 0.0, 1.0)

@@ -9,7 +9,7 @@ query offset ``s = q_j' - q_i'``:
 
 Units. ``alpha_d / (|r| |s|)`` is not scale free: the paper measured offsets in pixels of its
 images. Here offsets are divided by ``unit`` first, the length that counts as one pixel of
-equation 2; the matcher passes ``unit = person_scale * MatchParams.distortion_unit`` so that the
+equation 2; the matcher passes ``unit = person_scale * IQPParams.distortion_unit`` so that the
 costs mean the same for a person of any size in any image (see :func:`distortion_unit`).
 
 Degenerate pairs. When either offset vanishes (two exemplar points matched to one query point, the
@@ -30,13 +30,13 @@ from __future__ import annotations
 import numpy as np
 
 from gbdb.errors import InputError
-from gbdb.params import MatchParams
+from gbdb.params import IQPParams
 
 #: Offsets shorter than this many units count as zero (degenerate).
 _ZERO = 1e-9
 
 
-def distortion_unit(person_scale: float, params: MatchParams | None = None) -> float:
+def distortion_unit(person_scale: float, params: IQPParams | None = None) -> float:
     """The length that counts as one pixel of equation 2, for a person of the given scale.
 
     Parameters
@@ -44,14 +44,14 @@ def distortion_unit(person_scale: float, params: MatchParams | None = None) -> f
     person_scale : float
         The person's scale in the coordinates of the offsets (e.g. the square root of the
         silhouette's area, in pixels).
-    params : MatchParams, optional
+    params : IQPParams, optional
 
     Returns
     -------
     float
         ``person_scale * params.distortion_unit``.
     """
-    params = params or MatchParams()
+    params = params or IQPParams()
     if not (np.isfinite(person_scale) and person_scale > 0):
         raise InputError(f"person_scale must be a positive length, got {person_scale!r}")
     return float(person_scale) * params.distortion_unit
@@ -281,10 +281,10 @@ def _angle(dot: np.ndarray, cross: np.ndarray) -> np.ndarray:
 
 
 def distortion_from_params(
-    r: np.ndarray, s: np.ndarray, params: MatchParams | None = None, *, unit: float = 1.0
+    r: np.ndarray, s: np.ndarray, params: IQPParams | None = None, *, unit: float = 1.0
 ) -> np.ndarray:
     """:func:`distortion` with ``gamma``, ``alpha_d`` and ``beta_d`` from ``params``."""
-    params = params or MatchParams()
+    params = params or IQPParams()
     return distortion(
         r, s, gamma=params.gamma, alpha_d=params.alpha_d, beta_d=params.beta_d, unit=unit
     )

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gbdb.errors import InputError
-from gbdb.params import MatchParams
+from gbdb.params import RansacParams
 from gbdb.skeleton import Skeleton
 
 
@@ -163,12 +163,12 @@ class RansacResult:
     required_fraction: float
 
 
-def _levels(params: MatchParams) -> list[float]:
+def _levels(params: RansacParams) -> list[float]:
     """Inlier requirements from the start down to the floor, in fixed steps."""
     start, floor, step = (
-        params.ransac_start_inliers,
-        params.ransac_min_inliers,
-        params.ransac_step,
+        params.start_inliers,
+        params.min_inliers,
+        params.step,
     )
     if not (0 < floor <= start <= 1 and step > 0):
         raise InputError(
@@ -183,14 +183,14 @@ def ransac_similarity(
     dst: np.ndarray,
     *,
     inlier_tol: float,
-    params: MatchParams | None = None,
+    params: RansacParams | None = None,
     rng: np.random.Generator | int | None = None,
     weights: np.ndarray | None = None,
 ) -> RansacResult:
     """A similarity from matches with outliers, relaxing the inlier requirement on failure.
 
-    At each requirement ``f`` (``params.ransac_start_inliers`` down to
-    ``params.ransac_min_inliers`` in steps of ``params.ransac_step``), ``params.ransac_trials``
+    At each requirement ``f`` (``params.start_inliers`` down to
+    ``params.min_inliers`` in steps of ``params.step``), ``params.trials``
     hypotheses are drawn from random pairs of points; the one with the most points within
     ``inlier_tol`` is accepted if they are at least ``f`` of all points, and is then refitted by
     least squares on its inliers until the inlier set stops changing. If no hypothesis reaches
@@ -202,7 +202,7 @@ def ransac_similarity(
         Matched exemplar and query points.
     inlier_tol : float
         Largest residual of an inlier, in the units of ``dst``.
-    params : MatchParams, optional
+    params : RansacParams, optional
     rng : numpy Generator, int or None
     weights : (N,) array_like, optional
         Weights of the least-squares refits (e.g. from match costs).
@@ -210,10 +210,10 @@ def ransac_similarity(
     Returns
     -------
     RansacResult
-        ``ok`` is False when fewer than ``params.ransac_min_points`` points are given, the points
+        ``ok`` is False when fewer than ``params.min_points`` points are given, the points
         coincide, or no requirement down to the floor is met.
     """
-    params = params or MatchParams()
+    params = params or RansacParams()
     s = _as_points("src", src)
     d = _as_points("dst", dst)
     if s.shape != d.shape:
@@ -224,7 +224,7 @@ def ransac_similarity(
     rng = np.random.default_rng(rng)
     n = len(s)
     none = np.zeros(n, dtype=bool)
-    if n < max(2, params.ransac_min_points):
+    if n < max(2, params.min_points):
         return RansacResult(None, none, False, levels[0])
     w = None if weights is None else np.asarray(weights, dtype=np.float64)
     zs, zd = _complex(s), _complex(d)
@@ -232,8 +232,8 @@ def ransac_similarity(
     for level in levels:
         need = max(2, math.ceil(level * n - 1e-9))
         # Minimal samples: two distinct points fix a similarity, z = (d_j - d_i) / (s_j - s_i).
-        i = rng.integers(0, n, size=params.ransac_trials)
-        j = (i + rng.integers(1, n, size=params.ransac_trials)) % n
+        i = rng.integers(0, n, size=params.trials)
+        j = (i + rng.integers(1, n, size=params.trials)) % n
         ds = zs[j] - zs[i]
         usable = np.abs(ds) > 1e-12 * scale
         if not usable.any():
@@ -290,18 +290,18 @@ class DeformResult:
     tol: float = 0.0
 
 
-def default_tolerance(dst: np.ndarray, params: MatchParams | None = None) -> float:
-    """``params.ransac_tol`` times the RMS radius of the query points about their centroid.
+def default_tolerance(dst: np.ndarray, params: RansacParams | None = None) -> float:
+    """``params.tol`` times the RMS radius of the query points about their centroid.
 
     For edge points of a whole person the RMS radius is within about 20 % of the person's scale
     (the square root of the silhouette's area), which ``ransac_tol`` is a fraction of.
     """
-    params = params or MatchParams()
+    params = params or RansacParams()
     d = _as_points("dst", dst)
     radius = float(np.sqrt(((d - d.mean(axis=0)) ** 2).sum(axis=1).mean())) if len(d) else 0.0
     if radius <= 0:
         raise InputError("cannot derive a tolerance from fewer than two distinct points")
-    return params.ransac_tol * radius
+    return params.tol * radius
 
 
 def deform_joints(
@@ -311,7 +311,7 @@ def deform_joints(
     src: np.ndarray,
     dst: np.ndarray,
     point_costs: np.ndarray,
-    params: MatchParams | None = None,
+    params: RansacParams | None = None,
     rng: np.random.Generator | int | None = None,
     tol: float | None = None,
     cost_scale: float | None = None,
@@ -337,7 +337,7 @@ def deform_joints(
         Exemplar points and the query points they matched.
     point_costs : (N,) array_like
         Non-negative match cost of each point (e.g. its descriptor cost).
-    params : MatchParams, optional
+    params : RansacParams, optional
     rng : numpy Generator, int or None
     tol : float, optional
         Inlier tolerance in query pixels; default :func:`default_tolerance`.
@@ -348,7 +348,7 @@ def deform_joints(
     -------
     DeformResult
     """
-    params = params or MatchParams()
+    params = params or RansacParams()
     rng = np.random.default_rng(rng)
     joints = np.asarray(joints_xy, dtype=np.float64)
     n_joints = len(skeleton.joints)

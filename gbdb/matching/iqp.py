@@ -56,7 +56,7 @@ from scipy.spatial import cKDTree
 
 from gbdb.errors import InputError
 from gbdb.matching.costs import distortion_in_frame
-from gbdb.params import MatchParams
+from gbdb.params import IQPParams
 
 METHODS = ("greedy", "icm", "ipfp", "exhaustive")
 #: Largest number of labellings the exhaustive solver will enumerate.
@@ -166,7 +166,7 @@ def _project(q: np.ndarray, ux: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray,
     return q[..., 0] * ux + q[..., 1] * uy, q[..., 1] * ux - q[..., 0] * uy
 
 
-def _frame_distortion(length, along, across, params: MatchParams) -> np.ndarray:
+def _frame_distortion(length, along, across, params: IQPParams) -> np.ndarray:
     return distortion_in_frame(
         length, along, across, gamma=params.gamma, alpha_d=params.alpha_d, beta_d=params.beta_d
     )
@@ -178,7 +178,7 @@ def _pair_blocks(
     length: np.ndarray,
     ux: np.ndarray,
     uy: np.ndarray,
-    params: MatchParams,
+    params: IQPParams,
 ) -> np.ndarray:
     """Distortions ``(E, m, m)`` from the candidates at each edge's ends, ``(E, m, 2)`` each
     (in units, theta undone), and each edge's length and direction."""
@@ -224,7 +224,7 @@ class IQPProblem:
         the distortion is measured; positive turns +x towards +y.
     unit : float
         Length of one pixel of equation 2 in these coordinates (:func:`costs.distortion_unit`).
-    params : MatchParams
+    params : IQPParams
         ``alpha``, ``gamma``, ``alpha_d`` and ``beta_d``.
     """
 
@@ -235,7 +235,7 @@ class IQPProblem:
     extra: np.ndarray | None = None
     theta: float = 0.0
     unit: float = 1.0
-    params: MatchParams = field(default_factory=MatchParams)
+    params: IQPParams = field(default_factory=IQPParams)
     #: (n, m) bool: which candidates exist (finite unary cost and coordinates).
     valid: np.ndarray = field(init=False, repr=False)
 
@@ -630,7 +630,7 @@ def solve_iqp(
     ----------
     problem : IQPProblem
     method : {"greedy", "icm", "ipfp", "exhaustive"}, optional
-        Defaults to ``problem.params.iqp_method``.
+        Defaults to ``problem.params.method``.
     init : (n,) int array_like, optional
         Starting labelling for ICM (default: greedy). For IPFP it is one more labelling the
         result must not be worse than.
@@ -645,7 +645,7 @@ def solve_iqp(
         The labelling and its cost terms. For ``icm`` and ``ipfp`` the cost is never above that
         of the greedy labelling (nor of ``init``).
     """
-    method = method or problem.params.iqp_method
+    method = method or problem.params.method
     if method not in METHODS:
         raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     start = problem._check_labels(init) if init is not None else None
@@ -699,7 +699,7 @@ def solve_many(
     problems : list of IQPProblem
         Any sizes; candidate counts may differ (shorter ones are padded with missing candidates).
     method : {"greedy", "icm", "ipfp", "exhaustive"}, optional
-        Defaults to the first problem's ``params.iqp_method``.
+        Defaults to the first problem's ``params.method``.
     max_sweeps, max_iter : int
         As for :func:`solve_iqp`.
 
@@ -710,7 +710,7 @@ def solve_many(
     """
     if not problems:
         return []
-    method = method or problems[0].params.iqp_method
+    method = method or problems[0].params.method
     if method not in METHODS:
         raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if method == "exhaustive" or len(problems) == 1:

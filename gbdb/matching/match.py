@@ -1,6 +1,7 @@
 """Match one query to one exemplar: seeding, correspondence, deformation (Chen et al. 3.3-3.4).
 
-1. Descriptor costs between every exemplar point and every query point (normalised L2).
+1. Descriptor costs between every exemplar point and every query point
+   (:func:`gbdb.features.distance.descriptor_costs`).
 2. Seeding (3.3.1): the initialiser subset P0 with its top ``m`` candidates, one IQP. Its
    matches put each exemplar point somewhere in the query (the median of its nearest seeds'
    offsets); the point's candidates are then the ``m`` best query points within the seed radius
@@ -29,24 +30,26 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gbdb.errors import InputError
-from gbdb.features import Features
+from gbdb.features import ChannelStack
+from gbdb.features.distance import descriptor_costs
+from gbdb.featureset import Features
 from gbdb.matching import iqp
 from gbdb.matching.centres import centre_upper_body
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
-from gbdb.prior import shape_overlap
+from gbdb.silhouette import shape_overlap
 from gbdb.skeleton import Skeleton
 
-#: Seeds whose offsets predict where an exemplar point lies in the query.
-N_PREDICTING_SEEDS = 5
-#: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]).
-MIN_COST_SCALE = 0.05
+#: How a query's search area was found: a given silhouette, background subtraction against a
+#: plate, GrabCut from a box, or none (the whole image).
+Foreground = Literal["mask", "background", "box", "none"]
 
 
 @dataclass
@@ -57,32 +60,34 @@ class Query:
     ----------
     features : Features (dense sampling)
     image : (H, W, 3) uint8
-    mask : (H, W) bool or None
-    foreground : str
-        How the search area was found: "mask", "background", "grabcut" or "none".
+    mask : (H, W) bool or None, the search area (a given or estimated silhouette)
+    foreground : Foreground, how the search area was found
     height : float
         The person's height in pixels (box height), for the seed radius.
+    bbox : (x, y, w, h) of the person, or None
+    shape_code : (96, 48) bool or None
+        The box-normalised silhouette (``gbdb.silhouette.shape_code``) when the silhouette was
+        given or GrabCut estimated it (ranked with less weight, ``RankingParams``); None for
+        background subtraction (not measured) or no foreground, and then it does not rank.
+    centres : (H,) float or None
+        The silhouette's mean column on each row, averaged over a band of rows, in pixel
+        coordinates (GrabCut's own silhouette for a box, not the wider search area;
+        ``gbdb.matching.centres.row_centres``).
     """
 
     features: Features
     image: np.ndarray
     mask: np.ndarray | None
-    foreground: str
+    foreground: Foreground
     height: float
     bbox: tuple[float, float, float, float] | None = None
-    #: (96, 48) bool box-normalised silhouette (``gbdb.prior.shape_code``) when the silhouette
-    #: was given or GrabCut estimated it (ranked with less weight, ``MatchParams``); None for
-    #: background subtraction (not measured) or no foreground, and then it does not rank
-    shape: np.ndarray | None = None
-    #: (H,) float, the silhouette's mean column on each row, averaged over a band of rows, in
-    #: pixel coordinates (GrabCut's own silhouette for a box, not the wider search area;
-    #: ``gbdb.matching.centres.row_centres``), or None without one
+    shape_code: np.ndarray | None = None
     centres: np.ndarray | None = None
 
 
 @dataclass
 class Exemplar:
-    """What the matcher needs of one exemplar.
+    """What the matcher needs of one exemplar, as its loader handed it over.
 
     Attributes
     ----------
@@ -93,10 +98,17 @@ class Exemplar:
     point_parts : (N,) int, part index per point (-1 none)
     height : float, the person's box height in pixels
     mirrored : bool, whether this is the exemplar flipped left-right
+    sequence : str or None
+    image_size : (H, W) of the exemplar's image
     box : (x, y, w, h) of the silhouette, or None when unknown
-    shape : (96, 48) bool, the box-normalised silhouette (``gbdb.prior.shape_code``), or None
+    shape_code : (96, 48) bool, the box-normalised silhouette (``gbdb.silhouette.shape_code``),
+        or None
     centres : (H,) float, the silhouette's middle column on each image row
         (``gbdb.matching.centres.row_centres``), or None when unknown
+    rotations : callable or None
+        ``rotations(params) -> ChannelStack``: the exemplar's channel stack for rotated
+        descriptors (``gbdb.features.prepare_rotations``), built by the loader from the image
+        as matched (flipped for a mirrored exemplar) and cached there; the refinement needs it.
     """
 
     id: int
@@ -106,14 +118,12 @@ class Exemplar:
     point_parts: np.ndarray
     height: float
     mirrored: bool = False
-    uid: str = ""
     sequence: str | None = None
-    image_file: str | None = None
-    mask_file: str | None = None
     image_size: tuple[int, int] = (0, 0)
     box: tuple[float, float, float, float] | None = None
-    shape: np.ndarray | None = None
+    shape_code: np.ndarray | None = None
     centres: np.ndarray | None = None
+    rotations: Callable[[Params], ChannelStack] | None = None
 
 
 @dataclass
@@ -149,28 +159,6 @@ class MatchResult:
     shape_overlap: float = float("nan")
     mirrored: bool = False
     timings: dict[str, float] = field(default_factory=dict)
-
-
-def unit_rows(d: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero). (N, D) float32."""
-    d = np.asarray(d, np.float32)
-    n = np.linalg.norm(d, axis=1, keepdims=True)
-    return d / np.maximum(n, 1e-6)
-
-
-def cost_matrix(exemplar_desc: np.ndarray, query_desc: np.ndarray) -> np.ndarray:
-    """Normalised L2 descriptor cost of every exemplar point to every query point.
-
-    Parameters
-    ----------
-    exemplar_desc : (N, D), query_desc : (M, D)
-
-    Returns
-    -------
-    (N, M) float32 in [0, 2]
-    """
-    a, b = unit_rows(exemplar_desc), unit_rows(query_desc)
-    return np.sqrt(np.maximum(2.0 - 2.0 * (a @ b.T), 0.0))
 
 
 def top_candidates(costs: np.ndarray, allowed: np.ndarray | None, m: int) -> np.ndarray:
@@ -215,7 +203,7 @@ def build_problem(
     costs : (n, M) descriptor costs
     cand : (n, m) int indices into the query points, -1 for none
     """
-    mp = params.match
+    mp = params.match.iqp
     safe = np.maximum(cand, 0)
     unary = np.take_along_axis(costs, safe, axis=1).astype(np.float64)
     unary[cand < 0] = np.inf
@@ -234,7 +222,7 @@ def build_problem(
 
 
 def predict_positions(
-    points: np.ndarray, seeds_src: np.ndarray, seeds_dst: np.ndarray, k: int = N_PREDICTING_SEEDS
+    points: np.ndarray, seeds_src: np.ndarray, seeds_dst: np.ndarray, k: int
 ) -> np.ndarray:
     """Where each exemplar point lies in the query, from the seeds' matches.
 
@@ -267,10 +255,9 @@ def whole_body_map(
     """One alignment of the whole person, from exemplar pixels to query pixels.
 
     With both silhouettes' boxes known, the exemplar's box is mapped onto the query's (a scale
-    per axis and a shift): on the tud-dev tuning split this alone places joints better than the
-    per-part transforms on average (7.8 against 9.4 px for the best-ranked exemplar), because it
-    cannot be thrown by a part's outlier matches. Near the top of the person (above
-    ``params.match.upper_body_centred`` of the box) x is carried instead about the two
+    per axis and a shift): this alone places joints better on average than the per-part
+    transforms, because it cannot be thrown by a part's outlier matches. Near the top of the person (above
+    ``params.match.transfer.upper_body_centred`` of the box) x is carried instead about the two
     silhouettes' row middles, at the vertical scale, since the box's width follows the stride
     and the arms, not the head and shoulders (``gbdb.matching.centres``). Without a query
     silhouette, one similarity fitted by RANSAC to all matched points stands in for it.
@@ -288,7 +275,7 @@ def whole_body_map(
         ex, ey, ew, eh = ebox
         qx, qy, qw, qh = qbox
         sx, sy = qw / max(ew, 1e-6), qh / max(eh, 1e-6)
-        upper = params.match.upper_body_centred
+        upper = params.match.transfer.upper_body_centred
         centred = query.centres is not None and exemplar.centres is not None
 
         def by_box(xy: np.ndarray) -> np.ndarray:
@@ -298,8 +285,8 @@ def whole_body_map(
             return centre_upper_body(xy, out, ebox, exemplar.centres, query.centres, sy, upper)
 
         return by_box
-    tol = params.match.ransac_tol * max(query.features.scale, 1e-6)
-    fit = ransac_similarity(src, dst, inlier_tol=tol, params=params.match, rng=rng)
+    tol = params.match.ransac.tol * max(query.features.scale, 1e-6)
+    fit = ransac_similarity(src, dst, inlier_tol=tol, params=params.match.ransac, rng=rng)
     transform = fit.transform if fit.ok else fit_similarity(src, dst)
     return transform.apply
 
@@ -370,7 +357,7 @@ def match_exemplar(
     params : Params
     rng : seed of the RANSAC sampling (results are deterministic given it)
     refine : callable, optional
-        ``refine(context) -> (labels, cand, part_rotations)`` run after the global IQP (the
+        ``refine(context) -> (labels, cand, part_rotations, result)`` run after the global IQP (the
         chain-wise refinement of section 3.3.2); None keeps the global correspondence.
 
     Returns
@@ -391,16 +378,14 @@ def match_exemplar(
         res.reason = f"exemplar {exemplar.id} has no labelled joints"
         return res
     mp = params.match
-    if mp.joint_transfer not in ("local", "parts"):
-        raise InputError(f"joint_transfer must be 'local' or 'parts', got {mp.joint_transfer!r}")
-    m = mp.n_candidates
+    m = mp.seeding.n_candidates
     qs = max(qf.scale, 1e-6)
     es = max(ef.scale, 1e-6)
     # Normalised coordinates: offsets in units of each person's scale.
     q_xy = qf.xy.astype(np.float64) / qs
     e_xy = ef.xy.astype(np.float64) / es
 
-    costs = cost_matrix(ef.descriptors, qf.descriptors)
+    costs = descriptor_costs(ef.descriptors, qf.descriptors)
     timings["costs"] = time.perf_counter() - t0
 
     # 1. Seeding: P0 with its top m candidates anywhere in the query.
@@ -415,8 +400,8 @@ def match_exemplar(
 
     # 2. Candidates from the seeded regions.
     t = time.perf_counter()
-    pred = predict_positions(e_xy, seeds_src, seeds_dst)
-    radius = mp.seed_radius * max(query.height, 1.0) / qs
+    pred = predict_positions(e_xy, seeds_src, seeds_dst, mp.seeding.n_predicting_seeds)
+    radius = mp.seeding.seed_radius * max(query.height, 1.0) / qs
     d2 = ((pred[:, None, :] - q_xy[None, :, :]) ** 2).sum(axis=2)
     allowed = d2 <= radius**2
     # A point with too few query points in its region also gets its nearest ones.
@@ -426,9 +411,8 @@ def match_exemplar(
     cand = top_candidates(costs, allowed, m)
     problem = build_problem(e_xy, q_xy, costs, cand, params)
     # With a refinement to follow, which re-solves every part, the global correspondence is
-    # only its starting point and the ranking's cost: the faster ICM serves as well there
-    # (tuning split 5.06 -> 5.08 px) at a third of IPFP's time.
-    method = (mp.refine_iqp_method or None) if refine is not None else None
+    # only its starting point and the ranking's cost: the faster ICM serves as well there.
+    method = mp.refine.method if refine is not None else None
     result = iqp.solve_iqp(problem, method)
     labels = result.labels
     timings["correspondence"] = time.perf_counter() - t
@@ -465,18 +449,18 @@ def match_exemplar(
         src,
         dst,
         point_costs,
-        params=mp,
+        params=mp.ransac,
         rng=rng,
-        tol=mp.ransac_tol * qs,
+        tol=mp.ransac.tol * qs,
         # Match quality is judged against the match's own typical cost, floored so that a near
         # perfect match (costs near zero, e.g. the same image) is not judged against nothing.
-        cost_scale=max(float(np.median(point_costs)), MIN_COST_SCALE),
+        cost_scale=max(float(np.median(point_costs)), mp.transfer.min_cost_scale),
     )
     # The whole-body alignment, and the guard on how far a part may move a joint from it.
     to_query = whole_body_map(exemplar, query, src, dst, params, rng)
     base = to_query(exemplar.joints)
-    limit = mp.deform_guard * max(query.height, 1.0)
-    if mp.joint_transfer == "local":
+    limit = mp.transfer.deform_guard * max(query.height, 1.0)
+    if mp.transfer.method == "local":
         e_height = exemplar.box[3] if exemplar.box is not None else exemplar.height
         joints, guarded = local_joints(
             exemplar.joints,
@@ -485,7 +469,7 @@ def match_exemplar(
             dst,
             to_query(src),
             deformed.inliers,
-            mp.local_radius * max(e_height, 1.0),
+            mp.transfer.local_radius * max(e_height, 1.0),
             limit,
         )
     else:
@@ -509,15 +493,14 @@ def match_exemplar(
     res.part_ok = deformed.part_ok
     res.timings = timings
     conf = deformed.confidence[np.isfinite(exemplar.joints).all(axis=1)]
-    if query.shape is not None and exemplar.shape is not None:
-        res.shape_overlap = shape_overlap(query.shape, exemplar.shape)
-    shape_weight = (
-        mp.rank_shape_weight if query.foreground == "mask" else mp.rank_estimated_shape_weight
-    )
+    if query.shape_code is not None and exemplar.shape_code is not None:
+        res.shape_overlap = shape_overlap(query.shape_code, exemplar.shape_code)
+    rk = mp.ranking
+    shape_weight = rk.shape_weight if query.foreground == "mask" else rk.estimated_shape_weight
     res.score = float(
         result.match_cost
-        + mp.rank_dist_weight * result.dist_cost
-        - mp.rank_confidence_weight * (float(conf.mean()) if conf.size else 0.0)
+        + rk.dist_weight * result.dist_cost
+        - rk.confidence_weight * (float(conf.mean()) if conf.size else 0.0)
         - shape_weight * (res.shape_overlap if math.isfinite(res.shape_overlap) else 0.0)
     )
     return res

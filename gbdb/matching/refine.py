@@ -34,16 +34,15 @@ the mean of the two parts' angles undone: a pair straddling a hinge turned by ``
 keeps a residual of ``delta / 2`` on either side, the least any single angle leaves.
 
 Speed. A lower bound of each trial's objective (every point's best descriptor plus consistency
-term alone) screens the angles: only the ``refine_keep_trials`` lowest get the IQP. On TUD the
-winner of the full search was the lowest bound's angle in 79 of 128 parts and among the four
-lowest in 125; the default keeps one (the bound picks the angle, the IQP then solves the part
-at it), which on the tud-dev tuning split was as accurate as two and is faster.
-``refine_articulated`` also lets a limb's points match where the limb turned about its joint
-puts them (off by default; see params).
+term alone) screens the angles: only the ``RefineParams.keep_trials`` lowest get the IQP. The
+winner of the full search is usually the lowest bound's angle and nearly always among the
+lowest few; the default keeps one (the bound picks the angle, the IQP then solves the part at
+it). ``RefineParams.articulated`` also lets a limb's points match where the limb turned about
+its joint puts them (off by default).
 
-Ranking. By default the match keeps the global IQP's cost terms (``refine_rank_cost``): turning
-limbs lowers the cost of a poor exemplar as much as a good one's, and on the tud-dev tuning split
-refined costs picked worse exemplars. The refined cost, when asked for, has the global IQP's
+Ranking. By default the match keeps the global IQP's cost terms (``RefineParams.rank_cost``):
+turning limbs lowers the cost of a poor exemplar as much as a good one's, so refined costs pick
+worse exemplars. The refined cost, when asked for, has the global IQP's
 form, ``alpha * C_match + (1 - alpha) * C_dist`` with means over points and over the edges of the
 same neighbour graph (:func:`chain_cost`), so it is on the unrefined matches' scale; with every
 angle 0 the two agree.
@@ -59,24 +58,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from gbdb import imageio
 from gbdb.errors import InputError
-from gbdb.features import ChannelStack, prepare_rotations, rotated_descriptors
+from gbdb.features import ChannelStack, rotated_descriptors
+from gbdb.features.distance import unit_costs, unit_rows
 from gbdb.matching import iqp
 from gbdb.matching.costs import distortion_xy
-from gbdb.params import MatchParams, Params, descriptor_hash
-
-#: Channel stacks of recently matched exemplars: matching one query against many exemplars, and
-#: many queries against the same exemplars in an evaluation, asks for the same stacks again.
-_STACK_CACHE_SIZE = 32
-_stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
-#: Parent points nearest a joint that place it in the query (as seeding's predicting seeds).
-N_PREDICTING = 5
+from gbdb.params import IQPParams, MatchParams, Params, RefineParams
 
 
 @dataclass(frozen=True)
@@ -120,14 +111,14 @@ def wrap_angle(theta: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(theta) + math.pi) % (2 * math.pi) - math.pi
 
 
-def trial_angles(parent_theta: float, params: MatchParams) -> np.ndarray:
+def trial_angles(parent_theta: float, params: RefineParams) -> np.ndarray:
     """The grid angles within the rotation window around a parent's angle.
 
     Parameters
     ----------
     parent_theta : float
         The parent part's angle (radians); a multiple of the grid step.
-    params : MatchParams
+    params : RefineParams
         ``rotation_step_deg`` and ``rotation_window_deg``.
 
     Returns
@@ -159,52 +150,19 @@ def trial_angles(parent_theta: float, params: MatchParams) -> np.ndarray:
 
 
 def exemplar_rotations(exemplar, params: Params) -> ChannelStack:
-    """The exemplar's channel stack for rotated descriptors, from its stored image and mask.
+    """The exemplar's channel stack for rotated descriptors, from whoever loaded the exemplar.
 
-    A mirrored exemplar's points are already flipped (``x -> W - x``), so its image and mask are
-    flipped left-right before the stack is built. Recent stacks are kept in a small cache.
-
-    Parameters
-    ----------
-    exemplar : gbdb.matching.match.Exemplar
-        With ``image_file``, ``mask_file`` and ``image_size`` set.
-    params : Params
-
-    Returns
-    -------
-    ChannelStack
+    The matcher never opens an image: the loader (``gbdb.pipeline.ExemplarSource``) builds the
+    stack from the stored image and mask, flipped for a mirrored exemplar, and keeps it.
 
     Raises
     ------
     InputError
-        If the exemplar has no stored image or mask.
+        If the exemplar came without a way to build its stack.
     """
-    if not exemplar.image_file or not exemplar.mask_file:
-        raise InputError(
-            f"exemplar {exemplar.id}: the refinement needs its image_file and mask_file"
-        )
-    key = (
-        str(exemplar.image_file),
-        str(exemplar.mask_file),
-        bool(exemplar.mirrored),
-        descriptor_hash(params.descriptor, params.sampling),
-        float(params.match.rotation_step_deg),
-    )
-    stack = _stacks.get(key)
-    if stack is not None:
-        _stacks.move_to_end(key)
-        return stack
-    image = imageio.load_image(exemplar.image_file)
-    shape = tuple(exemplar.image_size) if exemplar.image_size[0] else image.shape[:2]
-    mask = imageio.load_mask(exemplar.mask_file, shape)
-    if exemplar.mirrored:
-        image = np.ascontiguousarray(image[:, ::-1])
-        mask = np.ascontiguousarray(mask[:, ::-1])
-    stack = prepare_rotations(image, mask, params=params)
-    _stacks[key] = stack
-    while len(_stacks) > _STACK_CACHE_SIZE:
-        _stacks.popitem(last=False)
-    return stack
+    if exemplar.rotations is None:
+        raise InputError(f"exemplar {exemplar.id}: the refinement needs the exemplar's rotations")
+    return exemplar.rotations(params)
 
 
 def _rotate(x: np.ndarray, y: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +172,7 @@ def _rotate(x: np.ndarray, y: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray
 
 
 def _edge_distortion(
-    r: np.ndarray, s: np.ndarray, theta: np.ndarray, params: MatchParams, unit: float
+    r: np.ndarray, s: np.ndarray, theta: np.ndarray, params: IQPParams, unit: float
 ) -> np.ndarray:
     """D(r, R(-theta) s) for offsets (..., 2) in normalised coordinates, theta broadcasting."""
     sx, sy = _rotate(s[..., 0], s[..., 1], theta)
@@ -240,7 +198,7 @@ def chain_cost(
     unary: np.ndarray,
     point_theta: np.ndarray,
     edges: np.ndarray,
-    params: MatchParams,
+    params: IQPParams,
 ) -> iqp.IQPResult:
     """The objective of a refined correspondence, in the global IQP's form.
 
@@ -256,7 +214,7 @@ def chain_cost(
     unary : (N,) descriptor cost of each match at its part's angle
     point_theta : (N,) angle of each point's part, radians
     edges : (E, 2) int, the neighbour graph
-    params : MatchParams
+    params : IQPParams
 
     Returns
     -------
@@ -308,7 +266,7 @@ def _top(cosine: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
     cand = np.take_along_axis(idx, order, axis=2)
     c = np.take_along_axis(c, order, axis=2).astype(np.float64)
     ok = np.isfinite(c)
-    cost = np.where(ok, np.sqrt(np.maximum(2.0 + 2.0 * np.where(ok, c, 0.0), 0.0)), np.inf)
+    cost = np.where(ok, unit_costs(-np.where(ok, c, 0.0)), np.inf)
     cand = np.where(ok, cand, -1)
     if k < m:
         cand = np.pad(cand, ((0, 0), (0, 0), (0, m - k)), constant_values=-1)
@@ -318,16 +276,7 @@ def _top(cosine: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _unit_rotated(stack: ChannelStack, xy: np.ndarray, thetas: np.ndarray) -> np.ndarray:
     """Rotated descriptors scaled to unit length, (T, N, D) float32 C-contiguous."""
-    rotated = np.ascontiguousarray(rotated_descriptors(stack, xy, thetas))
-    norm = np.linalg.norm(rotated, axis=2, keepdims=True)
-    return rotated / np.maximum(norm, 1e-6)
-
-
-def _unit(d: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero), float32: the normalised L2 of
-    ``gbdb.matching.match.cost_matrix``, so rotated costs compare with the global step's."""
-    d = np.asarray(d, np.float32)
-    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
+    return unit_rows(np.ascontiguousarray(rotated_descriptors(stack, xy, thetas)))
 
 
 def _local_edges(edges: np.ndarray, rows: np.ndarray, n_points: int) -> np.ndarray:
@@ -346,8 +295,7 @@ def refine_chains(ctx: dict) -> tuple[np.ndarray, np.ndarray, dict[str, float], 
     Parameters
     ----------
     ctx : dict
-        ``query`` (Query), ``exemplar`` (Exemplar, with its stored ``image_file`` and
-        ``mask_file``), ``params`` (Params), ``costs`` (N, M) descriptor costs at theta 0,
+        ``query`` (Query), ``exemplar`` (Exemplar, with its ``rotations``), ``params`` (Params), ``costs`` (N, M) descriptor costs at theta 0,
         ``e_xy`` (N, 2) and ``q_xy`` (M, 2) scale-normalised points, ``allowed`` (N, M) bool
         seeded regions, ``cand`` (N, m) and ``labels`` (N,) of the global correspondence (which
         points without a part keep; ``labels`` may be None: their best candidate then).
@@ -397,13 +345,13 @@ def refine_details(
     )
     skel = exemplar.skeleton
     point_parts = np.asarray(exemplar.point_parts, np.int64)
-    method = mp.refine_iqp_method or mp.iqp_method
-    edges = iqp.neighbour_graph(e_xy, k=mp.n_neighbours, radius=mp.neighbour_radius)
-    unit_query = _unit(query.features.descriptors)
+    method = mp.refine.method or mp.iqp.method
+    edges = iqp.neighbour_graph(e_xy, k=mp.iqp.n_neighbours, radius=mp.iqp.neighbour_radius)
+    unit_query = unit_rows(query.features.descriptors)
     es = max(float(exemplar.features.scale), 1e-6)
     qs = max(float(query.features.scale), 1e-6)
     # The seed radius of the matcher, in normalised query units.
-    radius = mp.seed_radius * max(float(query.height), 1.0) / qs
+    radius = mp.seeding.seed_radius * max(float(query.height), 1.0) / qs
 
     cand_out = cand_in.copy()
     labels_out = labels_in.copy()
@@ -432,7 +380,7 @@ def refine_details(
             _local_edges(edges, rows, n),
             None,
             0.0,
-            mp,
+            mp.iqp,
         )
         res = iqp.solve_iqp(problem, method, init=labels_in[rows])
         clock("root")
@@ -453,7 +401,7 @@ def refine_details(
             part_theta[name] = base  # a part without points passes its parent's angle on
             if len(rows) == 0:
                 continue
-            thetas = trial_angles(base, mp)
+            thetas = trial_angles(base, mp.refine)
             jobs.append((name, rows, thetas))
         if not jobs:
             continue
@@ -474,14 +422,14 @@ def refine_details(
             sel = np.searchsorted(grid, thetas)
             mine = unit_rotated[sel, offset : offset + len(rows)]
             offset += len(rows)
-            if mp.refine_context == "all":
+            if mp.refine.context == "all":
                 # Every other point at its current match: ancestors refined, the rest as the
                 # global correspondence (or an earlier depth) left them.
                 before = point_parts != index[name]
             else:
                 before = np.isin(point_parts, [index[a] for a in _ancestors(skel, name)]) & matched
             predicted = None
-            if mp.refine_articulated:
+            if mp.refine.articulated:
                 predicted = _articulated(
                     skel,
                     name,
@@ -494,6 +442,7 @@ def refine_details(
                     matched,
                     q_matched,
                     part_theta,
+                    mp.refine.n_predicting_points,
                 )
             cand_t, unary_t, extra_t, local, bound = _trials(
                 mine,
@@ -507,7 +456,7 @@ def refine_details(
                 before,
                 q_matched,
                 point_theta,
-                mp,
+                mp.iqp,
                 m,
                 predicted,
                 radius,
@@ -515,8 +464,8 @@ def refine_details(
             # Only the trials whose lower bound is among the lowest get the full IQP: the
             # bound (descriptor and consistency terms alone) already tells most wrong angles.
             keep = np.argsort(bound, kind="stable")
-            if mp.refine_keep_trials > 0:
-                keep = keep[: mp.refine_keep_trials]
+            if mp.refine.keep_trials is not None:
+                keep = keep[: mp.refine.keep_trials]
             built = [
                 (
                     _part_problem(
@@ -527,7 +476,7 @@ def refine_details(
                         local,
                         None if extra_t is None else extra_t[t],
                         thetas[t],
-                        mp,
+                        mp.iqp,
                     ),
                     cand_t[t],
                     float(thetas[t]),
@@ -562,11 +511,11 @@ def refine_details(
             matched[rows] = True
 
     chosen = cand_out[rows_all, labels_out]
-    result = chain_cost(e_xy, q_xy[chosen], unary_out, point_theta, edges, mp)
+    result = chain_cost(e_xy, q_xy[chosen], unary_out, point_theta, edges, mp.iqp)
     result = iqp.IQPResult(**{**result.__dict__, "labels": labels_out})
-    if mp.refine_rank_cost == "global" and ctx.get("result") is not None:
+    if mp.refine.rank_cost == "global" and ctx.get("result") is not None:
         # Rank on the global correspondence's cost terms: turning limbs lowers the cost of a
-        # poor exemplar as much as of a good one, so refined costs rank worse (tud-dev).
+        # poor exemplar as much as of a good one, so refined costs rank worse.
         g = ctx["result"]
         result = iqp.IQPResult(
             labels=labels_out,
@@ -607,6 +556,7 @@ def _articulated(
     matched: np.ndarray,
     q_matched: np.ndarray,
     part_theta: dict[str, float],
+    n_predicting: int,
 ) -> np.ndarray | None:
     """Where a part's points lie in the query if it turns by each angle about its joint.
 
@@ -630,7 +580,7 @@ def _articulated(
     if not hinge or len(mine) == 0:
         return None
     j_e = np.mean(hinge, axis=0)
-    near = mine[np.argsort(((e_xy[mine] - j_e) ** 2).sum(axis=1))[:N_PREDICTING]]
+    near = mine[np.argsort(((e_xy[mine] - j_e) ** 2).sum(axis=1))[:n_predicting]]
     c, s = math.cos(part_theta[parent]), math.sin(part_theta[parent])
     off = j_e - e_xy[near]
     carried = q_matched[near] + np.stack(
@@ -697,7 +647,7 @@ def _trials(
     before: np.ndarray,
     q_matched: np.ndarray,
     point_theta: np.ndarray,
-    mp: MatchParams,
+    mp: IQPParams,
     m: int,
     predicted: np.ndarray | None,
     radius: float,

@@ -1,41 +1,45 @@
-"""Rank a database's exemplars against a query: a cheap prefilter, then the full match of the
-top K in a process pool.
+"""Rank exemplars against a query: a cheap prefilter, the full match of the best few, the ranking
+and the estimate combined from its head.
 
-The prefilter scores each exemplar by how well its descriptors find any counterpart in the
-query (the mean best-match cost), from the stored descriptors without opening an image. Results are independent of the number of workers: every
-exemplar's match has its own seed.
+The prefilter scores each exemplar by how well its descriptors find any counterpart in the query
+(the mean best-match cost), from its features alone. Everything here works on the exemplars a
+loader hands over (any object with ``get(exemplar_id, mirrored) -> Exemplar``); where they come
+from, and which process matches them, is the pipeline's business (``gbdb.pipeline``). Results do
+not depend on which process matches what: every (exemplar, side) has its own seed.
 """
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from gbdb import imageio
-from gbdb.formats.labels import joints_array
-from gbdb.matching.centres import row_centres
+from gbdb.features.distance import unit_costs, unit_rows
+from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
-from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar, unit_rows
-from gbdb.params import DEFAULT, Params
-from gbdb.prior import shape_code
+from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
+from gbdb.params import Params
+
+
+class ExemplarProvider(Protocol):
+    """Anything that hands the matcher exemplars by id and side."""
+
+    def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar: ...
 
 
 @dataclass
 class Ranking:
-    """Matched exemplars, best (lowest cost) first.
+    """Matched exemplars, best first.
 
     Attributes
     ----------
-    results : list of MatchResult, ok ones sorted by cost, then the failed ones
-    considered : int, exemplars in the database that could be matched (labelled)
+    results : list of MatchResult, ok ones sorted by score, then the failed ones
+    considered : int, exemplars that could be matched (the candidates given)
     prefilter : list of (exemplar id, mirrored, descriptor distance) in prefilter order
     fully_matched : list of (exemplar id, mirrored) that got the full match
     estimate : PoseEstimate or None, the pose combined from the best matches
-        (``params.match.consensus_k`` of them)
+        (``ConsensusParams.k`` of them)
     """
 
     results: list[MatchResult]
@@ -49,14 +53,18 @@ class Ranking:
         return self.results[0] if self.results and self.results[0].ok else None
 
 
-def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
+def mirror_exemplar(ex: Exemplar, width: int, rotations=None) -> Exemplar:
     """The exemplar flipped left-right: points, descriptors, joints and parts (sides swapped).
 
     Mirroring x maps a channel at orientation phi to pi - phi and a sampling direction a to
     pi - a, so the mirrored image's descriptors are a permutation of the stored ones.
-    """
-    from gbdb.features.mirror import mirror_descriptors
 
+    Parameters
+    ----------
+    ex : Exemplar, not mirrored
+    width : the image's width in pixels
+    rotations : the mirrored image's channel stack builder (see ``Exemplar.rotations``), or None
+    """
     f = ex.features
     xy = f.xy.copy()
     xy[:, 0] = width - xy[:, 0]
@@ -76,60 +84,13 @@ def mirror_exemplar(ex: Exemplar, width: int) -> Exemplar:
         point_parts=parts.astype(np.int8),
         height=ex.height,
         mirrored=True,
-        uid=ex.uid,
         sequence=ex.sequence,
-        image_file=ex.image_file,
-        mask_file=ex.mask_file,
         image_size=ex.image_size,
         box=None if ex.box is None else (width - ex.box[0] - ex.box[2], *ex.box[1:]),
-        shape=None if ex.shape is None else ex.shape[:, ::-1].copy(),
+        shape_code=None if ex.shape_code is None else ex.shape_code[:, ::-1].copy(),
         centres=None if ex.centres is None else width - ex.centres,
+        rotations=rotations,
     )
-
-
-class ExemplarSource:
-    """Loads exemplars from a library for matching, with a cache (a worker keeps its own)."""
-
-    def __init__(self, library) -> None:
-        self.library = library
-        self._cache: dict[tuple[int, bool], Exemplar] = {}
-        self._skeletons: dict = {}
-
-    def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
-        key = (exemplar_id, mirrored)
-        if key in self._cache:
-            return self._cache[key]
-        if mirrored:
-            plain = self.get(exemplar_id, False)
-            ex = mirror_exemplar(plain, plain.image_size[1])
-        else:
-            info = self.library.get(exemplar_id)
-            skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
-            self._skeletons[info.template] = skel
-            feats, parts = self.library.load_features(info)
-            mask = self.library.load_mask(info)
-            box = imageio.mask_bbox(mask)
-            jxy, _ = joints_array(info.joints, skel)
-            ex = Exemplar(
-                id=info.id,
-                skeleton=skel,
-                joints=jxy,
-                features=feats,
-                point_parts=parts,
-                height=info.bbox[3],
-                uid=info.uid,
-                sequence=info.sequence,
-                image_file=str(info.image_file),
-                mask_file=str(info.mask_file),
-                image_size=(info.height, info.width),
-                box=box,
-                shape=shape_code(mask),
-                centres=None if box is None else row_centres(mask, box[3]),
-            )
-        if len(self._cache) > 4096:
-            self._cache.clear()
-        self._cache[key] = ex
-        return ex
 
 
 def pair_seed(base: int, exemplar_id: int, mirrored: bool) -> int:
@@ -137,191 +98,108 @@ def pair_seed(base: int, exemplar_id: int, mirrored: bool) -> int:
     return (int(base) * 1_000_003 + exemplar_id * 2 + int(mirrored)) % (2**32)
 
 
-# -- the worker pool -----------------------------------------------------------------------------
-_WORKER: dict = {}
+def sides(params: Params) -> tuple[bool, ...]:
+    """The exemplar sides matched: as stored, and mirrored unless switched off."""
+    return (False, True) if params.match.ranking.mirror else (False,)
 
 
-def _pin_threads() -> None:
-    # One thread per worker: two workers on two cores, no oversubscription.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    import cv2
-    from threadpoolctl import threadpool_limits
+def prefilter(
+    query: Query, source: ExemplarProvider, exemplar_ids: list[int], params: Params
+) -> list[tuple[int, bool, float]]:
+    """Exemplar sides by a coarse descriptor distance, closest first, the best ``prefilter_top_k``.
 
-    cv2.setNumThreads(1)
-    threadpool_limits(1)
+    The distance is the mean, over the exemplar's points, of the cost of its best query point:
+    one matrix product per exemplar, about a fiftieth of a full match. (A histogram of point
+    positions ranks far worse: it cannot tell which way a person faces.)
+
+    Returns
+    -------
+    list of (exemplar id, mirrored, distance), ties broken by id then side
+    """
+    q_unit = unit_rows(query.features.descriptors)
+    scored = []
+    for eid in exemplar_ids:
+        for mirrored in sides(params):
+            ex = source.get(eid, mirrored)
+            if ex.features.empty:
+                continue
+            best = unit_costs((unit_rows(ex.features.descriptors) @ q_unit.T).max(axis=1))
+            scored.append((eid, mirrored, float(best.mean())))
+    scored.sort(key=lambda s: (s[2], s[0], s[1]))
+    top_k = params.match.ranking.prefilter_top_k
+    return scored if top_k is None else scored[:top_k]
 
 
-def _init_worker(db_root: str, url: str | None, params: Params) -> None:
-    _pin_threads()
-    from gbdb.store.database import Database
-    from gbdb.store.library import Library
-
-    lib = Library(Database(Path(db_root), url), params)
-    _WORKER["source"] = ExemplarSource(lib)
-    _WORKER["params"] = params
-
-
-def _match_chunk(query: Query, items: list[tuple[int, bool]], seed: int, refine_name: str | None):
-    source: ExemplarSource = _WORKER["source"]
-    params: Params = _WORKER["params"]
-    return _match_items(source, query, items, params, seed, refine_name)
-
-
-def _refiner(name: str | None):
-    if name is None:
+def refinement(params: Params):
+    """The refinement hook of :func:`match_exemplar` that ``params`` ask for, or None."""
+    if params.match.refine.mode == "none":
         return None
-    from gbdb.matching import refine
+    from gbdb.matching.refine import refine_chains
 
-    return refine.refine_chains
+    return refine_chains
 
 
-def _one_blas_thread():
+def one_blas_thread():
     """One BLAS thread while matching: a multi-threaded matrix product sums in another order,
-    and the same match must give the same numbers in this process and in a worker."""
+    and the same match must give the same numbers in any process."""
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1)
 
 
-def _match_items(source, query, items, params, seed, refine_name):
-    with _one_blas_thread():
-        return _match_items_unlimited(source, query, items, params, seed, refine_name)
-
-
-def _match_items_unlimited(source, query, items, params, seed, refine_name):
-    refine = _refiner(refine_name)
+def match_items(
+    source: ExemplarProvider,
+    query: Query,
+    items: list[tuple[int, bool]],
+    params: Params,
+    seed: int,
+) -> list[MatchResult]:
+    """The full match of each (exemplar id, mirrored), in order, each with its own seed."""
+    refine = refinement(params)
     out = []
-    for exemplar_id, mirrored in items:
-        ex = source.get(exemplar_id, mirrored)
-        out.append(
-            match_exemplar(
-                query, ex, params, rng=pair_seed(seed, exemplar_id, mirrored), refine=refine
-            )
-        )
+    with one_blas_thread():
+        for exemplar_id, mirrored in items:
+            ex = source.get(exemplar_id, mirrored)
+            rng = pair_seed(seed, exemplar_id, mirrored)
+            out.append(match_exemplar(query, ex, params, rng=rng, refine=refine))
     return out
 
 
-class Matcher:
-    """Matches queries against a library's exemplars, in this process or a pool of workers.
+def rank_results(
+    query: Query,
+    results: list[MatchResult],
+    skeleton,
+    params: Params,
+    *,
+    considered: int,
+    prefiltered: list[tuple[int, bool, float]],
+) -> Ranking:
+    """Sort full matches by score and combine the head of the ranking into the estimate.
 
     Parameters
     ----------
-    library : gbdb.store.library.Library
+    query : Query
+    results : MatchResult, one per prefiltered side, in prefilter order
+    skeleton : Skeleton of the exemplars
     params : Params
-    workers : processes for the full matches (1: in this process)
-    refine : name of the refinement to run ("chains") or None
+    considered : how many exemplars were candidates
+    prefiltered : the prefilter's list the results belong to
     """
-
-    def __init__(
-        self, library, params: Params = DEFAULT, workers: int = 1, refine: str | None = None
-    ):
-        self.library = library
-        self.params = params
-        self.workers = max(1, int(workers))
-        self.refine = refine
-        self.source = ExemplarSource(library)
-        self._pool: ProcessPoolExecutor | None = None
-
-    def __enter__(self) -> Matcher:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-    def _get_pool(self) -> ProcessPoolExecutor:
-        if self._pool is None:
-            import multiprocessing as mp
-
-            db = self.library.db
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=mp.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(str(db.root), db.url, self.params),
-            )
-        return self._pool
-
-    def prefilter(
-        self, query: Query, exemplar_ids: list[int], top_k: int | None
-    ) -> list[tuple[int, bool, float]]:
-        """Exemplar (and mirrored) candidates by a coarse descriptor distance, closest first.
-
-        The distance is the mean, over the exemplar's points, of the cost of its best query
-        point: one matrix product per exemplar, about a fiftieth of a full match. (A histogram
-        of point positions was tried first and ranked far worse: it cannot tell which way a
-        person faces.)
-        """
-        q_unit = unit_rows(query.features.descriptors)
-        scored = []
-        for eid in exemplar_ids:
-            sides = (False, True) if self.params.match.mirror else (False,)
-            for mirrored in sides:
-                ex = self.source.get(eid, mirrored)
-                if ex.features.empty:
-                    continue
-                sim = unit_rows(ex.features.descriptors) @ q_unit.T
-                best = np.sqrt(np.maximum(2.0 - 2.0 * sim.max(axis=1), 0.0))
-                scored.append((eid, mirrored, float(best.mean())))
-        scored.sort(key=lambda s: (s[2], s[0], s[1]))
-        if top_k is not None:
-            scored = scored[: max(1, top_k)]
-        return scored
-
-    def rank(
-        self,
-        query: Query,
-        exemplar_ids: list[int],
-        *,
-        top_k: int | None = -1,
-        seed: int = 0,
-    ) -> Ranking:
-        """Prefilter, fully match the top K, and rank by cost.
-
-        Parameters
-        ----------
-        exemplar_ids : the exemplars to consider (labelled ones)
-        top_k : how many pass the prefilter; -1 for ``params.match.prefilter_top_k``, None for
-            all.
-        """
-        if top_k == -1:
-            top_k = self.params.match.prefilter_top_k
-        pre = self.prefilter(query, exemplar_ids, top_k)
-        items = [(eid, mir) for eid, mir, _ in pre]
-        if self.workers == 1 or len(items) < 4:
-            results = _match_items(self.source, query, items, self.params, seed, self.refine)
-        else:
-            pool = self._get_pool()
-            n_chunks = min(len(items), self.workers * 3)
-            chunks = [items[k::n_chunks] for k in range(n_chunks)]
-            futures = [pool.submit(_match_chunk, query, c, seed, self.refine) for c in chunks]
-            got = {}
-            for chunk, fut in zip(chunks, futures, strict=True):
-                for item, r in zip(chunk, fut.result(), strict=True):
-                    got[item] = r
-            results = [got[it] for it in items]
-        results.sort(key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
-        estimate = None
-        if results and results[0].ok:
-            skeleton = self.source.get(results[0].exemplar_id, results[0].mirrored).skeleton
-            mp = self.params.match
-            estimate = combine(
-                results, skeleton, mp.consensus_k, query.height, decay=mp.consensus_decay
-            )
-            if estimate is not None and query.foreground == "mask":
-                # Only a given silhouette bounds the joints: an estimated one (GrabCut,
-                # background subtraction) may cut off the very limb (tud-arms with GrabCut
-                # silhouettes: 9.06 -> 9.10 px when bounded by them).
-                estimate.joints, estimate.moved_inside = keep_inside(estimate.joints, query.mask)
-        return Ranking(
-            results=results,
-            considered=len(exemplar_ids),
-            prefilter=pre,
-            fully_matched=items,
-            estimate=estimate,
+    results = sorted(results, key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
+    estimate = None
+    if results and results[0].ok:
+        cp = params.match.consensus
+        estimate = combine(
+            results, skeleton, cp.k, query.height, decay=cp.decay, spread_scale=cp.spread_scale
         )
+        if estimate is not None and query.foreground == "mask":
+            # Only a given silhouette bounds the joints: an estimated one (GrabCut, background
+            # subtraction) may cut off the very limb.
+            estimate.joints, estimate.moved_inside = keep_inside(estimate.joints, query.mask)
+    return Ranking(
+        results=results,
+        considered=considered,
+        prefilter=prefiltered,
+        fully_matched=[(eid, mir) for eid, mir, _ in prefiltered],
+        estimate=estimate,
+    )

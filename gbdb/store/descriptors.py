@@ -24,26 +24,13 @@ import numpy as np
 
 from gbdb import __version__
 from gbdb.errors import DatabaseError, InputError, NotFoundError, ParameterMismatchError
-from gbdb.features.extract import Features
+from gbdb.featureset import Features
+from gbdb.fileio import fsync_dir
 
 #: Version of the file layout; readers refuse other versions.
 FORMAT_VERSION = 1
 
 _REINDEX = "run `gbdb reindex` to recompute them"
-
-
-def _fsync_dir(folder: Path) -> None:
-    # The rename is durable only once the folder's entry is; not possible on every platform.
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _check_features(features: Features) -> None:
@@ -75,7 +62,7 @@ def write_features(
     features : gbdb.features.Features
     rotated, thetas : (T, N, D) float32 and (T,) float ndarray, optional
         Precomputed rotated descriptors and their angles (radians). gbdb does not store them by
-        default (``benchmarks/README.md``: computing them at match time is cheaper than reading
+        default (``docs/decisions.md``: computing them at match time is cheaper than reading
         them); the option exists to measure that.
 
     Returns
@@ -120,7 +107,7 @@ def write_features(
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return path
 
 

@@ -1,5 +1,8 @@
 """Adding, labelling and removing exemplars: the one place that keeps catalog and files consistent.
 
+The store keeps what the vision side prepared (a silhouette, features, each point's part) and
+knows nothing of how it was made: ``gbdb.pipeline`` prepares, the library stores.
+
 Every operation writes its files first (each under a temporary name, then renamed into place)
 and commits the catalog rows last, as the point of no return. A process killed anywhere leaves
 the database as before the operation (plus orphan files, which ``check`` finds and ``repair``
@@ -9,7 +12,6 @@ moves to ``quarantine/``) or as after it; never an exemplar with missing parts.
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import os
 import shutil
 import signal
@@ -31,12 +33,12 @@ from gbdb.errors import (
     NotFoundError,
     ParameterMismatchError,
 )
-from gbdb.formats.labels import JointLabel, joints_array, validate_joints
+from gbdb.featureset import Features
+from gbdb.fileio import sha256_hex, write_atomic
+from gbdb.joints import JointLabel, validate_joints
 from gbdb.params import DEFAULT, Params, descriptor_hash
-from gbdb.partmasks import default_part_masks
-from gbdb.prior import ShapePrior, skeleton_foreground
-from gbdb.segment import estimate_silhouette
-from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template, skeleton_from_dict
+from gbdb.silhouette import mask_bbox
+from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import Database
 from gbdb.store.models import (
@@ -58,11 +60,6 @@ CRASH_POINTS = (
     "before_commit",
     "after_commit",
 )
-
-#: Margin around the labelled joints' box when a silhouette is estimated from them.
-JOINT_BOX_MARGIN = 0.15
-#: At most this many silhouettes are averaged into the GrabCut shape prior.
-PRIOR_MASKS = 200
 
 
 #: Callables run at the named points (tests use them to force two writers to overlap).
@@ -157,33 +154,6 @@ class CheckReport:
         return not (self.damaged or self.orphans or self.missing_descriptors)
 
 
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write bytes under a temporary name in the same folder, fsync, then rename into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
 def _box_key(bbox: tuple[float, float, float, float]) -> str:
     return ",".join(f"{v:.1f}" for v in bbox)
 
@@ -219,14 +189,13 @@ class Library:
         self.db = db
         self.params = params
         self.param_hash = descriptor_hash(params.descriptor, params.sampling)
-        self._prior_cache: tuple | None = None
 
     # -- paths -------------------------------------------------------------------------------
     def _abs(self, rel: str) -> Path:
         return self.db.root / rel
 
     def _content_file(self, data: bytes, ext: str) -> tuple[str, str]:
-        sha = _sha256(data)
+        sha = sha256_hex(data)
         rel = f"images/{sha[:2]}/{sha}{ext}"
         path = self._abs(rel)
         if not path.exists():
@@ -341,6 +310,17 @@ class Library:
             out = [e for e in out if not e.labelled]
         return out
 
+    def templates(self) -> list[str]:
+        """Names of the templates the database's exemplars use, sorted."""
+        with self.db.session() as s:
+            return sorted(
+                set(
+                    s.execute(
+                        select(Template.name).join(Exemplar, Exemplar.template_id == Template.id)
+                    ).scalars()
+                )
+            )
+
     def count(self) -> int:
         with self.db.session() as s:
             return s.execute(select(func.count(Exemplar.id))).scalar_one()
@@ -353,130 +333,105 @@ class Library:
         """(H, W) bool silhouette."""
         return imageio.load_mask(info.mask_file, (info.height, info.width))
 
-    def part_masks(
-        self, info: ExemplarInfo, mask: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
-        """Each part's mask: the user's edited one where there is one, else the default."""
-        skel = self.skeleton(info.template)
-        mask = self.load_mask(info) if mask is None else mask
-        xy, _ = joints_array(info.joints, skel)
-        out = default_part_masks(skel, xy, mask, person_height=info.bbox[3])
-        out.update(self.edited_masks(info))
-        return out
-
     def edited_masks(self, info: ExemplarInfo) -> dict[str, np.ndarray]:
         """Only the part masks the user edited, part name -> (H, W) bool."""
         shape = (info.height, info.width)
         return {p: imageio.load_mask(f, shape) for p, f in info.part_mask_files.items()}
 
-    def shape_prior(self, max_masks: int = PRIOR_MASKS) -> ShapePrior | None:
-        """The exemplars' given silhouettes, for GrabCut (``gbdb.prior``, ``gbdb.segment``).
-
-        Only silhouettes that were not themselves estimated count. At most ``max_masks`` are
-        read, evenly spaced by id so the result does not depend on when it is asked.
-
-        Returns
-        -------
-        ShapePrior, or None when no exemplar has a given silhouette
-        """
-        infos = [i for i in self.list() if not i.mask_estimated]
-        if not infos:
-            return None
-        step = max(1, -(-len(infos) // max_masks))
-        chosen = infos[::step]
-        key = (max_masks, tuple(i.id for i in chosen))
-        if self._prior_cache is None or self._prior_cache[0] != key:
-            self._prior_cache = (key, ShapePrior.from_masks(self.load_mask(i) for i in chosen))
-        return self._prior_cache[1]
-
     # -- adding ------------------------------------------------------------------------------
+    def find_duplicate(self, image_sha256: str, template: str, bbox) -> int | None:
+        """The exemplar that already holds this person (same image, template and box), if any."""
+        with self.db.session() as s:
+            return s.execute(
+                select(Exemplar.id)
+                .join(Image)
+                .join(Template)
+                .where(
+                    Image.sha256 == image_sha256,
+                    Template.name == template,
+                    Exemplar.box_key == _box_key(tuple(float(v) for v in bbox)),
+                )
+            ).scalar_one_or_none()
+
+    def find_image(self, image_sha256: str) -> list[int]:
+        """Ids of the exemplars whose image has this content hash, ascending."""
+        with self.db.session() as s:
+            return list(
+                s.execute(
+                    select(Exemplar.id)
+                    .join(Image)
+                    .where(Image.sha256 == image_sha256)
+                    .order_by(Exemplar.id)
+                ).scalars()
+            )
+
     def add_exemplar(
         self,
-        image: str | os.PathLike | bytes,
+        data: bytes,
         *,
-        mask: str | os.PathLike | bytes | np.ndarray | None = None,
-        background: str | os.PathLike | np.ndarray | None = None,
-        bbox: tuple[float, float, float, float] | None = None,
+        size: tuple[int, int],
+        silhouette: np.ndarray,
+        features: Features,
+        point_parts: np.ndarray,
+        template: Skeleton,
         joints: list[JointLabel] | None = None,
         part_masks: dict[str, np.ndarray] | None = None,
-        template: str | Skeleton = DEFAULT_TEMPLATE,
+        bbox: tuple[float, float, float, float] | None = None,
+        mask_estimated: bool = False,
         sequence: str | None = None,
         source: str | None = None,
         external_id: str | None = None,
         extra: dict | None = None,
         original_name: str | None = None,
-        decoded: np.ndarray | None = None,
+        what: str | None = None,
     ) -> ExemplarInfo:
-        """Add one person in one image.
+        """Store one prepared person in one image (``gbdb.pipeline.add_exemplar`` prepares it).
 
         Parameters
         ----------
-        image : path or the file's bytes (stored as given, content-addressed).
-        mask : the person's silhouette: a path, PNG bytes or an (H, W) bool array.
-        background : an empty plate of the same scene, for background subtraction.
-        bbox : (x, y, w, h) of the person; default the silhouette's box. Without a mask or
-            background, GrabCut estimates the silhouette from this box (or from the joints' box
-            plus a margin) and the exemplar is marked as estimated.
-        joints : labelled joints (validated against the template and the image).
-        part_masks : edited part masks, part name -> (H, W) bool.
-        template : a built-in template name or a Skeleton.
-        decoded : the image already decoded (H, W, 3) uint8, to avoid decoding twice.
+        data : the image file's bytes (stored as given, content-addressed)
+        size : (H, W) of the decoded image
+        silhouette : (H, W) bool, not empty
+        features : the exemplar's features for this library's parameters
+        point_parts : (N,) int8, each feature point's part index (-1 none)
+        template : Skeleton
+        joints : labelled joints (checked against the template and the image)
+        part_masks : edited part masks, part name -> (H, W) bool
+        bbox : (x, y, w, h) of the person; default the silhouette's box
+        mask_estimated : whether the silhouette was estimated (GrabCut) rather than given
+        sequence, source, external_id, extra, original_name : catalog fields
+        what : what to call the image in messages (its path); default its original name
 
         Raises
         ------
-        InputError, NotFoundError, DuplicateError
+        InputError, DuplicateError, ParameterMismatchError
             Before anything is written.
         """
         # 1. Everything that can be refused is checked before any file is written.
-        if isinstance(image, bytes):
-            data, what = image, original_name or "image"
-        else:
-            data, what = imageio.read_bytes(image), str(image)
-            original_name = original_name or Path(image).name
-        pixels = decoded if decoded is not None else imageio.decode_image(data, what)
-        h, w = pixels.shape[:2]
-        skel = template if isinstance(template, Skeleton) else load_template(template)
+        what = what or original_name or "image"
+        h, w = size
+        skel = template
         joints = validate_joints(list(joints or []), skel, (h, w))
-        estimated = False
-        if mask is not None:
-            if isinstance(mask, np.ndarray):
-                silhouette = np.asarray(mask)
-                if silhouette.shape != (h, w):
-                    raise InputError(
-                        f"mask of size {silhouette.shape[1]} x {silhouette.shape[0]} does not "
-                        f"match the image's {w} x {h}"
-                    )
-                if silhouette.dtype != bool:
-                    if not np.all(np.isin(silhouette, (0, 1, 255))):
-                        raise InputError("mask is not binary")
-                    silhouette = silhouette > 0
-            elif isinstance(mask, bytes):
-                silhouette = imageio.decode_mask(mask, (h, w))
-            else:
-                silhouette = imageio.load_mask(mask, (h, w))
-        elif background is not None:
-            plate = (
-                background if isinstance(background, np.ndarray) else imageio.load_image(background)
+        silhouette = np.asarray(silhouette)
+        if silhouette.shape != (h, w) or silhouette.dtype != bool:
+            raise InputError(
+                f"{what}: the silhouette must be ({h}, {w}) bool, got {silhouette.shape} "
+                f"{silhouette.dtype}"
             )
-            silhouette = imageio.mask_from_background(pixels, plate)
-            if bbox is not None:
-                silhouette &= _box_mask(bbox, (h, w))
-                silhouette = imageio.largest_component(silhouette)
-        else:
-            box = bbox if bbox is not None else _joints_box(joints, (h, w))
-            if box is None:
-                raise InputError(
-                    f"{what}: no silhouette; give a mask, a background plate, a box or joints "
-                    "(GrabCut then estimates it)"
-                )
-            silhouette = self._estimate_silhouette(
-                pixels, box, joints, skel, from_joints=bbox is None
-            )
-            estimated = True
         if not silhouette.any():
             raise InputError(f"{what}: the silhouette is empty")
+        if features.param_hash != self.param_hash:
+            raise ParameterMismatchError(
+                f"{what}: features for parameters {features.param_hash}, the library's are "
+                f"{self.param_hash}"
+            )
+        point_parts = np.asarray(point_parts, np.int8)
+        if point_parts.shape != (len(features.xy),):
+            raise InputError(
+                f"{what}: {len(point_parts)} point parts for {len(features.xy)} feature points"
+            )
         if bbox is None:
-            bbox = imageio.mask_bbox(silhouette)
+            bbox = mask_bbox(silhouette)
         bbox = tuple(float(v) for v in bbox)
         if bbox[2] <= 0 or bbox[3] <= 0:
             raise InputError(f"{what}: box {bbox} has no area")
@@ -490,19 +445,10 @@ class Library:
                     f"image's {w} x {h}"
                 )
             edited[part] = m.astype(bool)
-        image_sha = _sha256(data)
+        estimated = bool(mask_estimated)
+        image_sha = sha256_hex(data)
         box_key = _box_key(bbox)
-        with self.db.session() as s:
-            dup = s.execute(
-                select(Exemplar.id)
-                .join(Image)
-                .join(Template)
-                .where(
-                    Image.sha256 == image_sha,
-                    Template.name == skel.name,
-                    Exemplar.box_key == box_key,
-                )
-            ).scalar_one_or_none()
+        dup = self.find_duplicate(image_sha, skel.name, bbox)
         if dup is not None:
             raise DuplicateError(f"{what}: this person is already exemplar {dup}")
 
@@ -517,11 +463,9 @@ class Library:
             psha, prel = self._content_file(imageio.encode_png(m), ".png")
             part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
         _crash_point("part_masks_written")
-        features = self._extract(pixels, silhouette, image_sha)
         desc_rel = f"descriptors/{uid}-{self.param_hash}.h5"
         descriptor_store.write_features(self._abs(desc_rel), features)
         _crash_point("descriptors_written")
-        point_parts = self._point_parts(features.xy, skel, joints, silhouette, bbox, edited)
 
         # 3. The catalog rows: the point of no return.
         try:
@@ -567,7 +511,7 @@ class Library:
                         file=desc_rel,
                         n_points=int(len(features.xy)),
                         status="complete",
-                        point_parts=point_parts,
+                        point_parts=point_parts.tobytes(),
                     )
                 ]
                 s.add(ex)
@@ -580,52 +524,6 @@ class Library:
         _crash_point("after_commit")
         return self.get(new_id)
 
-    def _estimate_silhouette(
-        self, pixels: np.ndarray, box, joints: list[JointLabel], skel: Skeleton, from_joints: bool
-    ) -> np.ndarray:
-        """GrabCut inside ``box``, guided by the labelled limbs and the shape prior.
-
-        The limbs between labelled joints are surely the person. A box drawn around the person
-        also gets the library's shape prior laid into it (``gbdb.segment``); a box derived from
-        the joints
-        does not (the head top and the feet lie past their joints, so the person does not fill
-        it the way the prior assumes).
-        """
-        h, w = pixels.shape[:2]
-        sure = None
-        if joints:
-            jxy, _ = joints_array(joints, skel)
-            limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
-            sure = skeleton_foreground(jxy, limbs, (h, w), box[3])
-        prior = None if from_joints else self.shape_prior()
-        return estimate_silhouette(pixels, box, prior, sure_foreground=sure)
-
-    def _extract(self, pixels: np.ndarray, silhouette: np.ndarray, image_sha: str):
-        from gbdb.features import extract_features
-
-        # The sampling's rng comes from the image's content: the same exemplar always gets the
-        # same points, on any machine.
-        seed = int(image_sha[:8], 16)
-        return extract_features(pixels, silhouette, role="exemplar", params=self.params, rng=seed)
-
-    def _point_parts(
-        self,
-        xy: np.ndarray,
-        skel: Skeleton,
-        joints: list[JointLabel],
-        silhouette: np.ndarray,
-        bbox,
-        edited: dict[str, np.ndarray],
-    ) -> bytes:
-        from gbdb.features import label_points
-
-        jxy, _ = joints_array(joints, skel)
-        masks = default_part_masks(skel, jxy, silhouette, person_height=bbox[3])
-        masks.update(edited)
-        if len(xy) == 0 or not masks:
-            return np.full(len(xy), -1, np.int8).tobytes()
-        return np.asarray(label_points(xy, masks, skel), np.int8).tobytes()
-
     # -- labelling ---------------------------------------------------------------------------
     def set_labels(
         self,
@@ -635,6 +533,7 @@ class Library:
         part_masks: dict[str, np.ndarray | None] | None = None,
         expected_version: int | None = None,
         template: str | None = None,
+        point_parts: np.ndarray | None = None,
     ) -> ExemplarInfo:
         """Replace an exemplar's joints and/or edited part masks in one step.
 
@@ -646,6 +545,8 @@ class Library:
         expected_version : the version the caller's edit started from; a save over a newer
             version raises ConflictError instead of overwriting someone's work.
         template : change the exemplar's template (its joints must then fit the new one).
+        point_parts : (N,) int8, each stored feature point's part under the new labels
+            (``gbdb.pipeline.set_labels`` computes them); None keeps the stored ones.
         """
         info = self.get(exemplar_id)
         skel = load_template(template) if template else self.skeleton(info.template)
@@ -671,12 +572,14 @@ class Library:
                 )
             edited[part] = m.astype(bool)
             new_files[part] = self._content_file(imageio.encode_png(edited[part]), ".png")
-        # Re-label the sample points by part (the descriptor file itself stays as it is), before
-        # the write transaction so that no file is read while the catalog is locked.
         parts = None
-        if info.descriptor_file is not None:
-            xy = descriptor_store.read_features(info.descriptor_file).xy
-            parts = self._point_parts(xy, skel, new_joints, self.load_mask(info), info.bbox, edited)
+        if point_parts is not None:
+            if info.n_points is not None and len(point_parts) != info.n_points:
+                raise InputError(
+                    f"{len(point_parts)} point parts for exemplar {exemplar_id}'s "
+                    f"{info.n_points} feature points"
+                )
+            parts = np.asarray(point_parts, np.int8).tobytes()
         with self.db.write() as s:
             ex = self._load(s, exemplar_id)
             if expected_version is not None and ex.version != expected_version:
@@ -705,16 +608,6 @@ class Library:
                     if d.param_hash == self.param_hash:
                         d.point_parts = parts
         return self.get(exemplar_id)
-
-    def set_joints(self, exemplar_id: int, joints: list[JointLabel], **kw) -> ExemplarInfo:
-        """Replace an exemplar's joints; see :meth:`set_labels`."""
-        return self.set_labels(exemplar_id, joints=joints, **kw)
-
-    def set_part_masks(
-        self, exemplar_id: int, masks: dict[str, np.ndarray | None], **kw
-    ) -> ExemplarInfo:
-        """Replace (or, with None, reset) edited part masks; see :meth:`set_labels`."""
-        return self.set_labels(exemplar_id, part_masks=masks, **kw)
 
     # -- removing ----------------------------------------------------------------------------
     def remove_exemplar(self, exemplar_id: int) -> None:
@@ -775,30 +668,31 @@ class Library:
         )
         return feats, parts
 
-    def reindex(
-        self, progress: Callable[[int, int], None] | None = None, force: bool = False
-    ) -> int:
-        """Compute descriptors for every exemplar that lacks them for the current parameters.
+    def needs_descriptors(self, force: bool = False) -> list[ExemplarInfo]:
+        """Exemplars without descriptors for the library's parameters (all with ``force``)."""
+        return [e for e in self.list() if force or self.param_hash not in e.descriptor_hashes]
 
-        Each exemplar is committed on its own, so an interrupted reindex resumes where it
-        stopped. Returns the number of exemplars (re)computed.
+    def replace_descriptors(
+        self, info: ExemplarInfo, features: Features, point_parts: np.ndarray
+    ) -> None:
+        """Store new features of an exemplar in place of all its descriptor sets.
+
+        The new file is written first and the rows swapped in one transaction; the old files go
+        after the commit. An exemplar removed meanwhile keeps nothing.
+
+        Parameters
+        ----------
+        info : the exemplar
+        features : its features for the library's parameters
+        point_parts : (N,) int8, each point's part index
         """
-        todo = [e for e in self.list() if force or self.param_hash not in e.descriptor_hashes]
-        for k, info in enumerate(todo):
-            self._reindex_one(info)
-            if progress:
-                progress(k + 1, len(todo))
-        return len(todo)
-
-    def _reindex_one(self, info: ExemplarInfo) -> None:
-        pixels = self.load_image(info)
-        silhouette = self.load_mask(info)
-        features = self._extract(pixels, silhouette, info.image_sha256)
+        if features.param_hash != self.param_hash:
+            raise ParameterMismatchError(
+                f"exemplar {info.id}: features for parameters {features.param_hash}, the "
+                f"library's are {self.param_hash}"
+            )
         rel = f"descriptors/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
         descriptor_store.write_features(self._abs(rel), features)
-        skel = self.skeleton(info.template)
-        edited = self.edited_masks(info)
-        parts = self._point_parts(features.xy, skel, info.joints, silhouette, info.bbox, edited)
         old_files = []
         with self.db.write() as s:
             ex = s.get(Exemplar, info.id)
@@ -815,7 +709,7 @@ class Library:
                     file=rel,
                     n_points=int(len(features.xy)),
                     status="complete",
-                    point_parts=parts,
+                    point_parts=np.asarray(point_parts, np.int8).tobytes(),
                 )
             )
         for f in old_files:
@@ -834,8 +728,9 @@ class Library:
         """Verify that every row has its files and every file its row.
 
         With ``repair``, files no row refers to (what a crash left half-done) move to
-        ``quarantine/<time>/``, and missing descriptor files of otherwise complete exemplars are
-        recomputed. Complete exemplars are never touched.
+        ``quarantine/<time>/``. Missing or damaged descriptor files are reported in
+        ``missing_descriptors``; recomputing them is the pipeline's (``gbdb.pipeline.check``).
+        Complete exemplars are never touched.
         """
         report = CheckReport()
         refs = self._referenced_files()
@@ -868,30 +763,5 @@ class Library:
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     shutil.move(str(path), dest)
                     report.repaired.append(f"moved {path.relative_to(self.db.root)} to {dest}")
-            for ex_id in report.missing_descriptors:
-                self._reindex_one(self.get(ex_id))
-                report.repaired.append(f"recomputed descriptors of exemplar {ex_id}")
             report.orphans = []
-            report.missing_descriptors = []
         return report
-
-
-def _box_mask(bbox, shape) -> np.ndarray:
-    h, w = shape
-    m = np.zeros(shape, bool)
-    x0, y0 = max(0, int(bbox[0])), max(0, int(bbox[1]))
-    x1, y1 = min(w, int(np.ceil(bbox[0] + bbox[2]))), min(h, int(np.ceil(bbox[1] + bbox[3])))
-    m[y0:y1, x0:x1] = True
-    return m
-
-
-def _joints_box(joints: list[JointLabel], shape) -> tuple[float, float, float, float] | None:
-    pts = np.array([(j.x, j.y) for j in joints if j.visibility != "absent"], float)
-    if len(pts) < 2:
-        return None
-    h, w = shape
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    margin = JOINT_BOX_MARGIN * max(hi - lo)
-    x0, y0 = max(0.0, lo[0] - margin), max(0.0, lo[1] - margin)
-    x1, y1 = min(float(w), hi[0] + margin), min(float(h), hi[1] + margin)
-    return (x0, y0, x1 - x0, y1 - y0)

@@ -7,11 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from gbdb import pipeline
 from gbdb.demo import figure_joints
 from gbdb.formats import rle
 from gbdb.formats.coco import export_coco, import_coco
-from gbdb.formats.labels import JointLabel
 from gbdb.imageio import encode_png, load_mask
+from gbdb.joints import JointLabel
 
 
 @pytest.mark.shared_data
@@ -65,7 +66,8 @@ def test_synthetic_round_trip_with_occluded_absent_and_edited_masks(library, wal
     joints[5] = JointLabel(joints[5].name, "absent")
     edited = np.zeros_like(fig.mask)
     edited[20:60, 30:70] = True
-    info = library.add_exemplar(
+    info = pipeline.add_exemplar(
+        library,
         encode_png(fig.image),
         mask=fig.mask,
         joints=joints,
@@ -94,7 +96,7 @@ def test_synthetic_round_trip_with_occluded_absent_and_edited_masks(library, wal
     assert back.joints == info.joints
     assert back.sequence == "walk"
     assert back.edited_parts == ["left_thigh"]
-    assert np.array_equal(lib2.part_masks(back)["left_thigh"], edited)
+    assert np.array_equal(pipeline.part_masks(lib2, back)["left_thigh"], edited)
     assert np.array_equal(lib2.load_mask(back), fig.mask)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from conftest import skip_or_fail
 
-from gbdb import imageio, synth
+from gbdb import imageio, pipeline, synth
 from gbdb.demo import figure_joints
 from gbdb.label.api import LabelSession
 from gbdb.label.server import LabelServer, serve_in_thread, stop
@@ -39,7 +39,7 @@ def make_library(root: Path, n: int = 3, labelled: tuple[int, ...] = ()):
     lib = Library(init_database(root))
     for k, fig in enumerate(figures):
         joints = figure_joints(fig) if k in labelled else None
-        lib.add_exemplar(imageio.encode_png(fig.image), mask=fig.mask, joints=joints)
+        pipeline.add_exemplar(lib, imageio.encode_png(fig.image), mask=fig.mask, joints=joints)
     return lib, figures
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from label_support import build_template, chromium, copy_library, fake_suggest, running
 
-from gbdb import imageio
+from gbdb import imageio, pipeline
 from gbdb.errors import InputError
 
 pytestmark = pytest.mark.browser
@@ -187,7 +187,7 @@ def test_click_toggle_mirror_undo_paint_and_save(lib_figs, page_on):
         save(page)
         info = lib.get(1)
         assert info.edited_parts == ["left_thigh"]
-        thigh = lib.part_masks(info)["left_thigh"]
+        thigh = pipeline.part_masks(lib, info)["left_thigh"]
         assert thigh[20, 25:55].all() and not thigh[40, 25:55].any()
         assert thigh.sum() == s["maskPixels"]["left_thigh"]
 
@@ -209,7 +209,7 @@ def test_mirror_moves_edited_masks_to_the_other_side(lib_figs, page_on):
     with running(lib, suggest=lambda library, i: None) as server:
         page = page_on(server, 2)  # the labelled walker
         # The masks the page decoded are the library's, pixel for pixel in count.
-        want = {p: int(m.sum()) for p, m in lib.part_masks(lib.get(2)).items()}
+        want = {p: int(m.sum()) for p, m in pipeline.part_masks(lib, lib.get(2)).items()}
         assert snap(page)["maskPixels"] == want and min(want.values()) > 100
         page.locator("li[data-part='left_thigh']").click()
         page.mouse.move(*client_xy(page, 10, 300))
@@ -230,7 +230,7 @@ def test_mirror_moves_edited_masks_to_the_other_side(lib_figs, page_on):
         save(page)
         info = lib.get(2)
         assert info.edited_parts == ["right_thigh"]
-        assert lib.part_masks(info)["right_thigh"][300, 15:35].all()
+        assert pipeline.part_masks(lib, info)["right_thigh"][300, 15:35].all()
 
 
 def test_v_on_a_joint_not_placed_marks_it_absent_and_moves_on(lib_figs, page_on):
@@ -260,7 +260,7 @@ def test_stale_save_offers_overwrite_and_reload(lib_figs, page_on):
         page = page_on(server, 1)
         click_image(page, *figs[0].joints[0])
         # Someone else saves exemplar 1 meanwhile.
-        lib.set_labels(1, joints=[], expected_version=1)
+        pipeline.set_labels(lib, 1, joints=[], expected_version=1)
         assert lib.get(1).version == 2
         page.keyboard.press("s")
         page.wait_for_selector("#conflict[open]")
@@ -271,7 +271,7 @@ def test_stale_save_offers_overwrite_and_reload(lib_figs, page_on):
         assert lib.get(1).version == 3 and [j.name for j in lib.get(1).joints] == ["head"]
 
         click_image(page, *figs[0].joints[1])
-        lib.set_labels(1, joints=[], expected_version=3)
+        pipeline.set_labels(lib, 1, joints=[], expected_version=3)
         page.keyboard.press("s")
         page.wait_for_selector("#conflict[open]")
         page.locator("#conflict-reload").click()

@@ -17,6 +17,7 @@ from conftest import snapshot
 from gbdb.cli.app import main
 from label_support import build_template, copy_library
 
+from gbdb import pipeline
 from gbdb.formats import rle
 from gbdb.store.database import open_database
 from gbdb.store.library import Library
@@ -134,7 +135,7 @@ def test_labels_file_sets_joints_and_part_masks(capsys, db, tmp_path):
         info = lib.get(1)
         assert [j.to_dict() for j in info.joints] == doc["joints"]
         assert info.edited_parts == ["torso"]
-        np.testing.assert_array_equal(lib.part_masks(info)["torso"], torso)
+        np.testing.assert_array_equal(pipeline.part_masks(lib, info)["torso"], torso)
     finally:
         lib.db.dispose()
 
@@ -278,7 +279,7 @@ def test_serves_until_ctrl_c_and_no_save_is_half_done(db, template):
     assert "waiting for saves under way" in out and "stopped" in out
     lib = library(db)
     try:
-        report = lib.check()
+        report = pipeline.check(lib)
         assert report.ok, report
         info = lib.get(1)
         # The save under way when ctrl-c came was finished and answered, not cut off.

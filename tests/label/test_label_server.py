@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 
@@ -19,9 +18,10 @@ from label_support import (
     running,
 )
 
+from gbdb import pipeline
 from gbdb.formats import rle
-from gbdb.formats.labels import JointLabel, joints_array
-from gbdb.partmasks import default_part_masks
+from gbdb.joints import JointLabel, joints_array
+from gbdb.segmentation.partmasks import default_part_masks
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +182,7 @@ def test_an_image_stored_in_another_format_is_served_as_png(lib_figs):
     lib, figs = lib_figs
     ok, bmp = cv2.imencode(".bmp", figs[0].image[:, :, ::-1])
     assert ok
-    info = lib.add_exemplar(bmp.tobytes(), mask=figs[0].mask, sequence="bmp")
+    info = pipeline.add_exemplar(lib, bmp.tobytes(), mask=figs[0].mask, sequence="bmp")
     assert info.image_file.suffix == ".img"
     with running(lib, ids=[info.id]) as srv:
         status, headers, body = request(srv, "GET", f"/api/exemplars/{info.id}/image")
@@ -216,7 +216,7 @@ def test_exemplar_has_template_labels_and_every_part_mask(server, lib_figs):
     assert ex["skeleton"]["joints"] == NAMES
     assert [j["name"] for j in ex["joints"]] == NAMES
     info = lib.get(2)
-    want = lib.part_masks(info)
+    want = pipeline.part_masks(lib, info)
     assert set(ex["part_masks"]) == set(want)
     for part, m in want.items():
         np.testing.assert_array_equal(rle.decode(ex["part_masks"][part], m.shape), m)
@@ -268,7 +268,7 @@ def test_save_updates_joints_and_masks_and_bumps_the_version(server, lib_figs):
     inside = torso[rc[:, 0].clip(0, 319), rc[:, 1].clip(0, 239)]
     assert inside.any() and (point_parts[inside] == torso_index).any()
     np.testing.assert_allclose([j.x for j in info.joints], figs[0].joints[:, 0])
-    np.testing.assert_array_equal(lib.part_masks(info)["torso"], torso)
+    np.testing.assert_array_equal(pipeline.part_masks(lib, info)["torso"], torso)
     # A null mask resets the part to its default.
     doc = joints_doc(figs[0].joints, NAMES, 2, part_masks={"torso": None})
     status, ex = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
@@ -341,14 +341,6 @@ def test_suggestion_from_the_given_matcher(server, lib_figs):
     assert s["joints"]["head"]["x"] == pytest.approx(figs[0].joints[0, 0] + 4)
 
 
-def test_suggestion_answers_503_when_the_matcher_is_missing(lib_figs, monkeypatch):
-    lib, _ = lib_figs
-    monkeypatch.setitem(sys.modules, "gbdb.matching.suggest", None)  # import now fails
-    with running(lib) as srv:
-        status, body = request_json(srv, "GET", "/api/exemplars/1/suggestion")
-    assert status == 503 and body == {"error": "suggestions need the matcher"}
-
-
 def test_suggestion_none_and_malformed_answers(lib_figs):
     lib, _ = lib_figs
     with running(lib, suggest=lambda library, i: None) as srv:
@@ -361,13 +353,7 @@ def test_suggestion_none_and_malformed_answers(lib_figs):
         assert status == 400 and "malformed" in body["error"]
 
 
-def test_suggestion_from_the_real_matcher_when_it_has_landed(tmp_path):
-    try:
-        from gbdb.matching import suggest as matcher
-    except ImportError:
-        matcher = None
-    if not hasattr(matcher, "suggest_joints"):
-        pytest.skip("gbdb.matching.suggest.suggest_joints has not landed yet")
+def test_suggestion_from_the_real_matcher(tmp_path):
     lib, _ = make_library(tmp_path / "db", n=3, labelled=(1, 2))
     try:
         with running(lib) as srv:

@@ -6,13 +6,14 @@ import dataclasses
 
 import numpy as np
 
-from gbdb import imageio, synth
+from gbdb import synth
 from gbdb.features import extract_features
 from gbdb.matching.centres import CENTRE_BAND, at_rows, centre_upper_body, row_centres
 from gbdb.matching.match import Exemplar, whole_body_map
-from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import mirror_exemplar
-from gbdb.params import DEFAULT
+from gbdb.params import DEFAULT, override
+from gbdb.pipeline import prepare_query
+from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import load_template
 
 SKELETON = load_template("default14")
@@ -36,7 +37,7 @@ def test_row_centres_are_the_middle_of_each_band_of_rows():
 
 
 def exemplar_of(figure: synth.Figure) -> Exemplar:
-    box = imageio.mask_bbox(figure.mask)
+    box = mask_bbox(figure.mask)
     return Exemplar(
         id=1,
         skeleton=SKELETON,
@@ -67,7 +68,7 @@ def test_the_upper_body_follows_the_silhouette_when_a_leg_widens_the_box():
     ex_fig = synth.render_figure(standing, rng=1, height=200)
     q_fig = synth.render_figure(striding, rng=1, height=170)
     exemplar = exemplar_of(ex_fig)
-    query = prepare_query(q_fig.image, mask=q_fig.mask)
+    query = prepare_query(q_fig.image, mask=q_fig.mask, params=DEFAULT)
     assert query.bbox[2] > exemplar.box[2] * 1.3, "the stride widens the query's box"
     upper_body = [
         SKELETON.joint_index(n) for n in ("head", "neck", "left_shoulder", "right_shoulder")
@@ -75,9 +76,7 @@ def test_the_upper_body_follows_the_silhouette_when_a_leg_widens_the_box():
     lower_body = [SKELETON.joint_index(n) for n in ("left_wrist", "left_knee", "right_ankle")]
     none = np.zeros((0, 2))
     by_rows = whole_body_map(exemplar, query, none, none)(exemplar.joints)
-    box_only = dataclasses.replace(
-        DEFAULT, match=dataclasses.replace(DEFAULT.match, upper_body_centred=0.0)
-    )
+    box_only = override(DEFAULT, match__transfer__upper_body_centred=0.0)
     by_box = whole_body_map(exemplar, query, none, none, box_only)(exemplar.joints)
     err_rows = np.linalg.norm(by_rows[upper_body] - q_fig.joints[upper_body], axis=1)
     err_box = np.linalg.norm(by_box[upper_body] - q_fig.joints[upper_body], axis=1)

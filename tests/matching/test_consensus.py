@@ -161,19 +161,20 @@ def test_a_ranking_keeps_its_estimate_inside_a_given_silhouette(tmp_path):
     import cv2
 
     from gbdb.demo import build_demo_database
-    from gbdb.matching.query import prepare_query
-    from gbdb.matching.retrieve import Matcher
+    from gbdb.params import DEFAULT, override
+    from gbdb.pipeline import Matcher, prepare_query
 
     lib, _, held_out = build_demo_database(tmp_path / "db", n=4)
     # A silhouette thinned so that the limbs' ends fall outside it.
     thin = cv2.erode(held_out.mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-    query = prepare_query(held_out.image, mask=thin, rng=0)
+    params = override(DEFAULT, match__ranking__prefilter_top_k=4)
+    query = prepare_query(held_out.image, mask=thin, params=params, rng=0)
     ids = [i.id for i in lib.list()]
-    with Matcher(lib, workers=1) as matcher:
-        ranking = matcher.rank(query, ids, top_k=4, seed=0)
+    with Matcher(lib, params, workers=1) as matcher:
+        ranking = matcher.rank(query, ids, lib.skeleton(lib.list()[0].template), seed=0)
     est = ranking.estimate
     mp = matcher.params.match
-    free = combine(ranking.results, SKELETON, mp.consensus_k, query.height, mp.consensus_decay)
+    free = combine(ranking.results, SKELETON, mp.consensus.k, query.height, mp.consensus.decay)
     cols, rows = np.floor(est.joints).astype(int).T
     assert thin[rows, cols].all()
     outside = ~thin[

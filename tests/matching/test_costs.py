@@ -10,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from gbdb.errors import InputError
 from gbdb.matching import costs
-from gbdb.params import MatchParams
+from gbdb.params import IQPParams
 
 DMAX = costs.max_distortion()
 coord = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
@@ -100,10 +100,10 @@ def test_broadcasts():
 
 
 def test_params_and_unit():
-    p = MatchParams(gamma=1.0, alpha_d=0.0, beta_d=2.0)
+    p = IQPParams(gamma=1.0, alpha_d=0.0, beta_d=2.0)
     d = costs.distortion_from_params(np.array([1.0, 0.0]), np.array([0.0, 1.0]), p)
     assert d == pytest.approx(np.pi)
-    assert costs.distortion_unit(200.0, MatchParams(distortion_unit=0.01)) == pytest.approx(2.0)
+    assert costs.distortion_unit(200.0, IQPParams(distortion_unit=0.01)) == pytest.approx(2.0)
     with pytest.raises(InputError):
         costs.distortion_unit(0.0)
 

@@ -9,7 +9,7 @@ from gbdb import synth
 from gbdb.errors import InputError
 from gbdb.matching import deform
 from gbdb.matching.deform import Similarity
-from gbdb.params import MatchParams
+from gbdb.params import RansacParams
 from gbdb.skeleton import load_template
 
 SKELETON = load_template("default14")
@@ -98,7 +98,7 @@ def test_ransac_rejects_exactly_the_planted_outliers(seed):
 
 
 def test_ransac_relaxes_to_the_floor_then_fails():
-    params = MatchParams(ransac_start_inliers=0.8, ransac_min_inliers=0.3, ransac_step=0.1)
+    params = RansacParams(start_inliers=0.8, min_inliers=0.3, step=0.1)
     src, dst, outliers, _ = planted_matches(n=40, n_out=26, rng=1)  # 35 % inliers
     result = deform.ransac_similarity(src, dst, inlier_tol=4.0, params=params, rng=0)
     assert result.ok and result.required_fraction == pytest.approx(0.3)
@@ -135,7 +135,7 @@ def test_ransac_bad_input():
             np.zeros((4, 2)),
             np.zeros((4, 2)),
             inlier_tol=1.0,
-            params=MatchParams(ransac_min_inliers=0.9, ransac_start_inliers=0.8),
+            params=RansacParams(min_inliers=0.9, start_inliers=0.8),
         )
 
 

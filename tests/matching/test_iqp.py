@@ -8,7 +8,7 @@ import pytest
 
 from gbdb.errors import InputError
 from gbdb.matching import costs, iqp
-from gbdb.params import MatchParams
+from gbdb.params import IQPParams
 
 
 def planted(n=60, m=8, *, rng=0, rot=0.3, noise=1.0, gap=0.1, spread=100.0, alpha=0.5, k=8):
@@ -40,7 +40,7 @@ def planted(n=60, m=8, *, rng=0, rot=0.3, noise=1.0, gap=0.1, spread=100.0, alph
     unary = rng.normal(0.6, 0.15, size=(n, m))
     unary[np.arange(n), truth] = rng.normal(0.6 - gap, 0.15, size=n)
     edges = iqp.neighbour_graph(pts, k)
-    problem = iqp.IQPProblem(unary, cand, pts, edges, params=MatchParams(alpha=alpha))
+    problem = iqp.IQPProblem(unary, cand, pts, edges, params=IQPParams(alpha=alpha))
     return problem, truth
 
 
@@ -251,7 +251,6 @@ def test_deterministic():
         dict(unary=np.full((3, 2), np.inf)),
         dict(unit=0.0),
         dict(theta=float("nan")),
-        dict(params=MatchParams(alpha=1.5)),
     ],
 )
 def test_bad_problem_raises(change):
@@ -296,3 +295,10 @@ def test_solve_many_matches_solving_one_by_one():
     assert iqp.solve_many([]) == []
     with pytest.raises(InputError):
         iqp.solve_many(problems, "annealing")
+
+
+def test_settings_out_of_range_are_refused_when_built():
+    with pytest.raises(InputError, match="alpha"):
+        IQPParams(alpha=1.5)
+    with pytest.raises(InputError, match="method"):
+        IQPParams(method="ipfb")

@@ -13,26 +13,24 @@ import math
 import numpy as np
 import pytest
 
-from gbdb import imageio, synth
+from gbdb import synth
 from gbdb.errors import InputError
-from gbdb.features import extract_features, label_points, rotated_descriptors
+from gbdb.features import extract_features, label_points, prepare_rotations, rotated_descriptors
 from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching import iqp
 from gbdb.matching import refine as R
 from gbdb.matching.match import Exemplar, build_problem, match_exemplar
-from gbdb.matching.query import prepare_query
-from gbdb.params import DEFAULT, MatchParams, Params
+from gbdb.params import DEFAULT, Params, RefineParams, override
+from gbdb.pipeline import prepare_query
 from gbdb.skeleton import load_template, skeleton_from_dict
 
 SKELETON = load_template("default14")
 # The paper's transfer (each joint by its parts' similarity), with and without the guard.
-PARTS = dataclasses.replace(
-    DEFAULT, match=dataclasses.replace(DEFAULT.match, joint_transfer="parts")
+PARTS = override(DEFAULT, match__transfer__method="parts")
+UNGUARDED = override(
+    DEFAULT, match__transfer__method="parts", match__transfer__deform_guard=math.inf
 )
-UNGUARDED = dataclasses.replace(
-    DEFAULT, match=dataclasses.replace(DEFAULT.match, deform_guard=math.inf, joint_transfer="parts")
-)
-STEP = math.radians(DEFAULT.match.rotation_step_deg)
+STEP = math.radians(DEFAULT.match.refine.rotation_step_deg)
 #: A pose with the limbs apart (a three-quarter view), so each limb's edges are its own.
 BASE = synth.Pose(
     torso=0.05,
@@ -53,16 +51,13 @@ FAR_TURN = math.radians(-45.0)
 
 
 def with_params(**kw) -> Params:
-    return dataclasses.replace(DEFAULT, match=dataclasses.replace(DEFAULT.match, **kw))
+    return override(DEFAULT, **kw)
 
 
 def make_exemplar(figure, tmp_path, skeleton=SKELETON, *, mirrored=False) -> Exemplar:
-    """An exemplar as the library would give it: features, point parts, stored image files."""
+    """An exemplar as the loader would give it: features, point parts, its channel stack."""
     feats = extract_features(figure.image, figure.mask, role="exemplar", rng=0)
     parts = label_points(feats.xy, figure.part_masks, SKELETON).astype(np.int8)
-    image_file, mask_file = tmp_path / "exemplar.png", tmp_path / "exemplar_mask.png"
-    image_file.write_bytes(imageio.encode_png(figure.image))
-    mask_file.write_bytes(imageio.encode_png(figure.mask))
     return Exemplar(
         id=1,
         skeleton=skeleton,
@@ -71,9 +66,8 @@ def make_exemplar(figure, tmp_path, skeleton=SKELETON, *, mirrored=False) -> Exe
         point_parts=parts,
         height=figure.bbox[3],
         mirrored=mirrored,
-        image_file=str(image_file),
-        mask_file=str(mask_file),
         image_size=figure.mask.shape,
+        rotations=lambda params: prepare_rotations(figure.image, figure.mask, params=params),
     )
 
 
@@ -82,7 +76,7 @@ def shin_pair(tmp, turn):
     exemplar_fig = synth.render_figure(BASE, rng=1, height=220)
     query_pose = dataclasses.replace(BASE, left_shin=BASE.left_shin + turn)
     query_fig = synth.render_figure(query_pose, rng=1, height=220)
-    query = prepare_query(query_fig.image, mask=query_fig.mask)
+    query = prepare_query(query_fig.image, mask=query_fig.mask, params=DEFAULT)
     return make_exemplar(exemplar_fig, tmp), query, query_fig
 
 
@@ -143,7 +137,7 @@ def test_finds_the_turned_shin_and_its_joints(turned_shin):
 def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
     """A joint the parts would move past the guard keeps the whole-body position; the others
     are the parts' own. The turned shin's large (and here right) move is one it refuses: the
-    trade-off measured on real data (``benchmarks/README.md``)."""
+    trade-off measured on real data (``docs/decisions.md``)."""
     from gbdb.matching.match import whole_body_map
 
     exemplar, query, truth = turned_shin
@@ -151,7 +145,7 @@ def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
     free = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
     assert guarded.part_rotations == free.part_rotations, "the guard leaves the search alone"
     base = whole_body_map(exemplar, query, free.src, free.dst)(exemplar.joints)
-    limit = DEFAULT.match.deform_guard * query.height
+    limit = DEFAULT.match.transfer.deform_guard * query.height
     far = np.linalg.norm(free.joints - base, axis=1) > limit
     np.testing.assert_array_equal(guarded.guarded, far)
     np.testing.assert_allclose(guarded.joints[far], base[far])
@@ -162,7 +156,7 @@ def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
 def test_window_zero_does_not_find_the_rotation(turned_shin):
     exemplar, query, _ = turned_shin
     refined = match_exemplar(
-        query, exemplar, with_params(rotation_window_deg=0.0), refine=R.refine_chains
+        query, exemplar, with_params(match__refine__rotation_window_deg=0.0), refine=R.refine_chains
     )
     assert set(refined.part_rotations.values()) == {0.0}
 
@@ -178,7 +172,11 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
     # the rotation searched (window 0, the control, keeps the ankle where it was).
     exemplar, query, truth = far_turned_shin
     plain = match_exemplar(query, exemplar, UNGUARDED, refine=None)
-    params = with_params(refine_articulated=True, deform_guard=math.inf, joint_transfer="parts")
+    params = with_params(
+        match__refine__articulated=True,
+        match__transfer__deform_guard=math.inf,
+        match__transfer__method="parts",
+    )
     refined = match_exemplar(query, exemplar, params, refine=R.refine_chains)
     want = expected_rotation(FAR_TURN)
     got = refined.part_rotations["left_shin"]
@@ -192,10 +190,10 @@ def test_articulated_regions_follow_a_limb_the_seeds_lose(far_turned_shin):
         query,
         exemplar,
         with_params(
-            refine_articulated=True,
-            rotation_window_deg=0.0,
-            deform_guard=math.inf,
-            joint_transfer="parts",
+            match__refine__articulated=True,
+            match__refine__rotation_window_deg=0.0,
+            match__transfer__deform_guard=math.inf,
+            match__transfer__method="parts",
         ),
         refine=R.refine_chains,
     )
@@ -229,7 +227,8 @@ def test_result_is_consistent_and_comparable(turned_shin):
     assert np.all(cand[np.arange(n), labels] >= 0)
     np.testing.assert_array_equal(result.labels, labels)
     assert result.cost == pytest.approx(
-        DEFAULT.match.alpha * result.match_cost + (1 - DEFAULT.match.alpha) * result.dist_cost
+        DEFAULT.match.iqp.alpha * result.match_cost
+        + (1 - DEFAULT.match.iqp.alpha) * result.dist_cost
     )
     # Every part's points took candidates at its own angle, within the window of its parent's.
     for name, d in details.items():
@@ -238,7 +237,7 @@ def test_result_is_consistent_and_comparable(turned_shin):
             assert d.theta == 0.0
         else:
             gap = math.remainder(d.theta - rotations[parent], 2 * math.pi)
-            assert abs(gap) <= math.radians(DEFAULT.match.rotation_window_deg) + 1e-9
+            assert abs(gap) <= math.radians(DEFAULT.match.refine.rotation_window_deg) + 1e-9
         np.testing.assert_array_equal(cand[d.rows], d.cand)
         assert d.cost == min(d.trials.values())
 
@@ -258,7 +257,7 @@ def test_chain_cost_with_zero_angles_is_the_global_objective(turned_shin):
         problem.unary[rows, labels],
         np.zeros(len(labels)),
         problem.edges,
-        DEFAULT.match,
+        DEFAULT.match.iqp,
     )
     assert got.cost == pytest.approx(want.cost, rel=1e-9)
     assert got.dist_cost == pytest.approx(want.dist_cost, rel=1e-9)
@@ -277,21 +276,21 @@ def test_refinement_never_worsens_the_torso_objective(turned_shin):
         R._unary(ctx["costs"], torso.rows, torso.cand),
         R._local_edges(
             iqp.neighbour_graph(
-                ctx["e_xy"], DEFAULT.match.n_neighbours, DEFAULT.match.neighbour_radius
+                ctx["e_xy"], DEFAULT.match.iqp.n_neighbours, DEFAULT.match.iqp.neighbour_radius
             ),
             torso.rows,
             len(ctx["e_xy"]),
         ),
         None,
         0.0,
-        DEFAULT.match,
+        DEFAULT.match.iqp,
     )
     assert torso.cost <= iqp.evaluate(problem, ctx["labels"][torso.rows]).cost + 1e-12
 
 
 # -- pieces ------------------------------------------------------------------------------------
 def test_trial_angles_window_and_wrap():
-    mp = MatchParams(rotation_step_deg=15.0, rotation_window_deg=90.0)
+    mp = RefineParams(rotation_step_deg=15.0, rotation_window_deg=90.0)
     got = np.degrees(R.trial_angles(0.0, mp))
     assert got[0] == 0 and len(got) == 13
     assert sorted(np.round(got)) == list(range(-90, 91, 15))
@@ -300,21 +299,25 @@ def test_trial_angles_window_and_wrap():
     assert len(set(got)) == 13 and got.min() >= -180 and got.max() < 180
     assert {165, -180, -165, -105, 75} <= set(got)
     # A window of a full turn covers the circle once.
-    assert len(R.trial_angles(0.0, MatchParams(rotation_window_deg=360.0))) == 24
-    assert list(R.trial_angles(0.3, MatchParams(rotation_window_deg=0.0))) == [
+    assert len(R.trial_angles(0.0, RefineParams(rotation_window_deg=360.0))) == 24
+    assert list(R.trial_angles(0.3, RefineParams(rotation_window_deg=0.0))) == [
         pytest.approx(math.radians(15))
     ]
     with pytest.raises(InputError, match="rotation_step_deg"):
-        R.trial_angles(0.0, MatchParams(rotation_step_deg=0.0))
+        R.trial_angles(0.0, RefineParams(rotation_step_deg=0.0))
 
 
-def test_mirrored_exemplar_reads_the_flipped_image(turned_shin, tmp_path):
-    # A mirrored exemplar's points are flipped; its stack must come from the flipped image, so
-    # that theta = 0 gives the mirrored descriptors the matcher uses.
-    from gbdb.matching.retrieve import mirror_exemplar
+def test_mirrored_exemplar_reads_the_flipped_image(tmp_path):
+    # A mirrored exemplar's points are flipped; the loader must build its stack from the flipped
+    # image, so that theta = 0 gives the mirrored descriptors the matcher uses.
+    from gbdb.demo import build_demo_database
+    from gbdb.pipeline import ExemplarSource
 
-    exemplar, _, _ = turned_shin
-    mirrored = mirror_exemplar(exemplar, exemplar.image_size[1])
+    lib, _, _ = build_demo_database(tmp_path / "db", n=2)
+    source = ExemplarSource(lib)
+    exemplar_id = lib.list()[0].id
+    exemplar = source.get(exemplar_id)
+    mirrored = source.get(exemplar_id, mirrored=True)
     stack = R.exemplar_rotations(mirrored, DEFAULT)
     got = rotated_descriptors(stack, mirrored.features.xy, np.zeros(1))[0]
     want = mirror_descriptors(exemplar.features.descriptors)
@@ -323,11 +326,12 @@ def test_mirrored_exemplar_reads_the_flipped_image(turned_shin, tmp_path):
     unflipped = R.exemplar_rotations(exemplar, DEFAULT)
     wrong = rotated_descriptors(unflipped, mirrored.features.xy, np.zeros(1))[0]
     assert np.linalg.norm(wrong - want) / np.linalg.norm(want) > 10 * rel
+    lib.db.dispose()
 
 
-def test_exemplar_without_files_is_refused(turned_shin):
+def test_exemplar_without_rotations_is_refused(turned_shin):
     exemplar, query, _ = turned_shin
-    bare = dataclasses.replace(exemplar, image_file=None, id=77)
+    bare = dataclasses.replace(exemplar, rotations=None, id=77)
     with pytest.raises(InputError, match="exemplar 77"):
         match_exemplar(query, bare, refine=R.refine_chains)
 
@@ -341,5 +345,5 @@ def test_part_without_points_passes_its_parent_angle_on(turned_shin):
     labels, cand, rotations, result = R.refine_chains(ctx)
     assert "left_thigh" not in rotations
     # The shin's window is then centred on the torso's angle.
-    assert abs(rotations["left_shin"]) <= math.radians(DEFAULT.match.rotation_window_deg)
+    assert abs(rotations["left_shin"]) <= math.radians(DEFAULT.match.refine.rotation_window_deg)
     assert np.isfinite(result.cost)

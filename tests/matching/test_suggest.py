@@ -5,26 +5,34 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gbdb import pipeline
 from gbdb.demo import build_demo_database
 from gbdb.errors import NotFoundError
 from gbdb.imageio import encode_png
-from gbdb.matching.suggest import suggest_joints
+from gbdb.params import override
+from gbdb.pipeline import settings_for, suggest_joints
 from gbdb.skeleton import load_template
+
+
+def suggest(lib, exemplar_id, top_k):
+    """A suggestion from the best ``top_k`` exemplar sides of the prefilter."""
+    params = override(settings_for("suggest"), match__ranking__prefilter_top_k=top_k)
+    return suggest_joints(lib, exemplar_id, params=params)
 
 
 @pytest.fixture(scope="module")
 def walker_db(tmp_path_factory):
     lib, figures, held_out = build_demo_database(tmp_path_factory.mktemp("suggest") / "db", n=6)
     # The held-out walker goes in unlabelled: the case the label page asks about.
-    info = lib.add_exemplar(
-        encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image, sequence="new"
+    info = pipeline.add_exemplar(
+        lib, encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image, sequence="new"
     )
     return lib, figures, held_out, info.id
 
 
 def test_suggests_joints_of_an_unlabelled_exemplar_near_the_truth(walker_db):
     lib, _, held_out, new_id = walker_db
-    s = suggest_joints(lib, new_id, top_k=6)
+    s = suggest(lib, new_id, 6)
     assert s is not None
     skel = load_template("default14")
     assert list(s["joints"]) == list(skel.joints)
@@ -44,13 +52,13 @@ def test_suggests_joints_of_an_unlabelled_exemplar_near_the_truth(walker_db):
 def test_a_labelled_exemplar_never_matches_itself(walker_db):
     lib, _, _, _ = walker_db
     first = lib.list()[0]
-    s = suggest_joints(lib, first.id, top_k=3)
+    s = suggest(lib, first.id, 3)
     assert s is not None and s["exemplar"] != first.id
 
 
 def test_same_seed_same_suggestion(walker_db):
     lib, _, _, new_id = walker_db
-    assert suggest_joints(lib, new_id, top_k=4) == suggest_joints(lib, new_id, top_k=4)
+    assert suggest(lib, new_id, 4) == suggest(lib, new_id, 4)
 
 
 def test_none_without_another_labelled_exemplar(tmp_path, walkers):
@@ -60,12 +68,12 @@ def test_none_without_another_labelled_exemplar(tmp_path, walkers):
 
     lib = Library(init_database(tmp_path / "db"))
     fig = walkers[0]
-    only = lib.add_exemplar(
-        encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), decoded=fig.image
+    only = pipeline.add_exemplar(
+        lib, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), decoded=fig.image
     )
     assert suggest_joints(lib, only.id) is None
     other = walkers[1]
-    bare = lib.add_exemplar(encode_png(other.image), mask=other.mask, decoded=other.image)
+    bare = pipeline.add_exemplar(lib, encode_png(other.image), mask=other.mask, decoded=other.image)
     # The unlabelled one can borrow from the labelled one, not the other way round.
     assert suggest_joints(lib, bare.id)["exemplar"] == only.id
     assert suggest_joints(lib, only.id) is None
@@ -74,19 +82,21 @@ def test_none_without_another_labelled_exemplar(tmp_path, walkers):
 
 
 def test_a_saved_edit_is_seen_by_the_next_suggestion(tmp_path):
-    from gbdb.formats.labels import JointLabel
+    from gbdb.joints import JointLabel
     from gbdb.store.database import open_database
     from gbdb.store.library import Library
 
     lib, _, held_out = build_demo_database(tmp_path / "db", n=3)
-    bare = lib.add_exemplar(encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image)
-    first = suggest_joints(lib, bare.id, top_k=2)
+    bare = pipeline.add_exemplar(
+        lib, encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image
+    )
+    first = suggest(lib, bare.id, 2)
     # Move every joint of the exemplar it borrowed from by 6 px to the right and save.
     donor = lib.get(first["exemplar"])
     moved = [JointLabel(j.name, j.visibility, j.x + 6, j.y) for j in donor.joints]
-    lib.set_joints(donor.id, moved)
-    again = suggest_joints(lib, bare.id, top_k=2)
+    pipeline.set_joints(lib, donor.id, moved)
+    again = suggest(lib, bare.id, 2)
     # The kept exemplars were refreshed: the same answer as a library opened afresh.
-    fresh = suggest_joints(Library(open_database(tmp_path / "db")), bare.id, top_k=2)
+    fresh = suggest(Library(open_database(tmp_path / "db")), bare.id, 2)
     assert again == fresh
     assert again != first

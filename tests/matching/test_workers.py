@@ -6,26 +6,26 @@ import numpy as np
 import pytest
 
 from gbdb.demo import build_demo_database
-from gbdb.matching.query import prepare_query
-from gbdb.matching.retrieve import Matcher
+from gbdb.params import DEFAULT, override
+from gbdb.pipeline import Matcher, prepare_query
 
 
 @pytest.fixture(scope="module")
 def small_db(tmp_path_factory):
     lib, _, held_out = build_demo_database(tmp_path_factory.mktemp("workers") / "db", n=4)
-    query = prepare_query(held_out.image, mask=held_out.mask, rng=0)
-    # One pool for the module: its start-up (spawned interpreters) is most of the time.
-    with Matcher(lib, workers=2) as pool:
-        yield lib, query, pool
+    query = prepare_query(held_out.image, mask=held_out.mask, params=DEFAULT, rng=0)
+    yield lib, query
     lib.db.dispose()
 
 
-def _rank(lib, query, pool, top_k, refine):
+def _rank(lib, query, top_k, refine):
     ids = [i.id for i in lib.list()]
-    with Matcher(lib, workers=1, refine=refine) as matcher:
-        one = matcher.rank(query, ids, top_k=top_k, seed=5)
-    pool.refine = refine  # read at every rank, sent with each chunk of work
-    two = pool.rank(query, ids, top_k=top_k, seed=5)
+    skel = lib.skeleton(lib.list()[0].template)
+    params = override(DEFAULT, match__ranking__prefilter_top_k=top_k, match__refine__mode=refine)
+    with Matcher(lib, params, workers=1) as matcher:
+        one = matcher.rank(query, ids, skel, seed=5)
+    with Matcher(lib, params, workers=2) as pool:
+        two = pool.rank(query, ids, skel, seed=5)
     return one, two
 
 
@@ -43,17 +43,16 @@ def _assert_same(one, two):
 
 
 def test_one_and_two_workers_agree(small_db):
-    lib, query, pool = small_db
+    lib, query = small_db
     # Six of the 8 (exemplar, side) pairs: more than the pool's minimum, over several chunks.
-    one, two = _rank(lib, query, pool, 6, None)
+    one, two = _rank(lib, query, 6, "none")
     assert len(one.results) == 6
     _assert_same(one, two)
 
 
 def test_one_and_two_workers_agree_with_refinement(small_db):
-    pytest.importorskip("gbdb.matching.refine", reason="the chain-wise refinement is not built")
-    lib, query, pool = small_db
+    lib, query = small_db
     # Four pairs, the fewest the pool takes: the refinement is the slow part.
-    one, two = _rank(lib, query, pool, 4, "chains")
+    one, two = _rank(lib, query, 4, "chains")
     assert len(one.results) == 4
     _assert_same(one, two)

@@ -7,6 +7,8 @@ import traceback
 
 import pytest
 
+from gbdb import pipeline
+
 pytestmark = pytest.mark.slow
 
 
@@ -21,7 +23,7 @@ def _writer(root, figures, barrier, offset, results):
         libmod.HOOKS["descriptors_written"] = [lambda: barrier.wait(timeout=60)]
         ids = []
         for fig in figures:
-            ids.append(lib.add_exemplar(encode_png(fig.image), mask=fig.mask).id)
+            ids.append(pipeline.add_exemplar(lib, encode_png(fig.image), mask=fig.mask).id)
         results.put(("ok", offset, ids))
     except Exception:
         results.put(("error", offset, traceback.format_exc()))
@@ -74,5 +76,5 @@ def test_two_writers_and_a_reader(db_path, catalog):
     assert reads > 0
     lib = Library(init_database(db_path))
     assert [e.id for e in lib.list()] == ids
-    assert lib.check().ok
+    assert pipeline.check(lib).ok
     lib.db.dispose()

@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from gbdb import pipeline
 from gbdb.store.library import CRASH_POINTS
 
 pytestmark = pytest.mark.slow
@@ -38,9 +39,9 @@ def consistent(db) -> tuple[set[int], bool]:
     from gbdb.store.library import Library
 
     lib = Library(open_database(db))
-    had_work = not lib.check().ok
-    lib.check(repair=True)
-    report = lib.check()
+    had_work = not pipeline.check(lib).ok
+    pipeline.check(lib, repair=True)
+    report = pipeline.check(lib)
     assert report.ok, (report.damaged, report.orphans, report.missing_descriptors)
     for info in lib.list():
         lib.load_image(info)

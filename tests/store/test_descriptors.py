@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gbdb.errors import DatabaseError, InputError, NotFoundError, ParameterMismatchError
-from gbdb.features import Features
+from gbdb.featureset import Features
 from gbdb.store import descriptors as store
 
 

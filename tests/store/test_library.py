@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gbdb import pipeline
 from gbdb.demo import figure_joints
 from gbdb.errors import DuplicateError, InputError, NotFoundError
-from gbdb.formats.labels import JointLabel
 from gbdb.imageio import encode_png
+from gbdb.joints import JointLabel
 from gbdb.store.library import ConflictError
 
 pytestmark = []
@@ -16,8 +17,8 @@ pytestmark = []
 
 def test_add_exemplar_stores_files_rows_and_descriptors(library, walkers):
     fig = walkers[0]
-    info = library.add_exemplar(
-        encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), sequence="s1"
+    info = pipeline.add_exemplar(
+        library, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), sequence="s1"
     )
     assert info.image_file.is_file() and info.mask_file.is_file()
     assert info.width == fig.image.shape[1] and info.height == fig.image.shape[0]
@@ -36,10 +37,10 @@ def test_same_person_twice_is_reported_and_not_added(library, walkers, db_path):
     from conftest import snapshot
 
     fig = walkers[0]
-    library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     before = snapshot(db_path)
     with pytest.raises(DuplicateError, match="already exemplar 1"):
-        library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+        pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     assert snapshot(db_path) == before
     assert library.count() == 1
 
@@ -51,8 +52,8 @@ def test_two_people_in_one_image_share_the_stored_image(library, walkers):
     ma = np.concatenate([a.mask, np.zeros_like(b.mask)], axis=1)
     mb = np.concatenate([np.zeros_like(a.mask), b.mask], axis=1)
     data = encode_png(img)
-    e1 = library.add_exemplar(data, mask=ma)
-    e2 = library.add_exemplar(data, mask=mb)
+    e1 = pipeline.add_exemplar(library, data, mask=ma)
+    e2 = pipeline.add_exemplar(library, data, mask=mb)
     assert e1.id != e2.id
     assert e1.image_file == e2.image_file
     assert e1.bbox != e2.bbox
@@ -60,7 +61,7 @@ def test_two_people_in_one_image_share_the_stored_image(library, walkers):
     assert e2.image_file.is_file(), "the image is still used by the second person"
     library.remove_exemplar(e2.id)
     assert not e2.image_file.exists()
-    assert library.check().ok
+    assert pipeline.check(library).ok
 
 
 def test_silhouette_estimated_by_grabcut_from_joints(library):
@@ -68,7 +69,7 @@ def test_silhouette_estimated_by_grabcut_from_joints(library):
 
     # a plain background: GrabCut cannot tell clutter blobs inside the box from the person
     fig = synth.render_figure(synth.walking_pose(0.3), background="plain", rng=2)
-    info = library.add_exemplar(encode_png(fig.image), joints=figure_joints(fig))
+    info = pipeline.add_exemplar(library, encode_png(fig.image), joints=figure_joints(fig))
     assert info.mask_estimated
     est = library.load_mask(info)
     inter = np.logical_and(est, fig.mask).sum()
@@ -78,17 +79,17 @@ def test_silhouette_estimated_by_grabcut_from_joints(library):
 
 def test_no_silhouette_source_is_refused(library, walkers):
     with pytest.raises(InputError, match="no silhouette"):
-        library.add_exemplar(encode_png(walkers[0].image))
+        pipeline.add_exemplar(library, encode_png(walkers[0].image))
 
 
 def test_set_joints_bumps_version_and_refuses_stale_saves(library, walkers):
     fig = walkers[0]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     assert info.joints == [] and info.version == 1
     joints = figure_joints(fig)
     joints[3] = JointLabel(joints[3].name, "occluded", joints[3].x, joints[3].y)
     joints[4] = JointLabel(joints[4].name, "absent")
-    after = library.set_joints(info.id, joints, expected_version=1)
+    after = pipeline.set_joints(library, info.id, joints, expected_version=1)
     assert after.version == 2
     got = {j.name: j for j in after.joints}
     assert got[joints[3].name].visibility == "occluded"
@@ -96,31 +97,33 @@ def test_set_joints_bumps_version_and_refuses_stale_saves(library, walkers):
     _, parts = library.load_features(after)
     assert np.mean(parts >= 0) > 0.9, "labelling re-labels the points by part"
     with pytest.raises(ConflictError) as err:
-        library.set_joints(info.id, joints[:2], expected_version=1)
+        pipeline.set_joints(library, info.id, joints[:2], expected_version=1)
     assert err.value.current_version == 2
     assert len(library.get(info.id).joints) == len(joints)
 
 
 def test_unknown_joint_and_outside_image_are_refused(library, walkers):
     fig = walkers[0]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     with pytest.raises(InputError, match="unknown joint 'nose'"):
-        library.set_joints(info.id, [JointLabel("nose", "visible", 1, 1)])
+        pipeline.set_joints(library, info.id, [JointLabel("nose", "visible", 1, 1)])
     with pytest.raises(InputError, match="outside"):
-        library.set_joints(info.id, [JointLabel("head", "visible", 1e4, 1)])
+        pipeline.set_joints(library, info.id, [JointLabel("head", "visible", 1e4, 1)])
     h, w = fig.image.shape[:2]
     with pytest.raises(InputError, match="outside"):
-        library.set_joints(info.id, [JointLabel("head", "visible", 10, h + 2.5)])
+        pipeline.set_joints(library, info.id, [JointLabel("head", "visible", 10, h + 2.5)])
     assert library.get(info.id).version == 1
     # a foot clicked on the frame's very edge, a fraction outside, is kept as given
-    edge = library.set_joints(info.id, [JointLabel("left_ankle", "visible", 10, h + 0.6)])
+    edge = pipeline.set_joints(library, info.id, [JointLabel("left_ankle", "visible", 10, h + 0.6)])
     assert edge.joints[0].y == h + 0.6
 
 
 def test_part_masks_edit_replace_and_reset(library, walkers):
     fig = walkers[1]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig))
-    defaults = library.part_masks(info)
+    info = pipeline.add_exemplar(
+        library, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig)
+    )
+    defaults = pipeline.part_masks(library, info)
     assert set(defaults) == set(library.skeleton("default14").part_names)
     union = np.zeros_like(fig.mask)
     for m in defaults.values():
@@ -129,43 +132,43 @@ def test_part_masks_edit_replace_and_reset(library, walkers):
     assert np.array_equal(union, fig.mask), "every foreground pixel has a part"
     edited = np.zeros_like(fig.mask)
     edited[10:40, 10:40] = True
-    info2 = library.set_part_masks(info.id, {"torso": edited})
+    info2 = pipeline.set_part_masks(library, info.id, {"torso": edited})
     assert info2.edited_parts == ["torso"]
-    assert np.array_equal(library.part_masks(info2)["torso"], edited)
+    assert np.array_equal(pipeline.part_masks(library, info2)["torso"], edited)
     with pytest.raises(InputError, match="does not match"):
-        library.set_part_masks(info.id, {"torso": edited[:-1]})
+        pipeline.set_part_masks(library, info.id, {"torso": edited[:-1]})
     with pytest.raises(NotFoundError):
-        library.set_part_masks(info.id, {"tail": edited})
-    info3 = library.set_part_masks(info.id, {"torso": None})
+        pipeline.set_part_masks(library, info.id, {"tail": edited})
+    info3 = pipeline.set_part_masks(library, info.id, {"torso": None})
     assert info3.edited_parts == []
-    assert np.array_equal(library.part_masks(info3)["torso"], defaults["torso"])
+    assert np.array_equal(pipeline.part_masks(library, info3)["torso"], defaults["torso"])
 
 
 def test_check_finds_orphans_and_repair_quarantines_them(library, walkers, db_path):
     fig = walkers[0]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask)
-    assert library.check().ok
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
+    assert pipeline.check(library).ok
     orphan = db_path / "images" / "ab" / "abandoned.png.tmp-1-x"
     orphan.parent.mkdir(parents=True, exist_ok=True)
     orphan.write_bytes(b"half a file")
-    report = library.check()
+    report = pipeline.check(library)
     assert not report.ok and orphan in report.orphans
-    fixed = library.check(repair=True)
+    fixed = pipeline.check(library, repair=True)
     assert fixed.repaired and not orphan.exists()
     assert list((db_path / "quarantine").rglob("abandoned.png.tmp-1-x"))
-    assert library.check().ok
+    assert pipeline.check(library).ok
     assert library.get(info.id).image_file.is_file()
 
 
 def test_repair_recomputes_a_lost_descriptor_file(library, walkers, db_path):
     fig = walkers[0]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     for f in (db_path / "descriptors").glob("*.h5"):
         f.unlink()
-    report = library.check()
+    report = pipeline.check(library)
     assert report.missing_descriptors == [info.id]
-    library.check(repair=True)
-    assert library.check().ok
+    pipeline.check(library, repair=True)
+    assert pipeline.check(library).ok
     feats, _ = library.load_features(library.get(info.id))
     assert len(feats.xy) == info.n_points
 
@@ -178,15 +181,15 @@ def test_reindex_after_a_parameter_change(library, walkers, db_path):
     from gbdb.store.library import Library
 
     fig = walkers[0]
-    info = library.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     changed = dataclasses.replace(
         DEFAULT, sampling=dataclasses.replace(DEFAULT.sampling, n_exemplar_points=120)
     )
     lib2 = Library(library.db, changed)
     with pytest.raises(ParameterMismatchError, match="reindex"):
         lib2.load_features(lib2.get(info.id))
-    assert lib2.reindex() == 1
+    assert pipeline.reindex(lib2) == 1
     feats, _ = lib2.load_features(lib2.get(info.id))
     assert 80 <= len(feats.xy) <= 130
-    assert lib2.reindex() == 0, "resumable: nothing left to do"
-    assert lib2.check().ok
+    assert pipeline.reindex(lib2) == 0, "resumable: nothing left to do"
+    assert pipeline.check(lib2).ok

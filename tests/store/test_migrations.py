@@ -8,6 +8,7 @@ import sys
 import pytest
 from alembic import command
 
+from gbdb import pipeline
 from gbdb.errors import SchemaError
 from gbdb.store.database import Database, _migrations_config, head_revision, init_database
 
@@ -41,7 +42,7 @@ def test_older_schema_says_how_to_upgrade_and_upgrade_keeps_data(tmp_path, walke
     db = init_database(tmp_path / "db")
     lib = Library(db)
     fig = walkers[0]
-    info = lib.add_exemplar(encode_png(fig.image), mask=fig.mask)
+    info = pipeline.add_exemplar(lib, encode_png(fig.image), mask=fig.mask)
     with db.engine.begin() as conn:
         command.downgrade(_migrations_config(conn), "0001")
     with pytest.raises(SchemaError, match="older.*gbdb db upgrade"):

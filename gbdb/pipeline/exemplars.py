@@ -1,0 +1,149 @@
+"""The one loader of exemplars for matching: from the library's catalog and files into the plain
+:class:`~gbdb.matching.match.Exemplar` the matcher works on, with a cache.
+
+Everything the matcher needs of an exemplar is read here, once: its features and parts, its
+silhouette's box, shape code and row middles, and (on the refinement's first request) the channel
+stack of its image for rotated descriptors. The matcher itself never opens a file.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from gbdb.features import ChannelStack, prepare_rotations
+from gbdb.joints import joints_array
+from gbdb.matching.centres import row_centres
+from gbdb.matching.match import Exemplar
+from gbdb.matching.retrieve import mirror_exemplar
+from gbdb.params import Params, descriptor_hash
+from gbdb.silhouette import mask_bbox, shape_code
+
+#: Exemplars kept (as stored and mirrored count apart); past it the cache starts afresh.
+EXEMPLAR_CACHE_SIZE = 4096
+#: Channel stacks kept, least recently used dropped first: matching one query against many
+#: exemplars, and many queries against the same exemplars in an evaluation, asks for the same
+#: stacks again, and each is a few megabytes.
+STACK_CACHE_SIZE = 32
+
+
+class ExemplarSource:
+    """Loads exemplars from a library for matching, with a cache (a worker keeps its own).
+
+    Parameters
+    ----------
+    library : gbdb.store.library.Library
+    """
+
+    def __init__(self, library) -> None:
+        self.library = library
+        self._cache: dict[tuple[int, bool], Exemplar] = {}
+        self._skeletons: dict = {}
+        self._stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
+
+    def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
+        """The exemplar as stored, or mirrored left-right.
+
+        Raises
+        ------
+        NotFoundError
+            No exemplar with that id.
+        ParameterMismatchError
+            Its descriptors were made with other parameters (``gbdb reindex``).
+        """
+        key = (exemplar_id, mirrored)
+        if key in self._cache:
+            return self._cache[key]
+        if mirrored:
+            plain = self.get(exemplar_id, False)
+            ex = mirror_exemplar(
+                plain, plain.image_size[1], rotations=self._rotations(exemplar_id, True)
+            )
+        else:
+            ex = self._load(exemplar_id)
+        if len(self._cache) > EXEMPLAR_CACHE_SIZE:
+            self._cache.clear()
+        self._cache[key] = ex
+        return ex
+
+    def forget(self, exemplar_id: int) -> None:
+        """Drop an exemplar (both sides) from the cache, so the next ``get`` reads it afresh."""
+        for mirrored in (False, True):
+            self._cache.pop((exemplar_id, mirrored), None)
+        for key in [k for k in self._stacks if k[0] == exemplar_id]:
+            del self._stacks[key]
+
+    def _load(self, exemplar_id: int) -> Exemplar:
+        info = self.library.get(exemplar_id)
+        skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
+        self._skeletons[info.template] = skel
+        feats, parts = self.library.load_features(info)
+        mask = self.library.load_mask(info)
+        box = mask_bbox(mask)
+        jxy, _ = joints_array(info.joints, skel)
+        return Exemplar(
+            id=info.id,
+            skeleton=skel,
+            joints=jxy,
+            features=feats,
+            point_parts=parts,
+            height=info.bbox[3],
+            sequence=info.sequence,
+            image_size=(info.height, info.width),
+            box=box,
+            shape_code=shape_code(mask),
+            centres=None if box is None else row_centres(mask, box[3]),
+            rotations=self._rotations(exemplar_id, False),
+        )
+
+    def _rotations(self, exemplar_id: int, mirrored: bool):
+        def build(params: Params) -> ChannelStack:
+            key = (
+                exemplar_id,
+                mirrored,
+                descriptor_hash(params.descriptor, params.sampling),
+                float(params.match.refine.rotation_step_deg),
+            )
+            stack = self._stacks.get(key)
+            if stack is not None:
+                self._stacks.move_to_end(key)
+                return stack
+            info = self.library.get(exemplar_id)
+            image = self.library.load_image(info)
+            mask = self.library.load_mask(info)
+            if mirrored:
+                image = np.ascontiguousarray(image[:, ::-1])
+                mask = np.ascontiguousarray(mask[:, ::-1])
+            stack = prepare_rotations(image, mask, params=params)
+            self._stacks[key] = stack
+            while len(self._stacks) > STACK_CACHE_SIZE:
+                self._stacks.popitem(last=False)
+            return stack
+
+        return build
+
+
+class CurrentSource(ExemplarSource):
+    """An exemplar cache kept between requests that forgets an exemplar once it changes.
+
+    The label page's suggestions reuse it: loading the other exemplars costs about as much as
+    matching them, and a suggestion must never use joints older than the last save.
+    """
+
+    def __init__(self, library) -> None:
+        super().__init__(library)
+        self._stamps: dict[int, tuple] = {}
+
+    def sync(self, infos) -> None:
+        """Drop cached exemplars whose catalog entry changed since they were loaded.
+
+        Parameters
+        ----------
+        infos : iterable of ExemplarInfo, fresh from the catalog
+        """
+        for info in infos:
+            stamp = (info.version, info.updated_at, tuple(info.descriptor_hashes))
+            if self._stamps.get(info.id) != stamp:
+                self.forget(info.id)
+                self._stamps[info.id] = stamp

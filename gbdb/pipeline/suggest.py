@@ -1,0 +1,101 @@
+"""Joint suggestions for the label page: match an exemplar against the other labelled ones.
+
+An exemplar being labelled already has its image and silhouette in the database, so it is matched
+like any query: the best of the other labelled exemplars of its template are deformed onto it,
+and the weighted geometric median of their transferred joints is a first guess the labeller
+corrects. The exemplar never matches itself (that would only hand back its own labels).
+
+The exemplars loaded for one suggestion are kept for the next (per library): loading them
+(catalog row, descriptor file, mirrored copy) costs about as much as the matches themselves. An
+exemplar is loaded again once its version, update time or descriptors change, so a suggestion
+never uses joints older than the last save.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import weakref
+
+import numpy as np
+
+from gbdb.params import Params
+from gbdb.pipeline.exemplars import CurrentSource
+from gbdb.pipeline.matcher import Matcher
+from gbdb.pipeline.query import prepare_query
+from gbdb.pipeline.uses import WORKERS, settings_for
+
+_SOURCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# The label server answers requests on threads; one suggestion at a time per process keeps the
+# shared caches consistent (and two matches at once would only share the same cores).
+_LOCK = threading.Lock()
+
+
+def suggest_joints(
+    library, exemplar_id: int, *, params: Params | None = None, seed: int = 0
+) -> dict | None:
+    """Joints for an exemplar, estimated from the best matches among the other labelled ones.
+
+    Parameters
+    ----------
+    library : gbdb.store.library.Library
+    exemplar_id : the exemplar to suggest joints for (labelled or not)
+    params : settings; None for the suggestions' own (:func:`gbdb.pipeline.settings_for`)
+    seed : base seed of the sampling and RANSAC (equal seeds give equal suggestions)
+
+    Returns
+    -------
+    dict or None
+        ``{"exemplar": id of the best match, "cost": float, "confidence": mean joint
+        confidence, "mirrored": bool, "joints": {name: {"x", "y", "confidence"}}}`` with the
+        joints in template order (a joint the matched exemplar lacks is left out). None when no
+        other exemplar of the template is labelled, or none could be matched.
+
+    Raises
+    ------
+    NotFoundError
+        No exemplar ``exemplar_id``.
+    InputError
+        The exemplar's silhouette is empty or its image has no edges.
+    """
+    params = settings_for("suggest") if params is None else params
+    with _LOCK:
+        ranking, skel = _ranking(library, exemplar_id, params, seed)
+    best = None if ranking is None else ranking.best
+    if best is None:
+        return None
+    estimate = ranking.estimate
+    joints = {}
+    placed = []
+    for k, name in enumerate(skel.joints):
+        x, y = (float(v) for v in estimate.joints[k])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            continue
+        c = float(estimate.confidence[k])
+        placed.append(c)
+        joints[name] = {"x": x, "y": y, "confidence": c}
+    return {
+        "exemplar": int(best.exemplar_id),
+        "cost": float(best.cost),
+        "confidence": float(np.mean(placed)) if placed else 0.0,
+        "mirrored": bool(best.mirrored),
+        "joints": joints,
+    }
+
+
+def _ranking(library, exemplar_id, params, seed):
+    info = library.get(exemplar_id)
+    infos = library.list()
+    others = [i.id for i in infos if i.labelled and i.template == info.template and i.id != info.id]
+    if not others:
+        return None, None
+    skel = library.skeleton(info.template)
+    query = prepare_query(
+        library.load_image(info), mask=library.load_mask(info), params=params, rng=seed
+    )
+    source = _SOURCES.get(library)
+    if source is None:
+        source = _SOURCES[library] = CurrentSource(library)
+    source.sync(infos)
+    with Matcher(library, params, workers=WORKERS["suggest"], source=source) as matcher:
+        return matcher.rank(query, others, skel, seed=seed), skel
