@@ -11,11 +11,11 @@ issue's protocol), and its shape prior comes from the protocol's draw of exempla
 ``gbdb eval --foreground grabcut`` does. Rows, each one way of turning the box into a silhouette:
 
 - ``bare box``: GrabCut from the box alone;
-- ``mean prior``: the symmetric mean of the draw's silhouettes laid into the box, nothing fixed as
-  background (the second session's GrabCut);
+- ``mean prior``: the symmetric mean of the draw's silhouettes laid into the box, one GrabCut,
+  nothing fixed as background;
 - ``+ sure background``: the same with the box's pixels under ``SURE_BACKGROUND`` fixed;
 - ``facing prior, one GrabCut``: the two passes with the prior of the exemplars nearest in
-  box shape, facing the person's way (the fourth session's);
+  box shape, facing the person's way, each over the whole box (no GrabCut of the legs' own);
 - ``+ the legs' own (default)``: ``gbdb.segment.estimate_silhouette``, which then re-estimates
   the lower half of the box with a GrabCut of its own.
 
@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
     args = ap.parse_args(argv)
 
-    def one_grabcut(image, box, prior):
-        # The fourth session's: the whole box in one GrabCut, legs included.
+    def without_legs_pass(image, box, prior):
+        # The facing prior's two passes over the whole box, legs included; no legs' own pass.
         return estimate_person(image, box, prior, legs_from=None)[0]
 
     def mean_prior(image, box, prior, sure_background):
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
         "+ sure background": lambda image, box, prior: mean_prior(
             image, box, prior, imageio.SURE_BACKGROUND
         ),
-        "facing prior, one GrabCut": one_grabcut,
+        "facing prior, one GrabCut": without_legs_pass,
         "+ the legs' own (default)": estimate_silhouette,
     }
     ious: dict[str, list[float]] = {k: [] for k in ways}
