@@ -125,7 +125,7 @@ def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
             lo, hi = (1000 * np.percentile(stages[s], p) for p in (10, 90))
             print(f"  {s:<15} {_ms(stages[s])} ms median  (10-90 %: {lo:.1f}-{hi:.1f})")
     # CPU time of this (single-threaded) process: what the wall time would be on an idle
-    # core, nearly; other developers' jobs share the machine.
+    # core, nearly, when other jobs share the machine.
     print(f"  {'total, CPU time':<15} {_ms(cpu)} ms median")
 
 
@@ -183,7 +183,7 @@ def bench_query(
             t2 = time.perf_counter()
             main_cpu = time.process_time() - c0
             after = _worker_cpu(matcher)
-            # Other developers' jobs share these two cores, so wall times swing with the load.
+            # Other jobs may share the two cores, so wall times swing with the load.
             # The critical path on an idle machine: this process's CPU (features, prefilter,
             # sending the query) plus the busier worker's CPU (they run side by side).
             busiest = max((after[p] - before.get(p, 0.0) for p in after), default=0.0)
