@@ -44,7 +44,7 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gbdb import pipeline
+from gbdb import pipeline  # noqa: E402
 
 cv2.setNumThreads(1)
 
@@ -90,14 +90,14 @@ def _ms(values) -> str:
     return f"{1000 * statistics.median(values):7.1f}"
 
 
-def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
+def bench_pair(lib, n_pairs: int, params, mirrored: bool) -> None:
     """Median stage times of match_exemplar over ``n_pairs`` query-exemplar pairs."""
-    from gbdb.matching.query import prepare_query
-
     from gbdb.matching.match import match_exemplar
-    from gbdb.matching.retrieve import ExemplarSource, _refiner
+    from gbdb.matching.retrieve import refinement
+    from gbdb.pipeline import ExemplarSource, prepare_query
 
-    refine_fn = _refiner(refine)
+    refine = params.match.refine.mode
+    refine_fn = refinement(params)
     prep, load, cpu, stages = [], [], [], {s: [] for s in STAGES}
     failures = 0
     for k, (q, ex_ids) in enumerate(protocol_draws(lib, n_pairs)):
@@ -105,13 +105,13 @@ def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
         # draw for each query so that the pairs are not all alike.
         source = ExemplarSource(lib)
         t = time.perf_counter()
-        query = prepare_query(lib.load_image(q), mask=lib.load_mask(q))
+        query = prepare_query(lib.load_image(q), mask=lib.load_mask(q), params=params)
         prep.append(time.perf_counter() - t)
         t = time.perf_counter()
         exemplar = source.get(ex_ids[k % len(ex_ids)], mirrored)
         load.append(time.perf_counter() - t)
         c = time.process_time()
-        res = match_exemplar(query, exemplar, rng=0, refine=refine_fn)
+        res = match_exemplar(query, exemplar, params, rng=0, refine=refine_fn)
         cpu.append(time.process_time() - c)
         if not res.ok:
             failures += 1
@@ -119,7 +119,7 @@ def bench_pair(lib, n_pairs: int, refine: str | None, mirrored: bool) -> None:
         for s in STAGES:
             stages[s].append(res.timings.get(s, 0.0))
     side = "mirrored" if mirrored else "as stored"
-    print(f"\none query against one exemplar ({side}), refinement: {refine or 'none'}")
+    print(f"\none query against one exemplar ({side}), refinement: {refine}")
     print(f"  pairs: {len(stages['total'])} (failed: {failures})")
     print(f"  query features (prepare_query, not in the total): {_ms(prep)} ms median")
     print(f"  exemplar load (catalog + HDF5{', mirror' if mirrored else ''}): {_ms(load)} ms")
@@ -149,18 +149,15 @@ def _worker_cpu(matcher) -> dict[int, float]:
     return {pid: _cpu_of(pid) for pid in procs}
 
 
-def bench_query(
-    lib, n_queries: int, refine: str | None, workers: int, top_k, foreground: str = "mask"
-) -> None:
+def bench_query(lib, n_queries: int, params, workers: int, foreground: str = "mask") -> None:
     """Wall time of prepare_query + rank against the protocol's exemplars, pool kept.
 
-    ``foreground="grabcut"``: the query comes with a box only (its silhouette's, 10 % larger on
+    ``foreground="box"``: the query comes with a box only (its silhouette's, 10 % larger on
     each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates
     the silhouette, as ``gbdb match --bbox`` does.
     """
-    from gbdb.matching.query import prepare_query
 
-    from gbdb.matching.retrieve import Matcher
+    from gbdb.pipeline import Matcher, prepare_query
     from gbdb.segmentation.prior import drawn_box
     from gbdb.silhouette import mask_bbox
 
@@ -168,22 +165,26 @@ def bench_query(
     walls, counts, matched, idle = [], [], [], []
     print(
         f"\none query against the protocol's exemplars: {workers} worker(s), "
-        f"refinement: {refine or 'none'}, prefilter K: {'default' if top_k == -1 else top_k}, "
+        f"refinement: {params.match.refine.mode}, "
+        f"prefilter K: {params.match.ranking.prefilter_top_k}, "
         f"query foreground: {foreground}"
     )
-    with Matcher(lib, workers=workers, refine=refine) as matcher:
+    skel = lib.skeleton(lib.list()[0].template)
+    with Matcher(lib, params, workers=workers) as matcher:
         for k, (q, ex_ids) in enumerate(draws):
             image, mask = lib.load_image(q), lib.load_mask(q)
             before = _worker_cpu(matcher)
             c0 = time.process_time()
             t0 = time.perf_counter()
-            if foreground == "grabcut":
+            if foreground == "box":
                 box = drawn_box(mask_bbox(mask))
-                query = prepare_query(image, bbox=box, prior=pipeline.shape_prior(lib))
+                query = prepare_query(
+                    image, bbox=box, prior=pipeline.shape_prior(lib), params=params
+                )
             else:
-                query = prepare_query(image, mask=mask)
+                query = prepare_query(image, mask=mask, params=params)
             t1 = time.perf_counter()
-            ranking = matcher.rank(query, ex_ids, top_k=top_k)
+            ranking = matcher.rank(query, ex_ids, skel)
             t2 = time.perf_counter()
             main_cpu = time.process_time() - c0
             after = _worker_cpu(matcher)
@@ -218,31 +219,35 @@ def bench_query(
 
 
 def main(argv: list[str] | None = None) -> None:
-    from gbdb.report import available_refinement
+    from gbdb.params import override
+    from gbdb.pipeline import settings_for
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default="pair,query", help="pair, query or both")
     ap.add_argument("--pairs", type=int, default=30)
     ap.add_argument("--queries", type=int, default=6, help="timed queries after the first")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--top-k", type=int, default=-1, help="prefilter K (-1: the default)")
-    ap.add_argument("--refine", default="auto", help="auto (chains when built), chains, none")
+    ap.add_argument("--top-k", type=int, default=None, help="prefilter K (default: the settings')")
+    ap.add_argument("--refine", default="chains", choices=["chains", "none"], help="refinement")
     ap.add_argument("--mirrored", action="store_true", help="pairs: the mirrored exemplar")
     ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
     ap.add_argument(
-        "--foreground", default="mask", choices=["mask", "grabcut"], help="query: silhouette or box"
+        "--foreground", default="mask", choices=["mask", "box"], help="query: silhouette or box"
     )
     args = ap.parse_args(argv)
-    refine = {"auto": available_refinement(), "none": None}.get(args.refine, args.refine)
+    changes = {"match__refine__mode": args.refine}
+    if args.top_k is not None:
+        changes["match__ranking__prefilter_top_k"] = args.top_k
+    params = override(settings_for("match"), **changes)
     load = os.getloadavg()[0]
     print(f"load average {load:.1f} on {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory(prefix="bench-match-") as tmp:
         lib = open_tud(args.db or Path(tmp) / "db")
         parts = set(args.only.split(","))
         if "pair" in parts:
-            bench_pair(lib, args.pairs, refine, args.mirrored)
+            bench_pair(lib, args.pairs, params, args.mirrored)
         if "query" in parts:
-            bench_query(lib, args.queries, refine, args.workers, args.top_k, args.foreground)
+            bench_query(lib, args.queries, params, args.workers, args.foreground)
         lib.db.dispose()
 
 
