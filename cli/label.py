@@ -151,10 +151,10 @@ def label(
     if port < 0 or port > 65535:
         raise typer.BadParameter(f"{port} is not a port number", param_hint="--port")
 
-    from gbdb.label.api import LabelSession, select_exemplars
+    from gbdb.label.api import LabelSession, exemplars_to_label
     from gbdb.label.server import LabelServer, is_loopback
 
-    chosen = select_exemplars(lib, ids, unlabeled=unlabeled, sequence=sequence)
+    chosen = exemplars_to_label(lib, ids, unlabeled=unlabeled, sequence=sequence)
     session = LabelSession(lib, chosen)
     log = (lambda line: typer.echo(line, err=True)) if verbose else None
     try:

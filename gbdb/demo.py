@@ -63,7 +63,7 @@ class DemoResult:
         return self.run.skeleton
 
 
-def figure_joints(fig: synth.Figure) -> list[JointLabel]:
+def figure_labels(fig: synth.Figure) -> list[JointLabel]:
     """A synthetic figure's exact joints as labels."""
     skel = load_template(fig.skeleton)
     return [
@@ -115,7 +115,7 @@ def build_demo_database(
             lib,
             synth_png(fig),
             mask=fig.mask,
-            joints=figure_joints(fig),
+            joints=figure_labels(fig),
             sequence=f"walker-{k % 2}",
             original_name=f"walker-{k:02d}.png",
             decoded=fig.image,

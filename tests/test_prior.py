@@ -69,7 +69,7 @@ def test_skeleton_foreground_draws_only_labelled_limbs():
 
 
 def test_library_prior_ignores_estimated_silhouettes(library, walkers):
-    from gbdb.demo import figure_joints
+    from gbdb.demo import figure_labels
 
     assert pipeline.shape_prior(library) is None
     given = walkers[0]
@@ -79,7 +79,7 @@ def test_library_prior_ignores_estimated_silhouettes(library, walkers):
     np.testing.assert_allclose(first.mean(), mean_silhouette([given.mask]), atol=1e-6)
     # an exemplar whose silhouette GrabCut estimated does not feed the prior
     other = walkers[1]
-    info = pipeline.add_exemplar(library, encode_png(other.image), joints=figure_joints(other))
+    info = pipeline.add_exemplar(library, encode_png(other.image), joints=figure_labels(other))
     assert info.mask_estimated
     again = pipeline.shape_prior(library)
     assert len(again) == 1

@@ -30,7 +30,7 @@ IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 Suggest = Callable[[Library, int], "dict | None"]
 
 
-def select_exemplars(
+def exemplars_to_label(
     library: Library,
     ids: Iterable[int] | None = None,
     *,
@@ -114,7 +114,7 @@ class LabelSession:
     Parameters
     ----------
     library : the Library to read and label.
-    ids : the exemplar ids shown, in page order (see :func:`select_exemplars`).
+    ids : the exemplar ids shown, in page order (see :func:`exemplars_to_label`).
     suggest : ``suggest(library, exemplar_id) -> dict | None``; the pipeline's by default. Tests
         pass their own.
     """

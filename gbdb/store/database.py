@@ -27,6 +27,10 @@ import gbdb
 from gbdb.errors import DatabaseError, SchemaError
 from gbdb.store.models import Meta
 
+#: Folders of the database holding image and mask files, and descriptor files. The catalog
+#: stores file paths relative to the database folder, beginning with these names.
+IMAGES_DIR = "images"
+DESCRIPTORS_DIR = "descriptors"
 MARKER = "gbdb.json"
 MARKER_FORMAT = 1
 CATALOG = "catalog.sqlite"
@@ -148,11 +152,11 @@ class Database:
     # -- layout ----------------------------------------------------------------------------------
     @property
     def images_dir(self) -> Path:
-        return self.root / "images"
+        return self.root / IMAGES_DIR
 
     @property
     def descriptors_dir(self) -> Path:
-        return self.root / "descriptors"
+        return self.root / DESCRIPTORS_DIR
 
     @property
     def quarantine_dir(self) -> Path:
@@ -246,7 +250,7 @@ def init_database(root: str | os.PathLike, url: str | None = None) -> Database:
     if root.is_dir() and not marker.exists() and any(root.iterdir()):
         raise DatabaseError(f"{root}: folder is not empty and not a gbdb database; choose another")
     root.mkdir(parents=True, exist_ok=True)
-    for sub in ("images", "descriptors"):
+    for sub in (IMAGES_DIR, DESCRIPTORS_DIR):
         (root / sub).mkdir(exist_ok=True)
     if not marker.exists():
         tmp = root / (MARKER + ".tmp")

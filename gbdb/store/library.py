@@ -40,10 +40,10 @@ from gbdb.params import DEFAULT, Params, descriptor_hash
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
-from gbdb.store.database import Database
+from gbdb.store.database import DESCRIPTORS_DIR, IMAGES_DIR, Database
 from gbdb.store.models import (
     DescriptorSet,
-    Exemplar,
+    ExemplarRow,
     Image,
     Joint,
     PartMask,
@@ -170,7 +170,7 @@ def _joint_rows(joints: list[JointLabel]) -> list[Joint]:
     return [Joint(name=j.name, visibility=Visibility(j.visibility), x=j.x, y=j.y) for j in joints]
 
 
-def _labels_of(ex: Exemplar) -> list[JointLabel]:
+def _labels_of(ex: ExemplarRow) -> list[JointLabel]:
     skel_order = {n: i for i, n in enumerate(ex.template.definition["joints"])}
     rows = sorted(ex.joints, key=lambda j: skel_order.get(j.name, 1 << 30))
     return [JointLabel(j.name, j.visibility.value, j.x, j.y) for j in rows]
@@ -196,7 +196,7 @@ class Library:
 
     def _content_file(self, data: bytes, ext: str) -> tuple[str, str]:
         sha = sha256_hex(data)
-        rel = f"images/{sha[:2]}/{sha}{ext}"
+        rel = f"{IMAGES_DIR}/{sha[:2]}/{sha}{ext}"
         path = self._abs(rel)
         if not path.exists():
             write_atomic(path, data)
@@ -234,7 +234,7 @@ class Library:
         return load_template(name)
 
     # -- reading -----------------------------------------------------------------------------
-    def _info(self, ex: Exemplar) -> ExemplarInfo:
+    def _info(self, ex: ExemplarRow) -> ExemplarInfo:
         sets = [d for d in ex.descriptor_sets if d.status == "complete"]
         current = next((d for d in sets if d.param_hash == self.param_hash), None)
         return ExemplarInfo(
@@ -266,17 +266,17 @@ class Library:
     @staticmethod
     def _load_options():
         return (
-            selectinload(Exemplar.image),
-            selectinload(Exemplar.template),
-            selectinload(Exemplar.joints),
-            selectinload(Exemplar.part_masks),
-            selectinload(Exemplar.descriptor_sets),
+            selectinload(ExemplarRow.image),
+            selectinload(ExemplarRow.template),
+            selectinload(ExemplarRow.joints),
+            selectinload(ExemplarRow.part_masks),
+            selectinload(ExemplarRow.descriptor_sets),
         )
 
-    def _load(self, session, exemplar_id: int) -> Exemplar:
+    def _load(self, session, exemplar_id: int) -> ExemplarRow:
         """An exemplar's row with everything _info needs; NotFoundError if there is none."""
         ex = session.execute(
-            select(Exemplar).where(Exemplar.id == exemplar_id).options(*self._load_options())
+            select(ExemplarRow).where(ExemplarRow.id == exemplar_id).options(*self._load_options())
         ).scalar_one_or_none()
         if ex is None:
             raise NotFoundError(f"no exemplar {exemplar_id}")
@@ -294,12 +294,12 @@ class Library:
         unlabeled: bool = False,
     ) -> list[ExemplarInfo]:
         """Exemplars in id order, optionally only some ids, one sequence or the unlabelled."""
-        q = select(Exemplar).options(*self._load_options()).order_by(Exemplar.id)
+        q = select(ExemplarRow).options(*self._load_options()).order_by(ExemplarRow.id)
         if ids is not None:
             ids = list(ids)
-            q = q.where(Exemplar.id.in_(ids))
+            q = q.where(ExemplarRow.id.in_(ids))
         if sequence is not None:
-            q = q.where(Exemplar.sequence == sequence)
+            q = q.where(ExemplarRow.sequence == sequence)
         with self.db.session() as s:
             out = [self._info(ex) for ex in s.execute(q).scalars()]
         if ids is not None:
@@ -316,14 +316,16 @@ class Library:
             return sorted(
                 set(
                     s.execute(
-                        select(Template.name).join(Exemplar, Exemplar.template_id == Template.id)
+                        select(Template.name).join(
+                            ExemplarRow, ExemplarRow.template_id == Template.id
+                        )
                     ).scalars()
                 )
             )
 
     def count(self) -> int:
         with self.db.session() as s:
-            return s.execute(select(func.count(Exemplar.id))).scalar_one()
+            return s.execute(select(func.count(ExemplarRow.id))).scalar_one()
 
     def load_image(self, info: ExemplarInfo) -> np.ndarray:
         """(H, W, 3) uint8 RGB of an exemplar's stored image."""
@@ -343,13 +345,13 @@ class Library:
         """The exemplar that already holds this person (same image, template and box), if any."""
         with self.db.session() as s:
             return s.execute(
-                select(Exemplar.id)
+                select(ExemplarRow.id)
                 .join(Image)
                 .join(Template)
                 .where(
                     Image.sha256 == image_sha256,
                     Template.name == template,
-                    Exemplar.box_key == _box_key(tuple(float(v) for v in bbox)),
+                    ExemplarRow.box_key == _box_key(tuple(float(v) for v in bbox)),
                 )
             ).scalar_one_or_none()
 
@@ -358,10 +360,10 @@ class Library:
         with self.db.session() as s:
             return list(
                 s.execute(
-                    select(Exemplar.id)
+                    select(ExemplarRow.id)
                     .join(Image)
                     .where(Image.sha256 == image_sha256)
-                    .order_by(Exemplar.id)
+                    .order_by(ExemplarRow.id)
                 ).scalars()
             )
 
@@ -463,7 +465,7 @@ class Library:
             psha, prel = self._content_file(imageio.encode_png(m), ".png")
             part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
         _crash_point("part_masks_written")
-        desc_rel = f"descriptors/{uid}-{self.param_hash}.h5"
+        desc_rel = f"{DESCRIPTORS_DIR}/{uid}-{self.param_hash}.h5"
         descriptor_store.write_features(self._abs(desc_rel), features)
         _crash_point("descriptors_written")
 
@@ -485,7 +487,7 @@ class Library:
                             s.add(img)
                     except IntegrityError:  # the same image, added by another process just now
                         img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one()
-                ex = Exemplar(
+                ex = ExemplarRow(
                     uid=uid,
                     image_id=img.id,
                     template_id=tpl.id,
@@ -620,7 +622,7 @@ class Library:
             s.delete(ex)
             s.flush()
             others = s.execute(
-                select(func.count(Exemplar.id)).where(Exemplar.image_id == img.id)
+                select(func.count(ExemplarRow.id)).where(ExemplarRow.image_id == img.id)
             ).scalar_one()
             if others == 0:
                 files.append(img.file)
@@ -691,11 +693,11 @@ class Library:
                 f"exemplar {info.id}: features for parameters {features.param_hash}, the "
                 f"library's are {self.param_hash}"
             )
-        rel = f"descriptors/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
+        rel = f"{DESCRIPTORS_DIR}/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
         descriptor_store.write_features(self._abs(rel), features)
         old_files = []
         with self.db.write() as s:
-            ex = s.get(Exemplar, info.id)
+            ex = s.get(ExemplarRow, info.id)
             if ex is None:
                 self._abs(rel).unlink(missing_ok=True)
                 return
@@ -719,7 +721,7 @@ class Library:
     def _referenced_files(self) -> set[str]:
         with self.db.session() as s:
             refs = set(s.execute(select(Image.file)).scalars())
-            refs |= set(s.execute(select(Exemplar.mask_file)).scalars())
+            refs |= set(s.execute(select(ExemplarRow.mask_file)).scalars())
             refs |= set(s.execute(select(PartMask.mask_file)).scalars())
             refs |= set(s.execute(select(DescriptorSet.file)).scalars())
         return refs
@@ -745,8 +747,7 @@ class Library:
                     descriptor_store.read_features(info.descriptor_file)
                 except GbdbError:  # missing or damaged
                     report.missing_descriptors.append(info.id)
-        for sub in ("images", "descriptors"):
-            base = self.db.root / sub
+        for base in (self.db.images_dir, self.db.descriptors_dir):
             if not base.is_dir():
                 continue
             for path in sorted(base.rglob("*")):

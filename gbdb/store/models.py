@@ -87,10 +87,10 @@ class Image(Base):
     height: Mapped[int]
     original_name: Mapped[str | None] = mapped_column(String(1024))
     created_at: Mapped[timestamp]
-    exemplars: Mapped[list[Exemplar]] = relationship(back_populates="image")
+    exemplars: Mapped[list[ExemplarRow]] = relationship(back_populates="image")
 
 
-class Exemplar(Base):
+class ExemplarRow(Base):
     """One person in one image, with its silhouette, joints and part masks."""
 
     __tablename__ = "exemplars"
@@ -145,7 +145,7 @@ class Joint(Base):
     )
     x: Mapped[float | None] = mapped_column(Float)
     y: Mapped[float | None] = mapped_column(Float)
-    exemplar: Mapped[Exemplar] = relationship(back_populates="joints")
+    exemplar: Mapped[ExemplarRow] = relationship(back_populates="joints")
 
 
 class PartMask(Base):
@@ -161,7 +161,7 @@ class PartMask(Base):
     part: Mapped[str64]
     mask_sha256: Mapped[str64]
     mask_file: Mapped[str255]
-    exemplar: Mapped[Exemplar] = relationship(back_populates="part_masks")
+    exemplar: Mapped[ExemplarRow] = relationship(back_populates="part_masks")
 
 
 class DescriptorSet(Base):
@@ -181,4 +181,4 @@ class DescriptorSet(Base):
     #: while the descriptor file is written once.
     point_parts: Mapped[bytes | None] = mapped_column(LargeBinary)
     created_at: Mapped[timestamp]
-    exemplar: Mapped[Exemplar] = relationship(back_populates="descriptor_sets")
+    exemplar: Mapped[ExemplarRow] = relationship(back_populates="descriptor_sets")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gbdb import pipeline
-from gbdb.demo import figure_joints
+from gbdb.demo import figure_labels
 from gbdb.formats import rle
 from gbdb.formats.coco import export_coco, import_coco
 from gbdb.imageio import encode_png, load_mask
@@ -61,7 +61,7 @@ def test_tud_arms_round_trip_matches_the_source(library, shared_data, tmp_path):
 
 def test_synthetic_round_trip_with_occluded_absent_and_edited_masks(library, walkers, tmp_path):
     fig = walkers[0]
-    joints = figure_joints(fig)
+    joints = figure_labels(fig)
     joints[2] = JointLabel(joints[2].name, "occluded", joints[2].x, joints[2].y)
     joints[5] = JointLabel(joints[5].name, "absent")
     edited = np.zeros_like(fig.mask)

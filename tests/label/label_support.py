@@ -11,7 +11,7 @@ from pathlib import Path
 from conftest import skip_or_fail
 
 from gbdb import imageio, pipeline, synth
-from gbdb.demo import figure_joints
+from gbdb.demo import figure_labels
 from gbdb.label.api import LabelSession
 from gbdb.label.server import LabelServer, serve_in_thread, stop
 from gbdb.store.database import init_database, open_database
@@ -38,7 +38,7 @@ def make_library(root: Path, n: int = 3, labelled: tuple[int, ...] = ()):
     figures = synth.make_walkers(n, rng=11)
     lib = Library(init_database(root))
     for k, fig in enumerate(figures):
-        joints = figure_joints(fig) if k in labelled else None
+        joints = figure_labels(fig) if k in labelled else None
         pipeline.add_exemplar(lib, imageio.encode_png(fig.image), mask=fig.mask, joints=joints)
     return lib, figures
 

@@ -62,14 +62,14 @@ def test_same_seed_same_suggestion(walker_db):
 
 
 def test_none_without_another_labelled_exemplar(tmp_path, walkers):
-    from gbdb.demo import figure_joints
+    from gbdb.demo import figure_labels
     from gbdb.store.database import init_database
     from gbdb.store.library import Library
 
     lib = Library(init_database(tmp_path / "db"))
     fig = walkers[0]
     only = pipeline.add_exemplar(
-        lib, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), decoded=fig.image
+        lib, encode_png(fig.image), mask=fig.mask, joints=figure_labels(fig), decoded=fig.image
     )
     assert suggest_joints(lib, only.id) is None
     other = walkers[1]

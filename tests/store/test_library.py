@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gbdb import pipeline
-from gbdb.demo import figure_joints
+from gbdb.demo import figure_labels
 from gbdb.errors import DuplicateError, InputError, NotFoundError
 from gbdb.imageio import encode_png
 from gbdb.joints import JointLabel
@@ -18,7 +18,7 @@ pytestmark = []
 def test_add_exemplar_stores_files_rows_and_descriptors(library, walkers):
     fig = walkers[0]
     info = pipeline.add_exemplar(
-        library, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig), sequence="s1"
+        library, encode_png(fig.image), mask=fig.mask, joints=figure_labels(fig), sequence="s1"
     )
     assert info.image_file.is_file() and info.mask_file.is_file()
     assert info.width == fig.image.shape[1] and info.height == fig.image.shape[0]
@@ -69,7 +69,7 @@ def test_silhouette_estimated_by_grabcut_from_joints(library):
 
     # a plain background: GrabCut cannot tell clutter blobs inside the box from the person
     fig = synth.render_figure(synth.walking_pose(0.3), background="plain", rng=2)
-    info = pipeline.add_exemplar(library, encode_png(fig.image), joints=figure_joints(fig))
+    info = pipeline.add_exemplar(library, encode_png(fig.image), joints=figure_labels(fig))
     assert info.mask_estimated
     est = library.load_mask(info)
     inter = np.logical_and(est, fig.mask).sum()
@@ -86,7 +86,7 @@ def test_set_joints_bumps_version_and_refuses_stale_saves(library, walkers):
     fig = walkers[0]
     info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
     assert info.joints == [] and info.version == 1
-    joints = figure_joints(fig)
+    joints = figure_labels(fig)
     joints[3] = JointLabel(joints[3].name, "occluded", joints[3].x, joints[3].y)
     joints[4] = JointLabel(joints[4].name, "absent")
     after = pipeline.set_joints(library, info.id, joints, expected_version=1)
@@ -121,7 +121,7 @@ def test_unknown_joint_and_outside_image_are_refused(library, walkers):
 def test_part_masks_edit_replace_and_reset(library, walkers):
     fig = walkers[1]
     info = pipeline.add_exemplar(
-        library, encode_png(fig.image), mask=fig.mask, joints=figure_joints(fig)
+        library, encode_png(fig.image), mask=fig.mask, joints=figure_labels(fig)
     )
     defaults = pipeline.part_masks(library, info)
     assert set(defaults) == set(library.skeleton("default14").part_names)
