@@ -32,11 +32,14 @@ import numpy as np
 from gbdb.errors import InputError
 from gbdb.params import IQPParams
 
+#: The settings' defaults, shared (they are frozen).
+_DEFAULTS = IQPParams()
+
 #: Offsets shorter than this many units count as zero (degenerate).
 _ZERO = 1e-9
 
 
-def distortion_unit(person_scale: float, params: IQPParams | None = None) -> float:
+def distortion_unit(person_scale: float, params: IQPParams = _DEFAULTS) -> float:
     """The length that counts as one pixel of equation 2, for a person of the given scale.
 
     Parameters
@@ -44,14 +47,13 @@ def distortion_unit(person_scale: float, params: IQPParams | None = None) -> flo
     person_scale : float
         The person's scale in the coordinates of the offsets (e.g. the square root of the
         silhouette's area, in pixels).
-    params : IQPParams, optional
+    params : IQPParams
 
     Returns
     -------
     float
         ``person_scale * params.distortion_unit``.
     """
-    params = params or IQPParams()
     if not (np.isfinite(person_scale) and person_scale > 0):
         raise InputError(f"person_scale must be a positive length, got {person_scale!r}")
     return float(person_scale) * params.distortion_unit
@@ -281,10 +283,9 @@ def _angle(dot: np.ndarray, cross: np.ndarray) -> np.ndarray:
 
 
 def distortion_from_params(
-    r: np.ndarray, s: np.ndarray, params: IQPParams | None = None, *, unit: float = 1.0
+    r: np.ndarray, s: np.ndarray, params: IQPParams = _DEFAULTS, *, unit: float = 1.0
 ) -> np.ndarray:
     """:func:`distortion` with ``gamma``, ``alpha_d`` and ``beta_d`` from ``params``."""
-    params = params or IQPParams()
     return distortion(
         r, s, gamma=params.gamma, alpha_d=params.alpha_d, beta_d=params.beta_d, unit=unit
     )

@@ -27,6 +27,9 @@ from gbdb.errors import InputError
 from gbdb.params import RansacParams
 from gbdb.skeleton import Skeleton
 
+#: The settings' defaults, shared (they are frozen).
+_DEFAULTS = RansacParams()
+
 
 @dataclass(frozen=True)
 class Similarity:
@@ -183,7 +186,7 @@ def ransac_similarity(
     dst: np.ndarray,
     *,
     inlier_tol: float,
-    params: RansacParams | None = None,
+    params: RansacParams = _DEFAULTS,
     rng: np.random.Generator | int | None = None,
     weights: np.ndarray | None = None,
 ) -> RansacResult:
@@ -202,7 +205,7 @@ def ransac_similarity(
         Matched exemplar and query points.
     inlier_tol : float
         Largest residual of an inlier, in the units of ``dst``.
-    params : RansacParams, optional
+    params : RansacParams
     rng : numpy Generator, int or None
     weights : (N,) array_like, optional
         Weights of the least-squares refits (e.g. from match costs).
@@ -213,7 +216,6 @@ def ransac_similarity(
         ``ok`` is False when fewer than ``params.min_points`` points are given, the points
         coincide, or no requirement down to the floor is met.
     """
-    params = params or RansacParams()
     s = _as_points("src", src)
     d = _as_points("dst", dst)
     if s.shape != d.shape:
@@ -290,13 +292,12 @@ class DeformResult:
     tol: float = 0.0
 
 
-def default_tolerance(dst: np.ndarray, params: RansacParams | None = None) -> float:
+def default_tolerance(dst: np.ndarray, params: RansacParams = _DEFAULTS) -> float:
     """``params.tol`` times the RMS radius of the query points about their centroid.
 
     For edge points of a whole person the RMS radius is within about 20 % of the person's scale
     (the square root of the silhouette's area), which ``ransac_tol`` is a fraction of.
     """
-    params = params or RansacParams()
     d = _as_points("dst", dst)
     radius = float(np.sqrt(((d - d.mean(axis=0)) ** 2).sum(axis=1).mean())) if len(d) else 0.0
     if radius <= 0:
@@ -311,7 +312,7 @@ def deform_joints(
     src: np.ndarray,
     dst: np.ndarray,
     point_costs: np.ndarray,
-    params: RansacParams | None = None,
+    params: RansacParams = _DEFAULTS,
     rng: np.random.Generator | int | None = None,
     tol: float | None = None,
     cost_scale: float | None = None,
@@ -337,7 +338,7 @@ def deform_joints(
         Exemplar points and the query points they matched.
     point_costs : (N,) array_like
         Non-negative match cost of each point (e.g. its descriptor cost).
-    params : RansacParams, optional
+    params : RansacParams
     rng : numpy Generator, int or None
     tol : float, optional
         Inlier tolerance in query pixels; default :func:`default_tolerance`.
@@ -348,7 +349,6 @@ def deform_joints(
     -------
     DeformResult
     """
-    params = params or RansacParams()
     rng = np.random.default_rng(rng)
     joints = np.asarray(joints_xy, dtype=np.float64)
     n_joints = len(skeleton.joints)
