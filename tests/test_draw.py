@@ -1,0 +1,74 @@
+"""The explain picture: the estimate on the query side, a legend, labels inside the canvas."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gbdb import draw
+from gbdb.skeleton import load_template
+
+SKELETON = load_template("default14")
+
+
+def _picture(query_joints, rotations=None):
+    rng = np.random.default_rng(0)
+    ex = np.full((60, 40, 3), 255, np.uint8)
+    q = np.full((50, 30, 3), 255, np.uint8)
+    src = rng.uniform(5, 35, (8, 2))
+    dst = rng.uniform(5, 25, (8, 2))
+    joints = np.full((len(SKELETON.joints), 2), np.nan)
+    joints[:2] = [[10, 10], [10, 30]]
+    return draw.explain_picture(
+        ex,
+        q,
+        src=src,
+        dst=dst,
+        inliers=np.arange(8) % 2 == 0,
+        skeleton=SKELETON,
+        exemplar_joints=joints,
+        query_joints=query_joints,
+        part_rotations=rotations,
+        scale=2,
+    )
+
+
+def _skeleton_pixels(pic):
+    c = np.array(draw.SKELETON_COLOUR)
+    return np.all(np.abs(pic.astype(int) - c) < 30, axis=2)
+
+
+def test_the_query_side_draws_the_given_estimate_and_a_legend_below():
+    est = np.full((len(SKELETON.joints), 2), np.nan)
+    est[:2] = [[5, 5], [5, 40]]  # head and neck, a limb the exemplar side does not share
+    pic = _picture(est)
+    assert pic.shape == (2 * 60 + 20 + draw.LEGEND_HEIGHT, 2 * (40 + 30) + 10, 3)
+    offset_x, top = 2 * 40 + 10, 20
+    on = _skeleton_pixels(pic)
+    # the estimate's limb between (5, 5) and (5, 40), scaled by 2, on the query side
+    column = on[top + 20 : top + 70, offset_x + 8 : offset_x + 13]
+    assert column.any(axis=1).mean() > 0.9
+    moved = est.copy()
+    moved[:2, 0] += 10
+    assert not np.array_equal(_picture(moved), pic), "the query side follows the estimate"
+    legend = pic[-draw.LEGEND_HEIGHT :]
+    assert (legend < 100).any(), "the legend has text"
+
+
+def test_rotation_labels_stay_inside_the_canvas():
+    est = np.full((len(SKELETON.joints), 2), np.nan)
+    shin = SKELETON.part("left_shin")
+    for name in shin.joints:
+        est[SKELETON.joint_index(name)] = [29.5, 49.0]  # the query's bottom right corner
+    plain = _picture(est)
+    labelled = _picture(est, {"left_shin": math.radians(30)})
+    changed = np.any(plain != labelled, axis=2)
+    assert changed.any()
+    ys, xs = np.nonzero(changed)
+    assert xs.max() < plain.shape[1] and ys.max() < plain.shape[0] - draw.LEGEND_HEIGHT
+    # the label was pulled in, not cut off: where the part is (x 149 + 96 of 150) it would not
+    # start at all, yet all of its magenta strokes are on the canvas
+    magenta = np.all(np.abs(labelled.astype(int) - (200, 0, 200)) < 60, axis=2)
+    assert magenta.sum() > 40
+    assert xs.min() < 2 * 29.5 + 2 * 40 + 10
