@@ -7,26 +7,26 @@ from typing import Annotated
 
 import typer
 from gbdb.cli.common import (
+    DEFAULT_WORKERS,
     AllExemplarsOption,
     DbOption,
     NoMirrorOption,
+    QuerySequenceOption,
     RefineOption,
+    TemplateOption,
     TopKOption,
     WorkersOption,
+    one_template,
     open_library,
+    select_exemplars,
+    split_names,
 )
+
+from gbdb.errors import InputError
 
 
 def register(app: typer.Typer) -> None:
     app.command("eval")(evaluate_command)
-
-
-def _sequences(values: list[str] | None) -> list[str] | None:
-    # Repeated (--queries a --queries b) or comma-separated (--queries a,b): both read naturally.
-    if not values:
-        return None
-    out = [s.strip() for v in values for s in v.split(",") if s.strip()]
-    return out or None
 
 
 def evaluate_command(
@@ -39,10 +39,8 @@ def evaluate_command(
         bool,
         typer.Option("--all", help="Every image of another sequence is an exemplar (PARSE)."),
     ] = False,
-    queries: Annotated[
-        list[str] | None,
-        typer.Option(help="Only queries of these sequences (repeat, or comma-separated)."),
-    ] = None,
+    template: TemplateOption = None,
+    sequence: QuerySequenceOption = None,
     seed: Annotated[int, typer.Option(help="Seed of the exemplar draw and the matching.")] = 0,
     draws: Annotated[
         int,
@@ -59,7 +57,7 @@ def evaluate_command(
             "box enlarged by 10 %) or none."
         ),
     ] = "mask",
-    workers: WorkersOption = 2,
+    workers: WorkersOption = DEFAULT_WORKERS,
     top_k: TopKOption = None,
     all_exemplars: AllExemplarsOption = False,
     max_queries: Annotated[
@@ -114,7 +112,8 @@ def evaluate_command(
         per_sequence=per_sequence,
         sequences=sequences,
         all_others=all_others,
-        queries=_sequences(queries),
+        queries=split_names(sequence),
+        template=template,
         seed=seed,
         side_swap=side_swap,
         foreground=foreground,
@@ -125,6 +124,10 @@ def evaluate_command(
     )
     params = with_mirror(DEFAULT, not no_mirror)
     library = open_library(db)
+    labelled = select_exemplars(library, template=template, labelled=True)
+    if not labelled:
+        raise InputError("the database has no labelled exemplars to evaluate")
+    one_template(labelled, "labelled exemplars")
     bar = StderrProgress("evaluating")
     try:
         report = evaluate_draws(library, cfg, params, draws, progress=bar)

@@ -9,10 +9,21 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+from gbdb.cli.common import (
+    DbOption,
+    Progress,
+    SequenceOption,
+    TemplateOption,
+    open_library,
+    parse_bbox,
+    select_exemplars,
+    split_names,
+    templates_held,
+)
 
-from gbdb.errors import GbdbError, InputError
+from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.formats.labels import joints_array, read_labels
+from gbdb.skeleton import DEFAULT_TEMPLATE
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -79,7 +90,15 @@ def add_exemplar(
         typer.Option(help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."),
     ] = None,
     sequence: Annotated[str | None, typer.Option(help="Sequence (recording) name.")] = None,
-    template: Annotated[str, typer.Option(help="Skeleton template.")] = "default14",
+    template: Annotated[
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            help=f"Skeleton template (default: the database's, when all its exemplars share "
+            f"one, else {DEFAULT_TEMPLATE}).",
+            show_default=False,
+        ),
+    ] = None,
     verbose: Annotated[
         bool, typer.Option("--verbose", "-v", help="Print every added exemplar.")
     ] = False,
@@ -103,6 +122,10 @@ def add_exemplar(
     if labels and "{" not in labels and len(paths) > 1:
         raise typer.BadParameter("--labels FILE is for one image; use a pattern with {stem}")
     box = parse_bbox(bbox)
+    held = templates_held(lib.list())
+    if template is None:
+        template = next(iter(held)) if len(held) == 1 else DEFAULT_TEMPLATE
+    warned: set[str] = set()
     refused: list[tuple[Path, str]] = []
     added = 0
     bar = Progress("adding", len(paths))
@@ -117,6 +140,10 @@ def add_exemplar(
                 lab = None
                 if labels:
                     lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
+                chosen = lab.template if lab and lab.template else template
+                if held and chosen not in held and chosen not in warned:
+                    warned.add(chosen)
+                    typer.echo(_mixing_warning(held, chosen), err=True)
                 info = lib.add_exemplar(
                     path,
                     mask=m,
@@ -126,7 +153,7 @@ def add_exemplar(
                     part_masks={k2: v for k2, v in lab.part_masks.items() if v is not None}
                     if lab
                     else None,
-                    template=(lab.template if lab and lab.template else template),
+                    template=chosen,
                     sequence=sequence,
                 )
                 added += 1
@@ -146,10 +173,21 @@ def add_exemplar(
         raise typer.Exit(1)
 
 
+def _mixing_warning(held: dict[str, int], adding: str) -> str:
+    """The warning before exemplars of a template the database does not hold yet are added."""
+    names = ", ".join(f"{t} ({n})" for t, n in held.items())
+    kind = "template" if len(held) == 1 else "templates"
+    return (
+        f"warning: the database holds exemplars of {kind} {names}; adding {adding} ones "
+        "mixes templates (match, eval and export then need --template)"
+    )
+
+
 def list_exemplars(
     db: DbOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="JSON instead of a table.")] = False,
-    sequence: Annotated[str | None, typer.Option(help="Only this sequence.")] = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     unlabeled: Annotated[bool, typer.Option("--unlabeled", help="Only unlabelled.")] = False,
 ) -> None:
     """List the exemplars.
@@ -157,7 +195,14 @@ def list_exemplars(
     Example: gbdb list --json
     """
     lib = open_library(db)
-    infos = lib.list(sequence=sequence, unlabeled=unlabeled)
+    # A listing may well come out empty: no refusal of names no exemplar has.
+    infos = select_exemplars(
+        lib,
+        template=template,
+        sequences=split_names(sequence),
+        unlabeled=unlabeled,
+        strict=False,
+    )
     if as_json:
         typer.echo(json.dumps([i.to_dict() for i in infos], indent=1))
         return
@@ -221,24 +266,42 @@ def show(
 
 
 def rm(
-    exemplar_ids: Annotated[list[int], typer.Argument(help="Exemplar ids.")],
+    exemplar_ids: Annotated[
+        list[int] | None, typer.Argument(help="Exemplar ids.", show_default=False)
+    ] = None,
     db: DbOption = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask.")] = False,
 ) -> None:
-    """Remove exemplars (asks first unless --yes).
+    """Remove exemplars: the ids given, or all of a sequence or template (asks first unless --yes).
 
     Example: gbdb rm 4 5 --yes
+    Example: gbdb rm --sequence walk-01
     """
+    if not exemplar_ids and template is None and not sequence:
+        raise typer.BadParameter("give exemplar ids, --sequence or --template")
     lib = open_library(db)
-    infos = lib.list(ids=exemplar_ids)
+    infos = select_exemplars(
+        lib, ids=exemplar_ids, template=template, sequences=split_names(sequence)
+    )
+    if not infos:
+        raise NotFoundError("no exemplar is both among the ids given and in that selection")
     if not yes:
-        names = ", ".join(f"{i.id} ({Path(i.source or '').name})" for i in infos)
-        if not typer.confirm(f"remove exemplar(s) {names}?", default=False):
+        names = ", ".join(f"{i.id} ({Path(i.source or '').name})" for i in infos[:10])
+        more = f" and {len(infos) - 10} more" if len(infos) > 10 else ""
+        if not typer.confirm(f"remove {_exemplars(len(infos))}: {names}{more}?", default=False):
             typer.echo("nothing removed")
             raise typer.Exit(1)
     for i in infos:
         lib.remove_exemplar(i.id)
-        typer.echo(f"removed exemplar {i.id}")
+        if len(infos) <= 5:
+            typer.echo(f"removed exemplar {i.id}")
+    typer.echo(f"removed {_exemplars(len(infos))}")
+
+
+def _exemplars(n: int) -> str:
+    return f"{n} exemplar" + ("" if n == 1 else "s")
 
 
 _ = np  # numpy is used through the library's arrays

@@ -6,8 +6,18 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library
+from gbdb.cli.common import (
+    DbOption,
+    Progress,
+    SequenceOption,
+    TemplateOption,
+    one_template,
+    open_library,
+    select_exemplars,
+    split_names,
+)
 
+from gbdb.errors import InputError
 from gbdb.formats.coco import export_coco, import_coco
 
 
@@ -53,12 +63,19 @@ def import_coco_cmd(
 def export_coco_cmd(
     out: Annotated[Path, typer.Argument(help="Output JSON; images and masks go beside it.")],
     db: DbOption = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
 ) -> None:
     """Export the database as a COCO keypoint file (lossless: joints, visibility, silhouettes,
-    edited part masks).
+    edited part masks). One file holds one template: --template chooses it when the database
+    holds several.
 
     Example: gbdb export coco export/people.json
     """
     lib = open_library(db)
-    doc = export_coco(lib, out)
+    infos = select_exemplars(lib, template=template, sequences=split_names(sequence))
+    if not infos:
+        raise InputError("nothing to export: the database has no exemplars")
+    one_template(infos)
+    doc = export_coco(lib, out, ids=[i.id for i in infos])
     typer.echo(f"wrote {out}: {len(doc['images'])} images, {len(doc['annotations'])} people")

@@ -11,9 +11,16 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, open_library
+from gbdb.cli.common import (
+    DbOption,
+    SequenceOption,
+    TemplateOption,
+    open_library,
+    select_exemplars,
+    split_names,
+)
 
-from gbdb.errors import InputError
+from gbdb.errors import InputError, NotFoundError
 from gbdb.formats.labels import VISIBILITIES, JointLabel, Labels, read_labels
 
 
@@ -72,6 +79,22 @@ def _label_from_options(lib, exemplar_id: int, joints: list[str], labels: Path |
     )
 
 
+def _to_label(lib, ids, template, sequences, unlabeled) -> list[int]:
+    """Ids of the exemplars to label; NotFoundError when the selection is empty."""
+    try:
+        infos = select_exemplars(
+            lib, ids=ids, template=template, sequences=sequences, unlabeled=unlabeled
+        )
+    except NotFoundError as exc:
+        raise NotFoundError(f"no exemplars to label: {exc}") from None
+    if not infos:
+        what = ["unlabelled"] if unlabeled else []
+        what += [f"template {template}"] if template is not None else []
+        what += [f"sequence {', '.join(sequences)}"] if sequences else []
+        raise NotFoundError(f"no exemplars to label{' (' + ', '.join(what) + ')' if what else ''}")
+    return [i.id for i in infos]
+
+
 def _open_browser(url: str) -> bool:
     """Open ``url`` if this machine has a graphical browser to open it in.
 
@@ -105,7 +128,8 @@ def label(
     unlabeled: Annotated[
         bool, typer.Option("--unlabeled", help="Only exemplars without joints.")
     ] = False,
-    sequence: Annotated[str | None, typer.Option(help="Only this sequence.")] = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     joint: Annotated[
         list[str] | None,
         typer.Option(
@@ -141,7 +165,7 @@ def label(
     if joint or labels is not None:
         if joint and labels is not None:
             raise typer.BadParameter("give --joint or --labels, not both")
-        if not ids or len(ids) != 1 or unlabeled or sequence is not None:
+        if not ids or len(ids) != 1 or unlabeled or sequence or template is not None:
             raise typer.BadParameter(
                 "--joint and --labels label exactly one exemplar: gbdb label ID"
             )
@@ -150,10 +174,10 @@ def label(
     if port < 0 or port > 65535:
         raise typer.BadParameter(f"{port} is not a port number", param_hint="--port")
 
-    from gbdb.label.api import LabelSession, select_exemplars
+    from gbdb.label.api import LabelSession
     from gbdb.label.server import LabelServer, is_loopback
 
-    chosen = select_exemplars(lib, ids, unlabeled=unlabeled, sequence=sequence)
+    chosen = _to_label(lib, ids, template, split_names(sequence), unlabeled)
     session = LabelSession(lib, chosen)
     log = (lambda line: typer.echo(line, err=True)) if verbose else None
     try:

@@ -14,10 +14,15 @@ from gbdb.cli.common import (
     NoMirrorOption,
     Progress,
     RefineOption,
+    SequenceOption,
+    TemplateOption,
     TopKOption,
     WorkersOption,
+    one_template,
     open_library,
     parse_bbox,
+    select_exemplars,
+    split_names,
 )
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
@@ -77,9 +82,8 @@ def match(
     top_k: TopKOption = None,
     all_exemplars: AllExemplarsOption = False,
     no_mirror: NoMirrorOption = False,
-    template: Annotated[
-        str | None, typer.Option(help="Template to match (when the database holds several).")
-    ] = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     results: Annotated[
         Path | None,
         typer.Option(help="Write COCO keypoint results of every query to this JSON file."),
@@ -101,7 +105,7 @@ def match(
     """
     from gbdb.matching.retrieve import Matcher
     from gbdb.params import DEFAULT
-    from gbdb.report import coco_queries, image_queries, labelled_exemplars, with_mirror
+    from gbdb.report import coco_queries, image_queries, with_mirror
 
     images = list(images or [])
     box = parse_bbox(bbox)
@@ -129,7 +133,7 @@ def match(
 
     library = open_library(db)
     params = with_mirror(DEFAULT, not no_mirror)
-    tpl, ids = labelled_exemplars(library, template)
+    tpl, ids = candidates(library, template, split_names(sequence))
     skeleton = library.skeleton(tpl)
     k = None if all_exemplars else (-1 if top_k is None else top_k)
     with Matcher(library, params, workers=workers, refine=refinement) as matcher:
@@ -139,6 +143,22 @@ def match(
             _batch(job, queries, results, background, as_json)
         else:
             _single(job, images[0], mask, background, box, top, as_json, out, explain)
+
+
+def candidates(library, template: str | None, sequences: list[str] | None):
+    """The template to match and the ids of its labelled exemplars, of ``sequences`` if given.
+
+    Raises
+    ------
+    InputError
+        No labelled exemplar is chosen, or they are of several templates and none is named.
+    """
+    infos = select_exemplars(library, template=template, sequences=sequences, labelled=True)
+    if not infos:
+        where = f" in sequence {', '.join(sequences)}" if sequences else ""
+        raise InputError(f"the database has no labelled exemplars{where} to match against")
+    tpl = one_template(infos, "labelled exemplars")
+    return tpl, [i.id for i in infos]
 
 
 @dataclass

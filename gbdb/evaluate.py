@@ -36,10 +36,19 @@ FOREGROUNDS = ("mask", "grabcut", "none")
 
 @dataclass
 class EvalConfig:
+    """What :func:`evaluate` runs.
+
+    ``template`` chooses the labelled exemplars evaluated (needed when the database holds
+    several templates); ``queries`` names the sequences whose exemplars are the queries (None:
+    all), while the exemplars each is matched against are still drawn from every other
+    sequence.
+    """
+
     per_sequence: int = 8
     sequences: int = 7
     all_others: bool = False
     queries: list[str] | None = None
+    template: str | None = None
     seed: int = 0
     side_swap: bool | None = None
     foreground: str = "mask"
@@ -235,11 +244,22 @@ def evaluate(
     infos = [i for i in library.list() if i.labelled]
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
+    templates = sorted({i.template for i in infos})
+    if cfg.template is not None:
+        if cfg.template not in templates:
+            raise InputError(
+                f"no labelled exemplar of template {cfg.template!r} "
+                f"(there are: {', '.join(templates)})"
+            )
+        infos = [i for i in infos if i.template == cfg.template]
+        templates = [cfg.template]
     byid = {i.id: i for i in infos}
     normalised: dict[int, tuple | None] = {}  # exemplars' normalised silhouettes, read once
-    templates = sorted({i.template for i in infos})
     if len(templates) > 1:
-        raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
+        raise InputError(
+            f"exemplars of several templates ({', '.join(templates)}); evaluate one "
+            "(EvalConfig.template)"
+        )
     skel = library.skeleton(templates[0])
     side_swap = (not skel.true_sides) if cfg.side_swap is None else cfg.side_swap
     cfg.side_swap = side_swap

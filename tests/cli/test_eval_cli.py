@@ -54,12 +54,16 @@ def test_eval_json_and_side_swap_on_request(capsys, db):
 
 
 def test_eval_queries_of_named_sequences(capsys, db):
-    code, out, err = run(capsys, "eval", "--db", db, "--queries", "walker-1", "--json", *FAST)
+    code, out, err = run(capsys, "eval", "--db", db, "--sequence", "walker-1", "--json", *FAST)
     assert code == 0, err
     report = json.loads(out)
     assert report["queries"] == 2
-    code, _, err = run(capsys, "eval", "--db", db, "--queries", "nowhere", *FAST)
+    # The queries are walker-1's; their exemplars the other sequence's.
+    assert all(q["query"] % 2 == 0 for q in report["per_query"])
+    code, _, err = run(capsys, "eval", "--db", db, "--sequence", "nowhere", *FAST)
     assert code == 1 and "nowhere" in err
+    # The old name is gone rather than kept beside the shared one.
+    assert run(capsys, "eval", "--db", db, "--queries", "walker-1", *FAST)[0] == 2
 
 
 def test_eval_usage_errors(capsys, db):
