@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,6 +85,20 @@ def match(
     no_mirror: NoMirrorOption = False,
     template: TemplateOption = None,
     sequence: SequenceOption = None,
+    exclude: Annotated[
+        list[int] | None,
+        typer.Option(
+            metavar="ID", help="Leave this exemplar out of the candidates (repeat for several)."
+        ),
+    ] = None,
+    exclude_sequence: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--exclude-sequence",
+            metavar="NAME",
+            help="Leave this sequence's exemplars out (repeat, or comma-separated).",
+        ),
+    ] = None,
     results: Annotated[
         Path | None,
         typer.Option(help="Write COCO keypoint results of every query to this JSON file."),
@@ -133,32 +148,98 @@ def match(
 
     library = open_library(db)
     params = with_mirror(DEFAULT, not no_mirror)
-    tpl, ids = candidates(library, template, split_names(sequence))
+    tpl, infos = candidates(
+        library, template, split_names(sequence), exclude, split_names(exclude_sequence)
+    )
+    ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     k = None if all_exemplars else (-1 if top_k is None else top_k)
     with Matcher(library, params, workers=workers, refine=refinement) as matcher:
         job = _Job(library, matcher, ids, skeleton, k, seed)
         if batch:
             queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
+            note_self_matches(infos, [q.image_file for q in queries])
             _batch(job, queries, results, background, as_json)
         else:
+            note_self_matches(infos, images)
             _single(job, images[0], mask, background, box, top, as_json, out, explain)
 
 
-def candidates(library, template: str | None, sequences: list[str] | None):
-    """The template to match and the ids of its labelled exemplars, of ``sequences`` if given.
+def candidates(
+    library,
+    template: str | None,
+    sequences: list[str] | None,
+    exclude: list[int] | None = None,
+    exclude_sequences: list[str] | None = None,
+):
+    """The template to match and its labelled exemplars: of ``sequences`` if given, without
+    the ``exclude`` ids and the ``exclude_sequences``' exemplars.
+
+    Returns
+    -------
+    template : str
+    infos : list of ExemplarInfo, in id order
 
     Raises
     ------
+    NotFoundError
+        An id or sequence to exclude that no exemplar has (a typo would exclude nothing).
     InputError
-        No labelled exemplar is chosen, or they are of several templates and none is named.
+        No labelled exemplar is left, or they are of several templates and none is named.
     """
     infos = select_exemplars(library, template=template, sequences=sequences, labelled=True)
-    if not infos:
+    if exclude:
+        library.list(ids=exclude)
+    if exclude_sequences:
+        select_exemplars(library, sequences=exclude_sequences)
+    dropped, dropped_seqs = set(exclude or ()), set(exclude_sequences or ())
+    kept = [i for i in infos if i.id not in dropped and i.sequence not in dropped_seqs]
+    if not kept:
         where = f" in sequence {', '.join(sequences)}" if sequences else ""
-        raise InputError(f"the database has no labelled exemplars{where} to match against")
-    tpl = one_template(infos, "labelled exemplars")
-    return tpl, [i.id for i in infos]
+        left = " left after the exclusions" if len(kept) < len(infos) else ""
+        raise InputError(f"the database has no labelled exemplars{where}{left} to match against")
+    tpl = one_template(kept, "labelled exemplars")
+    return tpl, kept
+
+
+def note_self_matches(infos, files) -> None:
+    """One line on stderr when query images are candidates' own images.
+
+    Such a query finds its own exemplar at a cost near zero, which says nothing about how well
+    the database covers new people. The images are known by the hash of their bytes, as the
+    library stores them; files that cannot be read are left to the match to report.
+    """
+    by_sha: dict[str, list] = {}
+    for info in infos:
+        by_sha.setdefault(info.image_sha256, []).append(info)
+    same: list = []
+    n_queries = 0
+    for f in dict.fromkeys(Path(f) for f in files):
+        try:
+            sha = hashlib.sha256(f.read_bytes()).hexdigest()
+        except OSError:
+            continue
+        n_queries += sha in by_sha
+        same += by_sha.get(sha, [])
+    if not same:
+        return
+    ids = sorted({i.id for i in same})
+    seqs = sorted({i.sequence for i in same if i.sequence is not None})
+    hint = " ".join(f"--exclude {i}" for i in ids[:3]) + (" ..." if len(ids) > 3 else "")
+    if seqs:
+        hint += f" (or --exclude-sequence {','.join(seqs[:3])}{',...' if len(seqs) > 3 else ''})"
+    exemplars = f"exemplar {ids[0]}" if len(ids) == 1 else f"exemplars {_id_list(ids)}"
+    if len(files) == 1:
+        what = f"the query is the image of {exemplars}, so it will match itself"
+    else:
+        what = f"{n_queries} of the queries are images of {exemplars}, which they will match"
+    them = "it" if len(ids) == 1 else "them"
+    typer.echo(f"note: {what}; add {hint} to leave {them} out", err=True)
+
+
+def _id_list(ids: list[int], most: int = 8) -> str:
+    shown = ", ".join(map(str, ids[:most]))
+    return shown + (f" and {len(ids) - most} more" if len(ids) > most else "")
 
 
 @dataclass

@@ -255,3 +255,63 @@ def test_real_tud_people_match_and_batch(capsys, shared_data, tmp_path):
     doc = json.loads(out)
     assert doc["foreground"] == "mask" and doc["template"] == "tud13"
     assert doc["exemplars_considered"] == 12
+
+
+def test_a_query_that_is_an_exemplar_is_noted_and_can_be_left_out(capsys, demo_db):
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    root, _ = demo_db
+    lib = Library(open_database(root / "db"))
+    info = lib.get(3)  # sequence walker-0
+    lib.db.dispose()
+    q = ["match", info.image_file, "--mask", info.mask_file, "--db", root / "db", "--json", *FAST]
+    code, out, err = run(capsys, *q)
+    assert code == 0, err
+    # Found by its content: one line on stderr naming the exemplar and how to leave it out.
+    assert err.count("\n") == 1 and err.startswith("note:")
+    assert "exemplar 3" in err and "--exclude 3" in err and "--exclude-sequence walker-0" in err
+    assert json.loads(out)["best"]["exemplar"] == 3
+    code, out, err = run(capsys, *q, "--exclude", "3")
+    assert code == 0, err
+    assert err == ""
+    doc = json.loads(out)
+    assert doc["exemplars_considered"] == 5 and doc["best"]["exemplar"] != 3
+    code, out, err = run(capsys, *q, "--exclude-sequence", "walker-0")
+    assert code == 0 and err == ""
+    doc = json.loads(out)
+    assert doc["exemplars_considered"] == 3
+    assert {r["exemplar"] for r in doc["runners_up"]} | {doc["best"]["exemplar"]} <= {2, 4, 6}
+    # A misspelt id or sequence is refused rather than excluding nothing.
+    code, _, err = run(capsys, *q, "--exclude", "99")
+    assert code == 1 and "no exemplar 99" in err
+    code, _, err = run(capsys, *q, "--exclude-sequence", "walker-9")
+    assert code == 1 and "walker-9" in err
+    code, _, err = run(capsys, *q, "--exclude-sequence", "walker-0,walker-1")
+    assert code == 1 and "left after the exclusions" in err
+
+
+def test_a_new_query_gets_no_note(capsys, demo_db):
+    root, _ = demo_db
+    code, _, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db", *FAST
+    )
+    assert code == 0 and err == ""
+
+
+def test_batch_queries_that_are_exemplars_are_noted_once(capsys, demo_db, tmp_path):
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    root, _ = demo_db
+    lib = Library(open_database(root / "db"))
+    a, b = lib.get(2).image_file, lib.get(5).image_file
+    lib.db.dispose()
+    results = tmp_path / "r.json"
+    code, _, err = run(
+        capsys, "match", a, b, root / "q.png", "--results", results, "--db", root / "db", *FAST
+    )
+    assert code == 0, err
+    assert err.count("\n") == 1
+    assert "2 of the queries are images of exemplars 2, 5" in err
+    assert "--exclude 2 --exclude 5" in err
