@@ -34,8 +34,17 @@ def import_coco_cmd(
     file: Annotated[Path, typer.Argument(help="COCO keypoint JSON; images relative to it.")],
     db: DbOption = None,
     template: Annotated[
-        str | None, typer.Option(help="Skeleton template (default: matched or derived).")
+        str | None,
+        typer.Option(metavar="NAME", help="Skeleton template (default: matched or derived)."),
     ] = None,
+    skip_existing: Annotated[
+        bool,
+        typer.Option(
+            "--skip-existing",
+            help="Skip people already in the database (same image, box and template) instead "
+            "of refusing them: an import can be run again after adding to its file.",
+        ),
+    ] = False,
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation.
 
@@ -51,13 +60,27 @@ def import_coco_cmd(
         typer.echo(note)
     for what, reason in report.refused:
         typer.echo(f"refused: {what}: {reason}", err=True)
+    existing = len(report.existing)
+    if existing and not skip_existing:
+        # One line, not one per person: re-running an import meets every one of them.
+        typer.echo(
+            f"refused {_people(existing)} already in the database (--skip-existing skips them)",
+            err=True,
+        )
     estimated = sum(1 for i in report.added if i.mask_estimated)
+    refused = len(report.refused) + (0 if skip_existing else existing)
+    skipped = f", skipped {existing} already in the database" if skip_existing else ""
+    added = len(report.added)
     typer.echo(
-        f"imported {len(report.added)} exemplars ({estimated} with silhouettes estimated by "
-        f"GrabCut), refused {len(report.refused)}"
+        f"imported {added} exemplar{'' if added == 1 else 's'} ({estimated} with silhouettes "
+        f"estimated by GrabCut){skipped}, refused {refused}"
     )
-    if report.refused:
+    if refused:
         raise typer.Exit(1)
+
+
+def _people(n: int) -> str:
+    return f"{n} person" if n == 1 else f"{n} people"
 
 
 def export_coco_cmd(

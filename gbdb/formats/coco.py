@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gbdb import imageio
-from gbdb.errors import GbdbError, InputError
+from gbdb.errors import DuplicateError, GbdbError, InputError
 from gbdb.formats import rle
 from gbdb.formats.labels import JointLabel
 from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template
@@ -49,8 +49,22 @@ _ANN_FIELDS = {
 
 @dataclass
 class ImportReport:
+    """What :func:`import_coco` did.
+
+    Attributes
+    ----------
+    added : the exemplars added
+    refused : (what, reason) of the people that could not be added
+    existing : (what, reason) of the people already in the database (same image, box and
+        template), not added again; kept apart from ``refused`` because re-running an import
+        meets every one of them
+    notes : how the template was chosen
+    template : its name
+    """
+
     added: list[ExemplarInfo] = field(default_factory=list)
-    refused: list[tuple[str, str]] = field(default_factory=list)  # (what, reason)
+    refused: list[tuple[str, str]] = field(default_factory=list)
+    existing: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     template: str = ""
 
@@ -184,7 +198,9 @@ def import_coco(
     """Import a COCO keypoint file, one exemplar per person annotation.
 
     Each exemplar is committed on its own; refused ones are reported with their reason and the
-    rest are added. Raises InputError only when the file itself cannot be used.
+    rest are added. People already in the database are not added again and are reported
+    apart (``ImportReport.existing``). Raises InputError only when the file itself cannot be
+    used.
     """
     path = Path(path)
     data = _load_json(path)
@@ -269,6 +285,8 @@ def import_coco(
                 original_name=im["file_name"],
             )
             report.added.append(info)
+        except DuplicateError as exc:
+            report.existing.append((what, str(exc)))
         except GbdbError as exc:
             report.refused.append((what, str(exc)))
         if progress:

@@ -1,0 +1,72 @@
+"""``gbdb import coco`` run again on the same file: one summary line, and --skip-existing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from gbdb.cli.app import main
+
+from gbdb.demo import build_demo_database
+
+
+def run(capsys, *args) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def coco_file(tmp_path_factory):
+    """A COCO file of four walkers (exported from a demo database), images beside it."""
+    root = tmp_path_factory.mktemp("import-cli")
+    lib, _, _ = build_demo_database(root / "demo", n=4)
+    lib.db.dispose()
+    assert (
+        main(["export", "coco", str(root / "coco" / "people.json"), "--db", str(root / "demo")])
+        == 0
+    )
+    return root / "coco" / "people.json"
+
+
+def test_import_again_refuses_in_one_line_or_skips(capsys, tmp_path, coco_file):
+    db = tmp_path / "db"
+    run(capsys, "init", "--db", db)
+    code, out, err = run(capsys, "import", "coco", coco_file, "--db", db)
+    assert code == 0, err
+    assert "imported 4 exemplars" in out
+    # Again: refused, but in one line that says how to skip them, not one line per person.
+    code, out, err = run(capsys, "import", "coco", coco_file, "--db", db)
+    assert code == 1
+    lines = err.splitlines()
+    assert lines == ["refused 4 people already in the database (--skip-existing skips them)"]
+    assert "imported 0 exemplars" in out and "refused 4" in out
+    code, out, err = run(capsys, "import", "coco", coco_file, "--db", db, "--skip-existing")
+    assert code == 0, err
+    assert err == ""
+    assert "imported 0 exemplars" in out and "skipped 4 already in the database" in out
+    assert "refused 0" in out
+    code, out, _ = run(capsys, "list", "--db", db, "--json")
+    assert len(json.loads(out)) == 4
+
+
+def test_skip_existing_adds_the_new_people_and_still_refuses_bad_ones(capsys, tmp_path, coco_file):
+    db = tmp_path / "db"
+    run(capsys, "init", "--db", db)
+    assert run(capsys, "import", "coco", coco_file, "--db", db)[0] == 0
+    doc = json.loads(coco_file.read_text())
+    # The same image, a person in another box: new. A person whose image is missing: refused.
+    new = dict(doc["annotations"][0], id=101, bbox=[5.0, 5.0, 60.0, 120.0])
+    new.pop("segmentation")
+    new.pop("mask_file")
+    doc["images"].append(dict(doc["images"][0], id=900, file_name="nowhere.png"))
+    bad = dict(doc["annotations"][1], id=102, image_id=900)
+    doc["annotations"] += [new, bad]
+    grown = coco_file.with_name("grown.json")
+    grown.write_text(json.dumps(doc))
+    code, out, err = run(capsys, "import", "coco", grown, "--db", db, "--skip-existing")
+    assert code == 1
+    assert [ln for ln in err.splitlines() if ln] == [
+        f"refused: nowhere.png (annotation 102): {coco_file.parent / 'nowhere.png'}: no such file"
+    ]
+    assert "imported 1 exemplar (" in out and "skipped 4 already" in out and "refused 1" in out
