@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from gbdb.cli.common import DEFAULT_WORKERS, RefineOption, WorkersOption
 
 
 def register(app: typer.Typer) -> None:
@@ -20,13 +21,13 @@ def demo(
         typer.Option("--db", help="Folder for the demo database (default: a temporary one)."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for the pictures.")] = Path("demo-out"),
-    n: Annotated[int, typer.Option(help="Number of synthetic exemplars.")] = 24,
+    exemplars: Annotated[
+        int, typer.Option("--exemplars", metavar="N", help="Synthetic walkers in the database.")
+    ] = 24,
     seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
-    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 1,
+    workers: WorkersOption = DEFAULT_WORKERS,
     as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
-    refine: Annotated[
-        str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
-    ] = "auto",
+    refine: RefineOption = "auto",
 ) -> None:
     """Build a small database of synthetic walkers, match a held-out walker, show the result.
 
@@ -40,12 +41,14 @@ def demo(
 
     from gbdb.demo import format_demo, run_demo
 
-    if n < 2:
-        raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--n")
+    if exemplars < 2:
+        raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--exemplars")
+    if workers < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--workers")
     with tempfile.TemporaryDirectory(prefix="gbdb-demo-") as tmp:
         path = db or Path(tmp) / "db"
         result = run_demo(
-            path, out, n, rng=seed, workers=max(1, workers), refine=refine_option(refine)
+            path, out, exemplars, rng=seed, workers=workers, refine=refine_option(refine)
         )
     if as_json:
         typer.echo(json.dumps(result.document, indent=2))

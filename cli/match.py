@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from gbdb.cli.common import (
+    DEFAULT_WORKERS,
     AllExemplarsOption,
     DbOption,
     NoMirrorOption,
@@ -70,7 +71,14 @@ def match(
             "GrabCut estimates the silhouette."
         ),
     ] = None,
-    top: Annotated[int, typer.Option("--top", help="Runners-up to list.")] = 5,
+    runners_up: Annotated[
+        int,
+        typer.Option(
+            "--runners-up",
+            metavar="N",
+            help="Matches after the best one to list (--top-k says how many are matched).",
+        ),
+    ] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result JSON.")] = False,
     out: Annotated[
         Path | None, typer.Option(help="Picture of the estimated joints over the query (PNG).")
@@ -79,7 +87,7 @@ def match(
         Path | None,
         typer.Option(help="Picture of exemplar and query with the correspondences (PNG)."),
     ] = None,
-    workers: WorkersOption = 2,
+    workers: WorkersOption = DEFAULT_WORKERS,
     top_k: TopKOption = None,
     all_exemplars: AllExemplarsOption = False,
     no_mirror: NoMirrorOption = False,
@@ -133,6 +141,8 @@ def match(
         raise typer.BadParameter("must be at least 1", param_hint="--top-k")
     if workers < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--workers")
+    if runners_up < 0:
+        raise typer.BadParameter("must be at least 0", param_hint="--runners-up")
     batch = coco is not None or len(images) > 1 or results is not None
     if coco is not None and images:
         raise typer.BadParameter("give query images or --coco, not both")
@@ -162,7 +172,7 @@ def match(
             _batch(job, queries, results, background, as_json)
         else:
             note_self_matches(infos, images)
-            _single(job, images[0], mask, background, box, top, as_json, out, explain)
+            _single(job, images[0], mask, background, box, runners_up, as_json, out, explain)
 
 
 def candidates(
@@ -269,7 +279,9 @@ class _Job:
         )
 
 
-def _single(job: _Job, image_path, mask, background, box, top, as_json, out, explain) -> None:
+def _single(
+    job: _Job, image_path, mask, background, box, runners_up, as_json, out, explain
+) -> None:
     from gbdb import draw, imageio
     from gbdb.report import explain_picture, format_match, match_document, result_picture
 
@@ -277,7 +289,7 @@ def _single(job: _Job, image_path, mask, background, box, top, as_json, out, exp
     m = imageio.load_mask(mask, image.shape[:2]) if mask is not None else None
     plate = imageio.load_image(background) if background is not None else None
     run = job.run(image, str(image_path), mask=m, background=plate, bbox=box)
-    doc = match_document(run, top_n=top)
+    doc = match_document(run, top_n=runners_up)
     if out is not None:
         draw.save_png(out, result_picture(run))
     if explain is not None and run.best is not None:

@@ -39,7 +39,7 @@ def test_run_demo_scores_the_match_and_draws_it(tmp_path):
 
 
 def test_demo_command_explains_itself(capsys, tmp_path):
-    code = main(["demo", "--n", "4", "--refine", "none", "--out", str(tmp_path / "pics")])
+    code = main(["demo", "--exemplars", "4", "--refine", "none", "--out", str(tmp_path / "pics")])
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "Built a database of 4 synthetic walkers" in out
@@ -49,3 +49,10 @@ def test_demo_command_explains_itself(capsys, tmp_path):
     for name in ("result.png", "explain.png", "exemplars.png"):
         assert (tmp_path / "pics" / name).is_file()
         assert f"pics/{name}" in out
+
+
+def test_demo_names_its_exemplar_count(capsys):
+    # --exemplars, not a bare --n; and at least two of them.
+    assert main(["demo", "--n", "4"]) == 2
+    assert main(["demo", "--exemplars", "1"]) == 2
+    assert "--exemplars" in capsys.readouterr().err

@@ -49,7 +49,7 @@ def test_match_prints_foreground_best_joints_and_runners_up(capsys, demo_db):
     root, _ = demo_db
     code, out, err = run(
         capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
-        "--top", "2", *FAST,
+        "--runners-up", "2", *FAST,
     )  # fmt: skip
     assert code == 0, err
     assert "foreground: the given mask" in out
@@ -64,7 +64,7 @@ def test_match_json_is_documented_shape_and_near_the_truth(capsys, demo_db):
     root, held = demo_db
     code, out, err = run(
         capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
-        "--json", "--top", "3", *FAST,
+        "--json", "--runners-up", "3", *FAST,
     )  # fmt: skip
     assert code == 0, err
     doc = json.loads(out)
@@ -315,3 +315,39 @@ def test_batch_queries_that_are_exemplars_are_noted_once(capsys, demo_db, tmp_pa
     assert err.count("\n") == 1
     assert "2 of the queries are images of exemplars 2, 5" in err
     assert "--exclude 2 --exclude 5" in err
+
+
+def test_runners_up_replaces_top(capsys, demo_db):
+    root, _ = demo_db
+    q = ["match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db", *FAST]
+    code, out, err = run(capsys, *q, "--runners-up", "0", "--json")
+    assert code == 0, err
+    assert json.loads(out)["runners_up"] == []
+    assert run(capsys, *q, "--top", "2")[0] == 2
+    assert run(capsys, *q, "--runners-up", "-1")[0] == 2
+
+
+@pytest.mark.parametrize("command", [["match"], ["eval"], ["demo"]], ids=" ".join)
+def test_one_workers_default(capsys, command):
+    from gbdb.cli.common import DEFAULT_WORKERS
+
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0
+    line = " ".join(out.split("--workers", 1)[1].split("--", 1)[0].split())
+    assert f"[default: {DEFAULT_WORKERS}]" in line
+
+
+def test_few_full_matches_stay_in_this_process(capsys, demo_db, monkeypatch):
+    """The default two workers start no pool for a handful of full matches."""
+    from gbdb.matching.retrieve import Matcher
+
+    def no_pool(self):
+        raise AssertionError("a worker pool was started")
+
+    monkeypatch.setattr(Matcher, "_get_pool", no_pool)
+    root, _ = demo_db
+    code, _, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--refine", "none", "--top-k", "3",
+    )  # fmt: skip
+    assert code == 0, err
