@@ -75,6 +75,19 @@ RefineOption = Annotated[
 ]
 
 
+MaskThresholdOption = Annotated[
+    int | None,
+    typer.Option(
+        "--mask-threshold",
+        metavar="LEVEL",
+        min=0,
+        max=255,
+        help="Read masks that are not strictly black and white (JPEG, smoothed edges, noise) "
+        "by their brightness: pixels brighter than this grey level (0-255) are the person.",
+    ),
+]
+
+
 def open_library(db: Path | None) -> Library:
     return Library(open_database(db))
 

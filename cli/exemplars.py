@@ -11,6 +11,7 @@ import numpy as np
 import typer
 from gbdb.cli.common import (
     DbOption,
+    MaskThresholdOption,
     Progress,
     SequenceOption,
     TemplateOption,
@@ -21,6 +22,7 @@ from gbdb.cli.common import (
     templates_held,
 )
 
+from gbdb import imageio
 from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.formats.labels import joints_array, read_labels
 from gbdb.skeleton import DEFAULT_TEMPLATE
@@ -75,6 +77,7 @@ def add_exemplar(
             help="Mask path pattern per image, e.g. '{dir}/../masks/{stem}-map.png'.",
         ),
     ] = None,
+    mask_threshold: MaskThresholdOption = None,
     background: Annotated[
         Path | None, typer.Option(help="Empty background plate for background subtraction.")
     ] = None,
@@ -121,6 +124,8 @@ def add_exemplar(
         raise typer.BadParameter("--mask is for one image; use --masks-like for many")
     if labels and "{" not in labels and len(paths) > 1:
         raise typer.BadParameter("--labels FILE is for one image; use a pattern with {stem}")
+    if mask_threshold is not None and mask is None and masks_like is None:
+        raise typer.BadParameter("reads --mask or --masks-like", param_hint="--mask-threshold")
     box = parse_bbox(bbox)
     held = templates_held(lib.list())
     if template is None:
@@ -137,6 +142,15 @@ def add_exemplar(
                     if mask is not None
                     else (fill_pattern(masks_like, path) if masks_like else None)
                 )
+                pixels = None
+                if box is not None or (m is not None and mask_threshold is not None):
+                    # Decoded here (and handed on) to check the box against the image, and
+                    # to read the mask by the image's size.
+                    pixels = imageio.load_image(path)
+                    if box is not None:
+                        imageio.box_in_image(box, pixels.shape)
+                    if m is not None and mask_threshold is not None:
+                        m = imageio.load_mask(m, pixels.shape[:2], mask_threshold)
                 lab = None
                 if labels:
                     lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
@@ -155,6 +169,7 @@ def add_exemplar(
                     else None,
                     template=chosen,
                     sequence=sequence,
+                    decoded=pixels,
                 )
                 added += 1
                 if len(paths) <= 5 or verbose:

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from gbdb.cli.common import (
     DbOption,
+    MaskThresholdOption,
     Progress,
     SequenceOption,
     TemplateOption,
@@ -45,6 +46,7 @@ def import_coco_cmd(
             "of refusing them: an import can be run again after adding to its file.",
         ),
     ] = False,
+    mask_threshold: MaskThresholdOption = None,
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation.
 
@@ -53,7 +55,9 @@ def import_coco_cmd(
     lib = open_library(db)
     bar = Progress("importing")
     try:
-        report = import_coco(lib, file, template=template, progress=bar)
+        report = import_coco(
+            lib, file, template=template, progress=bar, mask_threshold=mask_threshold
+        )
     finally:
         bar.close()
     for note in report.notes:

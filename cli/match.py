@@ -13,6 +13,7 @@ from gbdb.cli.common import (
     DEFAULT_WORKERS,
     AllExemplarsOption,
     DbOption,
+    MaskThresholdOption,
     NoMirrorOption,
     Progress,
     RefineOption,
@@ -61,6 +62,7 @@ def match(
     ] = None,
     db: DbOption = None,
     mask: Annotated[Path | None, typer.Option(help="The person's silhouette (one image).")] = None,
+    mask_threshold: MaskThresholdOption = None,
     background: Annotated[
         Path | None, typer.Option(help="Empty background plate: background subtraction.")
     ] = None,
@@ -154,6 +156,10 @@ def match(
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
         raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
+    if mask_threshold is not None and mask is None and coco is None:
+        raise typer.BadParameter(
+            "reads --mask or --coco's mask files", param_hint="--mask-threshold"
+        )
     refinement = refine_option(refine)
 
     library = open_library(db)
@@ -165,7 +171,7 @@ def match(
     skeleton = library.skeleton(tpl)
     k = None if all_exemplars else (-1 if top_k is None else top_k)
     with Matcher(library, params, workers=workers, refine=refinement) as matcher:
-        job = _Job(library, matcher, ids, skeleton, k, seed)
+        job = _Job(library, matcher, ids, skeleton, k, seed, mask_threshold)
         if batch:
             queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
             note_self_matches(infos, [q.image_file for q in queries])
@@ -242,7 +248,8 @@ def note_self_matches(infos, files) -> None:
     if len(files) == 1:
         what = f"the query is the image of {exemplars}, so it will match itself"
     else:
-        what = f"{n_queries} of the queries are images of {exemplars}, which they will match"
+        are, they = ("is an image", "it") if n_queries == 1 else ("are images", "they")
+        what = f"{n_queries} of the queries {are} of {exemplars}, which {they} will match"
     them = "it" if len(ids) == 1 else "them"
     typer.echo(f"note: {what}; add {hint} to leave {them} out", err=True)
 
@@ -262,6 +269,15 @@ class _Job:
     skeleton: object
     top_k: int | None
     seed: int
+    mask_threshold: int | None = None
+
+    def mask(self, query, shape: tuple[int, ...]):
+        """A batch query's silhouette, its mask file read with ``--mask-threshold`` if given."""
+        from gbdb import imageio
+
+        if self.mask_threshold is not None and query.mask_file is not None:
+            return imageio.load_mask(query.mask_file, shape[:2], self.mask_threshold)
+        return query.mask(shape)
 
     def run(self, image, name, **foreground):
         from gbdb.report import run_match
@@ -286,7 +302,11 @@ def _single(
     from gbdb.report import explain_picture, format_match, match_document, result_picture
 
     image = imageio.load_image(image_path)
-    m = imageio.load_mask(mask, image.shape[:2]) if mask is not None else None
+    if box is not None:
+        # Before the silhouette is estimated, so a box for another image (or given as corners)
+        # is named as such rather than as a failed segmentation.
+        imageio.box_in_image(box, image.shape)
+    m = imageio.load_mask(mask, image.shape[:2], job.mask_threshold) if mask is not None else None
     plate = imageio.load_image(background) if background is not None else None
     run = job.run(image, str(image_path), mask=m, background=plate, bbox=box)
     doc = match_document(run, top_n=runners_up)
@@ -318,7 +338,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
                 run = job.run(
                     image,
                     q.name,
-                    mask=q.mask(image.shape),
+                    mask=job.mask(q, image.shape),
                     background=plate if q.uses_plate else None,
                     bbox=q.bbox,
                 )

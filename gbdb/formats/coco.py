@@ -133,9 +133,11 @@ def choose_template(
     return skel, ["derived a template: " + "; ".join(notes)]
 
 
-def _annotation_mask(ann: dict, base: Path, shape: tuple[int, int]) -> np.ndarray | None:
+def _annotation_mask(
+    ann: dict, base: Path, shape: tuple[int, int], threshold: int | None = None
+) -> np.ndarray | None:
     if ann.get("mask_file"):
-        return imageio.load_mask(base / ann["mask_file"], shape)
+        return imageio.load_mask(base / ann["mask_file"], shape, threshold)
     return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
 
 
@@ -194,13 +196,15 @@ def import_coco(
     *,
     template: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    mask_threshold: int | None = None,
 ) -> ImportReport:
     """Import a COCO keypoint file, one exemplar per person annotation.
 
     Each exemplar is committed on its own; refused ones are reported with their reason and the
     rest are added. People already in the database are not added again and are reported
-    apart (``ImportReport.existing``). Raises InputError only when the file itself cannot be
-    used.
+    apart (``ImportReport.existing``). ``mask_threshold`` reads the ``mask_file`` images by
+    their brightness (:func:`gbdb.imageio.decode_mask`), for masks that are not strictly
+    binary. Raises InputError only when the file itself cannot be used.
     """
     path = Path(path)
     data = _load_json(path)
@@ -254,7 +258,7 @@ def import_coco(
                         None if vis == "absent" else float(y),
                     )
                 )
-            mask = _annotation_mask(ann, base, shape)
+            mask = _annotation_mask(ann, base, shape, mask_threshold)
             bbox = ann.get("bbox")
             if bbox is not None:
                 if not (isinstance(bbox, list) and len(bbox) == 4):

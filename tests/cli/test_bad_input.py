@@ -184,3 +184,86 @@ def test_catalog_from_a_newer_schema(populated, capsys):
     assert "7.0.0" in line
     # upgrading is refused as well, and changes nothing
     refused(capsys, populated, "db", "upgrade", match="newer")
+
+
+@pytest.mark.parametrize(
+    ("box", "match"),
+    [
+        ("1000,10,50,100", "box 1000,10,50,100 lies outside the 240 x 320 image"),
+        ("10,-500,50,100", "box 10,-500,50,100 lies outside the 240 x 320 image"),
+        ("238,10,50,100", "lies mostly outside the 240 x 320 image: only 2 x 100 pixels"),
+    ],
+    ids=["right", "above", "mostly"],
+)
+def test_box_outside_the_image(populated, capsys, walker_files, box, match):
+    img, _, _ = walker_files[1]
+    refused(capsys, populated, "add-exemplar", str(img), "--bbox", box, match=match)
+
+
+def _jpeg(path, mask):
+    ok, buf = cv2.imencode(".jpg", mask.astype(np.uint8) * 255, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    path.write_bytes(buf.tobytes())
+    return path
+
+
+def _noisy_rgb(path, mask):
+    """The mask as RGB with a few coloured and grey specks, as some annotation tools save it."""
+    rgb = np.repeat(mask[..., None].astype(np.uint8) * 255, 3, axis=2)
+    rng = np.random.default_rng(0)
+    specks = rng.random(mask.shape) < 0.002
+    rgb[specks & ~mask] = (60, 10, 10)
+    rgb[specks & mask] = (230, 230, 230)
+    return write_png(path, rgb)
+
+
+@pytest.mark.parametrize(
+    ("make", "match"), [(_jpeg, "not binary"), (_noisy_rgb, "colour mask")], ids=["jpeg", "noise"]
+)
+def test_mask_not_strictly_binary_is_refused_with_a_hint_and_read_with_a_threshold(
+    populated, capsys, tmp_path, walker_files, make, match
+):
+    img, _, fig = walker_files[1]
+    m = make(tmp_path / "mask.jpg", fig.mask)
+    line = refused(capsys, populated, "add-exemplar", str(img), "--mask", str(m), match=match)
+    assert "--mask-threshold LEVEL" in line
+    code = main(["add-exemplar", str(img), "--mask", str(m), "--mask-threshold", "128",
+                 "--db", str(populated)])  # fmt: skip
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    lib = Library(open_database(populated))
+    stored = lib.load_mask(lib.get(2))
+    lib.db.dispose()
+    iou = (stored & fig.mask).sum() / (stored | fig.mask).sum()
+    assert iou > 0.97
+
+
+def test_mask_threshold_is_a_grey_level_and_needs_a_mask(populated, capsys, walker_files):
+    img, mask, _ = walker_files[1]
+    args = ["add-exemplar", str(img), "--db", str(populated)]
+    assert main([*args, "--mask", str(mask), "--mask-threshold", "256"]) == 2
+    assert main([*args, "--bbox", "10,10,50,100", "--mask-threshold", "128"]) == 2
+
+
+def test_import_reads_jpeg_masks_with_a_threshold(capsys, tmp_path, walker_files):
+    img, _, fig = walker_files[0]
+    _jpeg(tmp_path / "m.jpg", fig.mask)
+    (tmp_path / "w.png").write_bytes(img.read_bytes())
+    coco = {
+        "images": [{"id": 1, "file_name": "w.png", "width": 240, "height": 320}],
+        "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "mask_file": "m.jpg"}],
+        "categories": [{"id": 1, "name": "person", "keypoints": ["head"]}],
+    }
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps(coco))
+    db = str(tmp_path / "db")
+    main(["init", "--db", db])
+    capsys.readouterr()
+    assert main(["import", "coco", str(f), "--db", db]) == 1
+    _, err = capsys.readouterr()
+    assert "not binary" in err and "--mask-threshold" in err
+    assert main(["import", "coco", str(f), "--db", db, "--mask-threshold", "100"]) == 0
+    out, _ = capsys.readouterr()
+    assert "imported 1 exemplar" in out

@@ -351,3 +351,25 @@ def test_few_full_matches_stay_in_this_process(capsys, demo_db, monkeypatch):
         "--refine", "none", "--top-k", "3",
     )  # fmt: skip
     assert code == 0, err
+
+
+def test_box_outside_the_query_and_a_jpeg_mask(capsys, demo_db, tmp_path):
+    import cv2
+
+    root, held = demo_db
+    db = ["--db", root / "db", *FAST]
+    code, _, err = run(capsys, "match", root / "q.png", "--bbox", "500,20,80,200", *db)
+    assert code == 1
+    assert err.strip() == "gbdb: error: box 500,20,80,200 lies outside the 240 x 320 image"
+    jpeg = tmp_path / "mask.jpg"
+    ok, buf = cv2.imencode(".jpg", held.mask.astype(np.uint8) * 255)
+    jpeg.write_bytes(buf.tobytes())
+    code, _, err = run(capsys, "match", root / "q.png", "--mask", jpeg, *db)
+    assert code == 1 and "not binary" in err and "--mask-threshold" in err
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", jpeg, "--mask-threshold", "128", "--json", *db
+    )
+    assert code == 0, err
+    assert json.loads(out)["foreground"] == "mask"
+    # Only a mask is read by the threshold.
+    assert run(capsys, "match", root / "q.png", "--mask-threshold", "128", *db)[0] == 2
