@@ -226,6 +226,7 @@ class Progress:
             self.bar = typer.progressbar(length=total, label=self.label, file=sys.stderr)
             self.bar.__enter__()
         if self.bar is not None:
+            self.bar.length = total  # a total first estimated may be corrected on the way
             self.bar.update(done - self.done)
         self.done = done
 

@@ -279,12 +279,12 @@ class _Job:
             return imageio.load_mask(query.mask_file, shape[:2], self.mask_threshold)
         return query.mask(shape)
 
-    def run(self, image, name, **foreground):
+    def run(self, image, name, progress: bool = False, **foreground):
         from gbdb.report import run_match
 
         return run_match(
             self.library,
-            self.matcher,
+            _ShowingProgress(self.matcher) if progress else self.matcher,
             image,
             self.ids,
             self.skeleton,
@@ -293,6 +293,27 @@ class _Job:
             seed=self.seed,
             **foreground,
         )
+
+
+class _ShowingProgress:
+    """The matcher with a progress bar on stderr (a terminal only) over each ranking.
+
+    Ranking a few hundred exemplars takes many seconds, most of them reading the exemplars
+    for the prefilter the first time.
+    """
+
+    def __init__(self, matcher) -> None:
+        self._matcher = matcher
+
+    def __getattr__(self, name):
+        return getattr(self._matcher, name)
+
+    def rank(self, *args, **kwargs):
+        bar = StderrProgress("matching")
+        try:
+            return self._matcher.rank(*args, progress=bar, **kwargs)
+        finally:
+            bar.close()
 
 
 def _single(
@@ -308,7 +329,7 @@ def _single(
         imageio.box_in_image(box, image.shape)
     m = imageio.load_mask(mask, image.shape[:2], job.mask_threshold) if mask is not None else None
     plate = imageio.load_image(background) if background is not None else None
-    run = job.run(image, str(image_path), mask=m, background=plate, bbox=box)
+    run = job.run(image, str(image_path), progress=True, mask=m, background=plate, bbox=box)
     doc = match_document(run, top_n=runners_up)
     if out is not None:
         draw.save_png(out, result_picture(run))
@@ -331,6 +352,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
     plate = imageio.load_image(background) if background is not None else None
     entries, docs, skipped = [], [], []
     bar = StderrProgress("matching")
+    bar(0, len(queries))  # shown from the start: the first query, reading the exemplars, is slow
     try:
         for n, q in enumerate(queries):
             try:

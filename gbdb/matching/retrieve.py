@@ -9,6 +9,7 @@ exemplar's match has its own seed.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -248,7 +249,11 @@ class Matcher:
         return self._pool
 
     def prefilter(
-        self, query: Query, exemplar_ids: list[int], top_k: int | None
+        self,
+        query: Query,
+        exemplar_ids: list[int],
+        top_k: int | None,
+        progress: Callable[[int], None] | None = None,
     ) -> list[tuple[int, bool, float]]:
         """Exemplar (and mirrored) candidates by a coarse descriptor distance, closest first.
 
@@ -256,10 +261,15 @@ class Matcher:
         point: one matrix product per exemplar, about a fiftieth of a full match. (A histogram
         of point positions was tried first and ranked far worse: it cannot tell which way a
         person faces.)
+
+        ``progress(n)`` is called before the n-th exemplar (0-based) is scored: reading the
+        exemplars from the library, the first time, is most of a cold prefilter's time.
         """
         q_unit = unit_rows(query.features.descriptors)
         scored = []
-        for eid in exemplar_ids:
+        for n, eid in enumerate(exemplar_ids):
+            if progress is not None:
+                progress(n)
             sides = (False, True) if self.params.match.mirror else (False,)
             for mirrored in sides:
                 ex = self.source.get(eid, mirrored)
@@ -280,6 +290,7 @@ class Matcher:
         *,
         top_k: int | None = -1,
         seed: int = 0,
+        progress: Callable[[int, int], None] | None = None,
     ) -> Ranking:
         """Prefilter, fully match the top K, and rank by cost.
 
@@ -288,13 +299,32 @@ class Matcher:
         exemplar_ids : the exemplars to consider (labelled ones)
         top_k : how many pass the prefilter; -1 for ``params.match.prefilter_top_k``, None for
             all.
+        progress : called as ``progress(done, total)`` while the prefilter reads the exemplars
+            (a step each) and as the full matches finish (a step each); ``total`` is their sum,
+            first as expected and then, once the prefilter is done, as it turned out.
         """
         if top_k == -1:
             top_k = self.params.match.prefilter_top_k
-        pre = self.prefilter(query, exemplar_ids, top_k)
+        n_ids = len(exemplar_ids)
+        sides = 2 if self.params.match.mirror else 1
+        expected = n_ids + (n_ids * sides if top_k is None else min(max(1, top_k), n_ids * sides))
+        step = None if progress is None else (lambda n: progress(n, expected))
+        pre = self.prefilter(query, exemplar_ids, top_k, step)
         items = [(eid, mir) for eid, mir, _ in pre]
-        if self.workers == 1 or len(items) < 4:
+        total = n_ids + len(items)
+        if progress is not None:
+            progress(n_ids, total)
+        in_process = self.workers == 1 or len(items) < 4
+        if in_process and progress is None:
             results = _match_items(self.source, query, items, self.params, seed, self.refine)
+        elif in_process:
+            results = []
+            with _one_blas_thread():
+                for k, item in enumerate(items):
+                    results += _match_items_unlimited(
+                        self.source, query, [item], self.params, seed, self.refine
+                    )
+                    progress(n_ids + k + 1, total)
         else:
             pool = self._get_pool()
             n_chunks = min(len(items), self.workers * 3)
@@ -304,6 +334,8 @@ class Matcher:
             for chunk, fut in zip(chunks, futures, strict=True):
                 for item, r in zip(chunk, fut.result(), strict=True):
                     got[item] = r
+                if progress is not None:
+                    progress(n_ids + len(got), total)
             results = [got[it] for it in items]
         results.sort(key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
         estimate = None

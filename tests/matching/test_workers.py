@@ -57,3 +57,18 @@ def test_one_and_two_workers_agree_with_refinement(small_db):
     one, two = _rank(lib, query, pool, 4, "chains")
     assert len(one.results) == 4
     _assert_same(one, two)
+
+
+def test_progress_counts_the_prefilter_then_the_full_matches(small_db):
+    lib, query, pool = small_db
+    ids = [i.id for i in lib.list()]
+    pool.refine = None
+    plain = pool.rank(query, ids, top_k=6, seed=5)
+    for matcher in (Matcher(lib, workers=1), pool):
+        calls: list[tuple[int, int]] = []
+        ranked = matcher.rank(query, ids, top_k=6, seed=5, progress=lambda *a, c=calls: c.append(a))
+        # 4 exemplars read by the prefilter, then 6 full matches; the same ranking as without.
+        assert calls[0] == (0, 10) and calls[-1] == (10, 10)
+        assert [d for d, _ in calls] == sorted(d for d, _ in calls)
+        assert ranked.fully_matched == plain.fully_matched
+        assert [r.cost for r in ranked.results] == pytest.approx([r.cost for r in plain.results])
