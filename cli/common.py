@@ -2,21 +2,125 @@
 
 from __future__ import annotations
 
+import inspect
+import re
 import sys
+import textwrap
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand
 
 from gbdb.errors import InputError, NotFoundError
 from gbdb.params import DEFAULT
 from gbdb.store.database import Database, open_database, resolve_db_path
 from gbdb.store.library import ExemplarInfo, Library
 
+# -- help ------------------------------------------------------------------------------------------
+# Help is click's plain layout: flags shown bare, arguments by their metavar, paragraphs rewrapped
+# to the terminal (a paragraph that starts with a \b line is kept as written). Typer's rich panels
+# showed every flag with a <bool> type it does not take and kept the docstrings' line breaks,
+# so the text broke raggedly at 80 columns. Lines break at spaces only: a hyphen inside a flag
+# or a path (--top-k, ./gbdb-data) is no place to break.
+HELP_SETTINGS = {"help_option_names": ["-h", "--help"]}
+
+
+def command_group(help: str) -> typer.Typer:
+    """A group of commands (``gbdb import``, ``gbdb db``) with the plain help."""
+    return typer.Typer(
+        help=help, rich_markup_mode=None, no_args_is_help=True, context_settings=HELP_SETTINGS
+    )
+
+
+def add_command(app: typer.Typer, name: str, function) -> None:
+    """Register ``function`` as ``gbdb ... name``."""
+    app.command(name, cls=Command)(function)
+
+
+def _argument_metavar(param) -> str:
+    name = param.metavar or param.name.upper()
+    return name + ("..." if param.nargs != 1 else "")
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    """Lines of at most ``width`` characters: paragraphs rewrapped, ``\b`` ones kept."""
+    lines: list[str] = []
+    for k, para in enumerate(text.split("\n\n")):
+        if k:
+            lines.append("")
+        if para.startswith("\b\n"):
+            lines += para[2:].splitlines()
+        else:
+            # A bracketed note ("[default: 8]") stays on one line: its spaces are held apart.
+            text = re.sub(
+                r"\[[^\]]{1,40}\]", lambda m: m[0].replace(" ", "\0"), " ".join(para.split())
+            )
+            wrapped = textwrap.wrap(text, width, break_on_hyphens=False, break_long_words=False)
+            lines += [line.replace("\0", " ") for line in wrapped]
+    return lines
+
+
+class Command(TyperCommand):
+    """A command with gbdb's help: the usage line and the argument list name each argument by
+    its metavar (``IMAGE...`` when required, ``[ID]...`` when not), and text wraps at spaces."""
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name == "argument":
+                name = _argument_metavar(param)
+                pieces.append(name if param.required else f"[{name}]")
+        return pieces
+
+    def format_help_text(self, ctx, formatter) -> None:
+        text = inspect.cleandoc(self.help or "").partition("\f")[0]
+        if text:
+            formatter.write_paragraph()
+            with formatter.indentation():
+                indent = " " * formatter.current_indent
+                width = formatter.width - formatter.current_indent
+                for line in _wrap(text, width):
+                    formatter.write(f"{indent}{line}".rstrip() + "\n")
+
+    def format_options(self, ctx, formatter) -> None:
+        args, opts = [], []
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is None:
+                continue
+            if param.param_type_name == "argument":
+                args.append((_argument_metavar(param), param.help or ""))
+            else:
+                opts.append(record)
+        for title, rows in (("Arguments", args), ("Options", opts)):
+            if rows:
+                with formatter.section(title):
+                    _write_rows(formatter, rows)
+
+
+def _write_rows(formatter, rows: list[tuple[str, str]], col_max: int = 30) -> None:
+    """A definition list as click writes one, wrapped by :func:`_wrap`."""
+    indent = formatter.current_indent
+    first = min(max(len(term) for term, _ in rows), col_max) + 2
+    width = max(formatter.width - indent - first, 20)
+    for term, text in rows:
+        lines = _wrap(text, width) or [""]
+        if len(term) <= first - 2:
+            formatter.write(f"{'':>{indent}}{term:<{first}}{lines[0]}".rstrip() + "\n")
+            rest = lines[1:]
+        else:
+            formatter.write(f"{'':>{indent}}{term}\n")
+            rest = lines
+        for line in rest:
+            formatter.write(f"{'':>{indent + first}}{line}".rstrip() + "\n")
+
+
 DbOption = Annotated[
     Path | None,
     typer.Option(
         "--db",
+        metavar="DIR",
         help="Database folder (default: $GBDB_DB, else ./gbdb-data).",
         envvar="GBDB_DB",
         show_envvar=True,
@@ -61,6 +165,7 @@ TopKOption = Annotated[
     int | None,
     typer.Option(
         "--top-k",
+        metavar="N",
         help=f"Exemplars kept by the prefilter (default {DEFAULT.match.prefilter_top_k}).",
     ),
 ]
@@ -71,7 +176,8 @@ NoMirrorOption = Annotated[
     bool, typer.Option("--no-mirror", help="Do not also try each exemplar mirrored.")
 ]
 RefineOption = Annotated[
-    str, typer.Option(help="Refinement: auto (chains when installed), chains or none.")
+    str,
+    typer.Option(metavar="MODE", help="Refinement: auto (chains when installed), chains or none."),
 ]
 
 
@@ -83,7 +189,7 @@ MaskThresholdOption = Annotated[
         min=0,
         max=255,
         help="Read masks that are not strictly black and white (JPEG, smoothed edges, noise) "
-        "by their brightness: pixels brighter than this grey level (0-255) are the person.",
+        "by their brightness: pixels brighter than this grey level are the person.",
     ),
 ]
 

@@ -8,23 +8,27 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DEFAULT_WORKERS, RefineOption, WorkersOption
+from gbdb.cli.common import DEFAULT_WORKERS, RefineOption, WorkersOption, add_command
 
 
 def register(app: typer.Typer) -> None:
-    app.command("demo")(demo)
+    add_command(app, "demo", demo)
 
 
 def demo(
     db: Annotated[
         Path | None,
-        typer.Option("--db", help="Folder for the demo database (default: a temporary one)."),
+        typer.Option(
+            "--db", metavar="DIR", help="Folder for the demo database (default: a temporary one)."
+        ),
     ] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the pictures.")] = Path("demo-out"),
+    out: Annotated[Path, typer.Option(metavar="DIR", help="Folder for the pictures.")] = Path(
+        "demo-out"
+    ),
     exemplars: Annotated[
         int, typer.Option("--exemplars", metavar="N", help="Synthetic walkers in the database.")
     ] = 24,
-    seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed of the synthetic figures.")] = 0,
     workers: WorkersOption = DEFAULT_WORKERS,
     as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
     refine: RefineOption = "auto",
@@ -35,6 +39,7 @@ def demo(
     joint is from the truth, and writes result.png (the estimated skeleton on the held-out
     walker) and explain.png (exemplar and query with the matched points).
 
+    \b
     Example: gbdb demo --out demo-out
     """
     from gbdb.cli.match import refine_option

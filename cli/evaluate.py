@@ -16,6 +16,7 @@ from gbdb.cli.common import (
     TemplateOption,
     TopKOption,
     WorkersOption,
+    add_command,
     one_template,
     open_library,
     select_exemplars,
@@ -26,42 +27,48 @@ from gbdb.errors import InputError
 
 
 def register(app: typer.Typer) -> None:
-    app.command("eval")(evaluate_command)
+    add_command(app, "eval", evaluate_command)
 
 
 def evaluate_command(
     db: DbOption = None,
     per_sequence: Annotated[
-        int, typer.Option("--per-sequence", help="Exemplar frames per other sequence.")
+        int, typer.Option("--per-sequence", metavar="N", help="Exemplar frames per other sequence.")
     ] = 8,
-    sequences: Annotated[int, typer.Option(help="Other sequences drawn per query.")] = 7,
+    sequences: Annotated[
+        int, typer.Option(metavar="N", help="Other sequences drawn per query.")
+    ] = 7,
     all_others: Annotated[
         bool,
         typer.Option("--all", help="Every image of another sequence is an exemplar (PARSE)."),
     ] = False,
     template: TemplateOption = None,
     sequence: QuerySequenceOption = None,
-    seed: Annotated[int, typer.Option(help="Seed of the exemplar draw and the matching.")] = 0,
+    seed: Annotated[
+        int, typer.Option(metavar="N", help="Seed of the exemplar draw and the matching.")
+    ] = 0,
     draws: Annotated[
         int,
         typer.Option(
+            metavar="N",
             help="Exemplar draws to pool, seeds --seed, --seed + 1, ...: one draw's mean moves "
-            "with its seed by tenths of a pixel."
+            "with its seed by tenths of a pixel.",
         ),
     ] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     foreground: Annotated[
         str,
         typer.Option(
+            metavar="KIND",
             help="Query foreground: mask (the stored silhouette), grabcut (from the person's "
-            "box enlarged by 10 %) or none."
+            "box enlarged by 10 %) or none.",
         ),
     ] = "mask",
     workers: WorkersOption = DEFAULT_WORKERS,
     top_k: TopKOption = None,
     all_exemplars: AllExemplarsOption = False,
     max_queries: Annotated[
-        int | None, typer.Option("--max-queries", help="Stop after this many queries.")
+        int | None, typer.Option("--max-queries", metavar="N", help="Stop after this many queries.")
     ] = None,
     side_swap: Annotated[
         bool | None,
@@ -75,7 +82,7 @@ def evaluate_command(
     no_mirror: NoMirrorOption = False,
     refine: RefineOption = "auto",
 ) -> None:
-    """Run the evaluation protocol of Chen et al. and print the error table.
+    """Run the paper's evaluation protocol (Chen et al.) and print the error table.
 
     Each labelled exemplar in turn is the query, matched against min(per-sequence, length)
     frames of each of --sequences seeded random other sequences (never its own). The table
@@ -83,6 +90,7 @@ def evaluate_command(
     Table 1), the mean as a percentage of the person's height, PCK at 0.05 and 0.1 of the
     height, and a bootstrap 95 % interval of the mean.
 
+    \b
     Example: gbdb eval --db tud-db --per-sequence 8 --sequences 7 --max-queries 20
     """
     from gbdb.cli.match import StderrProgress, refine_option

@@ -15,6 +15,7 @@ from gbdb.cli.common import (
     Progress,
     SequenceOption,
     TemplateOption,
+    add_command,
     open_library,
     parse_bbox,
     select_exemplars,
@@ -31,10 +32,10 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
 
 def register(app: typer.Typer) -> None:
-    app.command("add-exemplar")(add_exemplar)
-    app.command("list")(list_exemplars)
-    app.command("show")(show)
-    app.command("rm")(rm)
+    add_command(app, "add-exemplar", add_exemplar)
+    add_command(app, "list", list_exemplars)
+    add_command(app, "show", show)
+    add_command(app, "rm", rm)
 
 
 def expand_images(items: list[str]) -> list[Path]:
@@ -67,32 +68,43 @@ def fill_pattern(pattern: str, image: Path) -> Path:
 
 
 def add_exemplar(
-    images: Annotated[list[str], typer.Argument(help="Image files, folders or globs.")],
+    images: Annotated[
+        list[str], typer.Argument(metavar="IMAGE", help="Image files, folders or globs.")
+    ],
     db: DbOption = None,
-    mask: Annotated[Path | None, typer.Option(help="Silhouette mask (one image).")] = None,
+    mask: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="Silhouette mask (one image).")
+    ] = None,
     masks_like: Annotated[
         str | None,
         typer.Option(
             "--masks-like",
+            metavar="PATTERN",
             help="Mask path pattern per image, e.g. '{dir}/../masks/{stem}-map.png'.",
         ),
     ] = None,
     mask_threshold: MaskThresholdOption = None,
     background: Annotated[
-        Path | None, typer.Option(help="Empty background plate for background subtraction.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Empty background plate for background subtraction."),
     ] = None,
     bbox: Annotated[
         str | None,
         typer.Option(
+            metavar="X,Y,W,H",
             help="Person box x,y,w,h, drawn about 10 % larger than the person each side "
-            "(GrabCut estimates the silhouette)."
+            "(GrabCut estimates the silhouette).",
         ),
     ] = None,
     labels: Annotated[
         str | None,
-        typer.Option(help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."),
+        typer.Option(
+            metavar="FILE", help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."
+        ),
     ] = None,
-    sequence: Annotated[str | None, typer.Option(help="Sequence (recording) name.")] = None,
+    sequence: Annotated[
+        str | None, typer.Option(metavar="NAME", help="Sequence (recording) name.")
+    ] = None,
     template: Annotated[
         str | None,
         typer.Option(
@@ -111,7 +123,8 @@ def add_exemplar(
     Each image is committed on its own; refused ones are listed with their reason and the exit
     code is 1 if any was refused.
 
-    Example: gbdb add-exemplar frames/ --masks-like '{dir}/../masks/{stem}-map.png'
+    \b
+    Example: gbdb add-exemplar frames/ --masks-like '{dir}/{stem}-mask.png'
     """
     given = sum(x is not None for x in (mask, masks_like, background))
     if given > 1:
@@ -207,6 +220,7 @@ def list_exemplars(
 ) -> None:
     """List the exemplars.
 
+    \b
     Example: gbdb list --json
     """
     lib = open_library(db)
@@ -237,15 +251,17 @@ def list_exemplars(
 
 
 def show(
-    exemplar_id: Annotated[int, typer.Argument(help="Exemplar id.")],
+    exemplar_id: Annotated[int, typer.Argument(metavar="ID", help="Exemplar id.")],
     db: DbOption = None,
     out: Annotated[
-        Path | None, typer.Option(help="Write a picture: joints, limbs and part masks.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Write a picture: joints, limbs and part masks."),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="JSON output.")] = False,
 ) -> None:
     """Show one exemplar's details, and draw it with --out.
 
+    \b
     Example: gbdb show 3 --out exemplar3.png
     """
     from gbdb import draw
@@ -282,7 +298,7 @@ def show(
 
 def rm(
     exemplar_ids: Annotated[
-        list[int] | None, typer.Argument(help="Exemplar ids.", show_default=False)
+        list[int] | None, typer.Argument(metavar="ID", help="Exemplar ids.", show_default=False)
     ] = None,
     db: DbOption = None,
     template: TemplateOption = None,
@@ -291,6 +307,7 @@ def rm(
 ) -> None:
     """Remove exemplars: the ids given, or all of a sequence or template (asks first unless --yes).
 
+    \b
     Example: gbdb rm 4 5 --yes
     Example: gbdb rm --sequence walk-01
     """

@@ -12,6 +12,8 @@ from gbdb.cli.common import (
     Progress,
     SequenceOption,
     TemplateOption,
+    add_command,
+    command_group,
     one_template,
     open_library,
     select_exemplars,
@@ -23,16 +25,18 @@ from gbdb.formats.coco import export_coco, import_coco
 
 
 def register(app: typer.Typer) -> None:
-    imp = typer.Typer(help="Import exemplars.\n\nExample: gbdb import coco people.json")
-    imp.command("coco")(import_coco_cmd)
-    exp = typer.Typer(help="Export exemplars.\n\nExample: gbdb export coco out/people.json")
-    exp.command("coco")(export_coco_cmd)
+    imp = command_group("Import exemplars.\n\nExample: gbdb import coco people.json")
+    add_command(imp, "coco", import_coco_cmd)
+    exp = command_group("Export exemplars.\n\nExample: gbdb export coco out/people.json")
+    add_command(exp, "coco", export_coco_cmd)
     app.add_typer(imp, name="import")
     app.add_typer(exp, name="export")
 
 
 def import_coco_cmd(
-    file: Annotated[Path, typer.Argument(help="COCO keypoint JSON; images relative to it.")],
+    file: Annotated[
+        Path, typer.Argument(metavar="FILE", help="COCO keypoint JSON; images relative to it.")
+    ],
     db: DbOption = None,
     template: Annotated[
         str | None,
@@ -50,6 +54,7 @@ def import_coco_cmd(
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation.
 
+    \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
     """
     lib = open_library(db)
@@ -88,7 +93,9 @@ def _people(n: int) -> str:
 
 
 def export_coco_cmd(
-    out: Annotated[Path, typer.Argument(help="Output JSON; images and masks go beside it.")],
+    out: Annotated[
+        Path, typer.Argument(metavar="FILE", help="Output JSON; images and masks go beside it.")
+    ],
     db: DbOption = None,
     template: TemplateOption = None,
     sequence: SequenceOption = None,
@@ -97,6 +104,7 @@ def export_coco_cmd(
     edited part masks). One file holds one template: --template chooses it when the database
     holds several.
 
+    \b
     Example: gbdb export coco export/people.json
     """
     lib = open_library(db)

@@ -15,6 +15,7 @@ from gbdb.cli.common import (
     DbOption,
     SequenceOption,
     TemplateOption,
+    add_command,
     open_library,
     select_exemplars,
     split_names,
@@ -25,7 +26,7 @@ from gbdb.formats.labels import VISIBILITIES, JointLabel, Labels, read_labels
 
 
 def register(app: typer.Typer) -> None:
-    app.command("label")(label)
+    add_command(app, "label", label)
 
 
 def parse_joint_option(text: str) -> JointLabel:
@@ -122,7 +123,7 @@ def _open_browser(url: str) -> bool:
 
 def label(
     ids: Annotated[
-        list[int] | None, typer.Argument(help="Exemplar ids to label (default: all).")
+        list[int] | None, typer.Argument(metavar="ID", help="Exemplar ids to label (default: all).")
     ] = None,
     db: DbOption = None,
     unlabeled: Annotated[
@@ -134,19 +135,27 @@ def label(
         list[str] | None,
         typer.Option(
             "--joint",
+            metavar="NAME=X,Y",
             help="Set one joint without the page: NAME=X,Y[,visible|occluded] or NAME=absent "
             "(repeat; other joints are kept).",
         ),
     ] = None,
     labels: Annotated[
         Path | None,
-        typer.Option(help="Set joints and part masks from a labels JSON file (gbdb-labels)."),
+        typer.Option(
+            metavar="FILE", help="Set joints and part masks from a labels JSON file (gbdb-labels)."
+        ),
     ] = None,
     host: Annotated[
         str,
-        typer.Option(help="Interface to serve on; another than 127.0.0.1 shares the page."),
+        typer.Option(
+            metavar="ADDRESS",
+            help="Interface to serve on; another than 127.0.0.1 shares the page.",
+        ),
     ] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="Port (default: a free one).")] = 0,
+    port: Annotated[
+        int, typer.Option(metavar="N", help="Port (default: a free one).", show_default=False)
+    ] = 0,
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="Print the address, do not open a browser.")
     ] = False,
@@ -158,6 +167,7 @@ def label(
     it in the browser; ctrl-c stops it (a save under way finishes first).
     With --joint or --labels, sets the labels of one exemplar and exits.
 
+    \b
     Example: gbdb label --unlabeled
     Example: gbdb label 3 --joint head=120,44 --joint left_knee=101,230,occluded
     """

@@ -5,23 +5,24 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, db_path, open_library
+from gbdb.cli.common import DbOption, Progress, add_command, command_group, db_path, open_library
 
 from gbdb.store.database import Database, init_database
 
 
 def register(app: typer.Typer) -> None:
-    app.command("init")(init)
-    app.command("check")(check)
-    app.command("reindex")(reindex)
-    dbapp = typer.Typer(help="Catalog schema maintenance.\n\nExample: gbdb db upgrade --db team-db")
-    dbapp.command("upgrade")(upgrade)
+    add_command(app, "init", init)
+    add_command(app, "check", check)
+    add_command(app, "reindex", reindex)
+    dbapp = command_group("Catalog schema maintenance.\n\nExample: gbdb db upgrade --db team-db")
+    add_command(dbapp, "upgrade", upgrade)
     app.add_typer(dbapp, name="db")
 
 
 def init(db: DbOption = None) -> None:
     """Create a database folder (or bring an existing one's schema up to date).
 
+    \b
     Example: gbdb init --db my-exemplars
     """
     path = db_path(db)
@@ -41,6 +42,7 @@ def check(
 ) -> None:
     """Verify that every exemplar has its files and no file is left over.
 
+    \b
     Example: gbdb check --repair
     """
     lib = open_library(db)
@@ -66,6 +68,7 @@ def reindex(
 ) -> None:
     """Recompute descriptors of exemplars whose descriptors use other parameters (resumable).
 
+    \b
     Example: gbdb reindex
     """
     lib = open_library(db)
@@ -81,6 +84,7 @@ def reindex(
 def upgrade(db: DbOption = None) -> None:
     """Apply schema migrations to the catalog; your data is kept.
 
+    \b
     Example: gbdb db upgrade --db my-exemplars
     """
     database = Database(db_path(db), check_schema=False)

@@ -21,6 +21,7 @@ from gbdb.cli.common import (
     TemplateOption,
     TopKOption,
     WorkersOption,
+    add_command,
     one_template,
     open_library,
     parse_bbox,
@@ -32,7 +33,7 @@ from gbdb.errors import GbdbError, InputError, NotFoundError
 
 
 def register(app: typer.Typer) -> None:
-    app.command("match")(match)
+    add_command(app, "match", match)
 
 
 def StderrProgress(label: str) -> Progress:  # noqa: N802 (kept as the name callers use)
@@ -57,20 +58,26 @@ def match(
     images: Annotated[
         list[Path] | None,
         typer.Argument(
-            help="Query image(s); several (or --coco) need --results.", show_default=False
+            metavar="IMAGE",
+            help="Query image(s); several (or --coco) need --results.",
+            show_default=False,
         ),
     ] = None,
     db: DbOption = None,
-    mask: Annotated[Path | None, typer.Option(help="The person's silhouette (one image).")] = None,
+    mask: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="The person's silhouette (one image).")
+    ] = None,
     mask_threshold: MaskThresholdOption = None,
     background: Annotated[
-        Path | None, typer.Option(help="Empty background plate: background subtraction.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Empty background plate: background subtraction."),
     ] = None,
     bbox: Annotated[
         str | None,
         typer.Option(
+            metavar="X,Y,W,H",
             help="Person box x,y,w,h, drawn about 10 % larger than the person each side: "
-            "GrabCut estimates the silhouette."
+            "GrabCut estimates the silhouette.",
         ),
     ] = None,
     runners_up: Annotated[
@@ -83,11 +90,14 @@ def match(
     ] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result JSON.")] = False,
     out: Annotated[
-        Path | None, typer.Option(help="Picture of the estimated joints over the query (PNG).")
+        Path | None,
+        typer.Option(metavar="FILE", help="Picture of the estimated joints over the query (PNG)."),
     ] = None,
     explain: Annotated[
         Path | None,
-        typer.Option(help="Picture of exemplar and query with the correspondences (PNG)."),
+        typer.Option(
+            metavar="FILE", help="Picture of exemplar and query with the correspondences (PNG)."
+        ),
     ] = None,
     workers: WorkersOption = DEFAULT_WORKERS,
     top_k: TopKOption = None,
@@ -111,14 +121,18 @@ def match(
     ] = None,
     results: Annotated[
         Path | None,
-        typer.Option(help="Write COCO keypoint results of every query to this JSON file."),
+        typer.Option(
+            metavar="FILE", help="Write COCO keypoint results of every query to this JSON file."
+        ),
     ] = None,
     coco: Annotated[
         Path | None,
-        typer.Option(help="Queries from a COCO file: its images, ids, boxes and masks."),
+        typer.Option(
+            metavar="FILE", help="Queries from a COCO file: its images, ids, boxes and masks."
+        ),
     ] = None,
     refine: RefineOption = "auto",
-    seed: Annotated[int, typer.Option(help="Seed of the sampling and RANSAC.")] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed of the sampling and RANSAC.")] = 0,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.
 
@@ -126,7 +140,8 @@ def match(
     and confidence, and the runners-up. With --results (several images, or --coco) writes COCO
     keypoint results instead, one per person.
 
-    Example: gbdb match person.png --mask person-mask.png --out result.png --explain corr.png
+    \b
+    Example: gbdb match me.png --mask me-mask.png --out pose.png --explain why.png
     """
     from gbdb.matching.retrieve import Matcher
     from gbdb.params import DEFAULT

@@ -145,3 +145,49 @@ def test_gbdb_script_runs_as_a_process(tmp_path):
     )
     assert proc.returncode == 1
     assert proc.stderr.startswith("gbdb: error:")
+
+
+def _registered(group=None, path=()):
+    """Every command the gbdb app registers, as its words (``["import", "coco"]``)."""
+    import typer
+    from gbdb.cli.app import app
+
+    group = typer.main.get_command(app) if group is None else group
+    for name, cmd in sorted(group.commands.items()):
+        if getattr(cmd, "commands", None):
+            yield from _registered(cmd, (*path, name))
+        else:
+            yield [*path, name]
+
+
+#: The path pattern fields of --masks-like and --labels: braces that are the syntax itself.
+PATTERN_FIELDS = ("{dir}", "{stem}", "{name}", "{ext}")
+
+
+def test_the_expected_commands_are_the_registered_ones():
+    assert sorted(_registered()) == sorted(EXPECTED_COMMANDS)
+
+
+@pytest.mark.parametrize("command", list(_registered()), ids=" ".join)
+def test_help_renders_flags_bare_and_fits_80_columns(capsys, monkeypatch, command):
+    monkeypatch.setenv("COLUMNS", "80")
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0
+    assert "<bool>" not in out
+    braces = out
+    for field in PATTERN_FIELDS:
+        braces = braces.replace(field, "")
+    assert "{" not in braces, [ln for ln in out.splitlines() if "{" in ln]
+    long = [ln for ln in out.splitlines() if len(ln) > 80]
+    assert not long, long
+    # Arguments are named by a metavar in capitals, required ones without brackets.
+    usage = out.splitlines()[0]
+    assert usage.startswith(f"Usage: gbdb {' '.join(command)} [OPTIONS]")
+    assert usage.split("[OPTIONS]")[1].upper() == usage.split("[OPTIONS]")[1]
+
+
+def test_a_flag_is_shown_and_taken_as_a_flag(capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("COLUMNS", "80")
+    _, out, _ = run(capsys, "list", "--help")
+    assert any(ln.split()[:2] == ["--json", "JSON"] for ln in out.splitlines())
+    assert run(capsys, "list", "--db", str(tmp_path / "x"), "--json", "true")[0] == 2
