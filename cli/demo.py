@@ -8,22 +8,28 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import RefineOption
+from gbdb.cli.common import DEFAULT_WORKERS, RefineOption, WorkersOption, add_command
 
 
 def register(app: typer.Typer) -> None:
-    app.command("demo")(demo)
+    add_command(app, "demo", demo)
 
 
 def demo(
     db: Annotated[
         Path | None,
-        typer.Option("--db", help="Folder for the demo database (default: a temporary one)."),
+        typer.Option(
+            "--db", metavar="DIR", help="Folder for the demo database (default: a temporary one)."
+        ),
     ] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the pictures.")] = Path("demo-out"),
-    n: Annotated[int, typer.Option(help="Number of synthetic exemplars.")] = 24,
-    seed: Annotated[int, typer.Option(help="Seed of the synthetic figures.")] = 0,
-    workers: Annotated[int, typer.Option(help="Processes for the full matches.")] = 1,
+    out: Annotated[Path, typer.Option(metavar="DIR", help="Folder for the pictures.")] = Path(
+        "demo-out"
+    ),
+    exemplars: Annotated[
+        int, typer.Option("--exemplars", metavar="N", help="Synthetic walkers in the database.")
+    ] = 24,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed of the synthetic figures.")] = 0,
+    workers: WorkersOption = DEFAULT_WORKERS,
     as_json: Annotated[bool, typer.Option("--json", help="Print the match result JSON.")] = False,
     refine: RefineOption = None,
 ) -> None:
@@ -33,22 +39,25 @@ def demo(
     joint is from the truth, and writes result.png (the estimated skeleton on the held-out
     walker) and explain.png (exemplar and query with the matched points).
 
+    \b
     Example: gbdb demo --out demo-out
     """
     from gbdb.cli.common import match_settings
 
     from gbdb.demo import format_demo, run_demo
 
-    if n < 2:
-        raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--n")
+    if exemplars < 2:
+        raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--exemplars")
+    if workers < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--workers")
     with tempfile.TemporaryDirectory(prefix="gbdb-demo-") as tmp:
         path = db or Path(tmp) / "db"
         result = run_demo(
             path,
             out,
-            n,
+            exemplars,
             rng=seed,
-            workers=max(1, workers),
+            workers=workers,
             params=match_settings("demo", refine=refine),
         )
     if as_json:

@@ -9,21 +9,34 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library, parse_bbox
+from gbdb.cli.common import (
+    DbOption,
+    MaskThresholdOption,
+    Progress,
+    SequenceOption,
+    TemplateOption,
+    add_command,
+    open_library,
+    parse_bbox,
+    chosen_exemplars,
+    split_names,
+    templates_held,
+)
 
-from gbdb import pipeline
-from gbdb.errors import GbdbError, InputError
+from gbdb import imageio, pipeline
+from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.formats.labels_json import read_labels
 from gbdb.joints import joints_array
+from gbdb.skeleton import DEFAULT_TEMPLATE
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
 
 def register(app: typer.Typer) -> None:
-    app.command("add-exemplar")(add_exemplar)
-    app.command("list")(list_exemplars)
-    app.command("show")(show)
-    app.command("rm")(rm)
+    add_command(app, "add-exemplar", add_exemplar)
+    add_command(app, "list", list_exemplars)
+    add_command(app, "show", show)
+    add_command(app, "rm", rm)
 
 
 def expand_images(items: list[str]) -> list[Path]:
@@ -56,32 +69,52 @@ def fill_pattern(pattern: str, image: Path) -> Path:
 
 
 def add_exemplar(
-    images: Annotated[list[str], typer.Argument(help="Image files, folders or globs.")],
+    images: Annotated[
+        list[str], typer.Argument(metavar="IMAGE", help="Image files, folders or globs.")
+    ],
     db: DbOption = None,
-    mask: Annotated[Path | None, typer.Option(help="Silhouette mask (one image).")] = None,
+    mask: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="Silhouette mask (one image).")
+    ] = None,
     masks_like: Annotated[
         str | None,
         typer.Option(
             "--masks-like",
+            metavar="PATTERN",
             help="Mask path pattern per image, e.g. '{dir}/../masks/{stem}-map.png'.",
         ),
     ] = None,
+    mask_threshold: MaskThresholdOption = None,
     background: Annotated[
-        Path | None, typer.Option(help="Empty background plate for background subtraction.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Empty background plate for background subtraction."),
     ] = None,
     bbox: Annotated[
         str | None,
         typer.Option(
+            metavar="X,Y,W,H",
             help="Person box x,y,w,h, drawn about 10 % larger than the person each side "
-            "(GrabCut estimates the silhouette)."
+            "(GrabCut estimates the silhouette).",
         ),
     ] = None,
     labels: Annotated[
         str | None,
-        typer.Option(help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."),
+        typer.Option(
+            metavar="FILE", help="Labels JSON (gbdb-labels format); a pattern with {stem} for many."
+        ),
     ] = None,
-    sequence: Annotated[str | None, typer.Option(help="Sequence (recording) name.")] = None,
-    template: Annotated[str, typer.Option(help="Skeleton template.")] = "default14",
+    sequence: Annotated[
+        str | None, typer.Option(metavar="NAME", help="Sequence (recording) name.")
+    ] = None,
+    template: Annotated[
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            help=f"Skeleton template (default: the database's, when all its exemplars share "
+            f"one, else {DEFAULT_TEMPLATE}).",
+            show_default=False,
+        ),
+    ] = None,
     verbose: Annotated[
         bool, typer.Option("--verbose", "-v", help="Print every added exemplar.")
     ] = False,
@@ -91,7 +124,8 @@ def add_exemplar(
     Each image is committed on its own; refused ones are listed with their reason and the exit
     code is 1 if any was refused.
 
-    Example: gbdb add-exemplar frames/ --masks-like '{dir}/../masks/{stem}-map.png'
+    \b
+    Example: gbdb add-exemplar frames/ --masks-like '{dir}/{stem}-mask.png'
     """
     given = sum(x is not None for x in (mask, masks_like, background))
     if given > 1:
@@ -104,7 +138,13 @@ def add_exemplar(
         raise typer.BadParameter("--mask is for one image; use --masks-like for many")
     if labels and "{" not in labels and len(paths) > 1:
         raise typer.BadParameter("--labels FILE is for one image; use a pattern with {stem}")
+    if mask_threshold is not None and mask is None and masks_like is None:
+        raise typer.BadParameter("reads --mask or --masks-like", param_hint="--mask-threshold")
     box = parse_bbox(bbox)
+    held = templates_held(lib.list())
+    if template is None:
+        template = next(iter(held)) if len(held) == 1 else DEFAULT_TEMPLATE
+    warned: set[str] = set()
     refused: list[tuple[Path, str]] = []
     added = 0
     bar = Progress("adding", len(paths))
@@ -116,9 +156,22 @@ def add_exemplar(
                     if mask is not None
                     else (fill_pattern(masks_like, path) if masks_like else None)
                 )
+                pixels = None
+                if box is not None or (m is not None and mask_threshold is not None):
+                    # Decoded here (and handed on) to check the box against the image, and
+                    # to read the mask by the image's size.
+                    pixels = imageio.load_image(path)
+                    if box is not None:
+                        imageio.box_in_image(box, pixels.shape)
+                    if m is not None and mask_threshold is not None:
+                        m = imageio.load_mask(m, pixels.shape[:2], mask_threshold)
                 lab = None
                 if labels:
                     lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
+                chosen = lab.template if lab and lab.template else template
+                if held and chosen not in held and chosen not in warned:
+                    warned.add(chosen)
+                    typer.echo(_mixing_warning(held, chosen), err=True)
                 info = pipeline.add_exemplar(
                     lib,
                     path,
@@ -129,8 +182,9 @@ def add_exemplar(
                     part_masks={k2: v for k2, v in lab.part_masks.items() if v is not None}
                     if lab
                     else None,
-                    template=(lab.template if lab and lab.template else template),
+                    template=chosen,
                     sequence=sequence,
+                    decoded=pixels,
                 )
                 added += 1
                 if len(paths) <= 5 or verbose:
@@ -149,18 +203,37 @@ def add_exemplar(
         raise typer.Exit(1)
 
 
+def _mixing_warning(held: dict[str, int], adding: str) -> str:
+    """The warning before exemplars of a template the database does not hold yet are added."""
+    names = ", ".join(f"{t} ({n})" for t, n in held.items())
+    kind = "template" if len(held) == 1 else "templates"
+    return (
+        f"warning: the database holds exemplars of {kind} {names}; adding {adding} ones "
+        "mixes templates (match, eval and export then need --template)"
+    )
+
+
 def list_exemplars(
     db: DbOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="JSON instead of a table.")] = False,
-    sequence: Annotated[str | None, typer.Option(help="Only this sequence.")] = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     unlabeled: Annotated[bool, typer.Option("--unlabeled", help="Only unlabelled.")] = False,
 ) -> None:
     """List the exemplars.
 
+    \b
     Example: gbdb list --json
     """
     lib = open_library(db)
-    infos = lib.list(sequence=sequence, unlabeled=unlabeled)
+    # A listing may well come out empty: no refusal of names no exemplar has.
+    infos = chosen_exemplars(
+        lib,
+        template=template,
+        sequences=split_names(sequence),
+        unlabeled=unlabeled,
+        strict=False,
+    )
     if as_json:
         typer.echo(json.dumps([i.to_dict() for i in infos], indent=1))
         return
@@ -180,15 +253,17 @@ def list_exemplars(
 
 
 def show(
-    exemplar_id: Annotated[int, typer.Argument(help="Exemplar id.")],
+    exemplar_id: Annotated[int, typer.Argument(metavar="ID", help="Exemplar id.")],
     db: DbOption = None,
     out: Annotated[
-        Path | None, typer.Option(help="Write a picture: joints, limbs and part masks.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Write a picture: joints, limbs and part masks."),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="JSON output.")] = False,
 ) -> None:
     """Show one exemplar's details, and draw it with --out.
 
+    \b
     Example: gbdb show 3 --out exemplar3.png
     """
     from gbdb import draw
@@ -224,24 +299,43 @@ def show(
 
 
 def rm(
-    exemplar_ids: Annotated[list[int], typer.Argument(help="Exemplar ids.")],
+    exemplar_ids: Annotated[
+        list[int] | None, typer.Argument(metavar="ID", help="Exemplar ids.", show_default=False)
+    ] = None,
     db: DbOption = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask.")] = False,
 ) -> None:
-    """Remove exemplars (asks first unless --yes).
+    """Remove exemplars: the ids given, or all of a sequence or template (asks first unless --yes).
 
+    \b
     Example: gbdb rm 4 5 --yes
+    Example: gbdb rm --sequence walk-01
     """
+    if not exemplar_ids and template is None and not sequence:
+        raise typer.BadParameter("give exemplar ids, --sequence or --template")
     lib = open_library(db)
-    infos = lib.list(ids=exemplar_ids)
+    infos = chosen_exemplars(
+        lib, ids=exemplar_ids, template=template, sequences=split_names(sequence)
+    )
+    if not infos:
+        raise NotFoundError("no exemplar is both among the ids given and in that selection")
     if not yes:
-        names = ", ".join(f"{i.id} ({Path(i.source or '').name})" for i in infos)
-        if not typer.confirm(f"remove exemplar(s) {names}?", default=False):
+        names = ", ".join(f"{i.id} ({Path(i.source or '').name})" for i in infos[:10])
+        more = f" and {len(infos) - 10} more" if len(infos) > 10 else ""
+        if not typer.confirm(f"remove {_exemplars(len(infos))}: {names}{more}?", default=False):
             typer.echo("nothing removed")
             raise typer.Exit(1)
     for i in infos:
         lib.remove_exemplar(i.id)
-        typer.echo(f"removed exemplar {i.id}")
+        if len(infos) <= 5:
+            typer.echo(f"removed exemplar {i.id}")
+    typer.echo(f"removed {_exemplars(len(infos))}")
+
+
+def _exemplars(n: int) -> str:
+    return f"{n} exemplar" + ("" if n == 1 else "s")
 
 
 _ = np  # numpy is used through the library's arrays

@@ -6,59 +6,111 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, open_library
+from gbdb.cli.common import (
+    DbOption,
+    MaskThresholdOption,
+    Progress,
+    SequenceOption,
+    TemplateOption,
+    add_command,
+    command_group,
+    one_template,
+    open_library,
+    chosen_exemplars,
+    split_names,
+)
 
+from gbdb.errors import InputError
 from gbdb.formats.coco import export_coco, import_coco
 
 
 def register(app: typer.Typer) -> None:
-    imp = typer.Typer(help="Import exemplars.\n\nExample: gbdb import coco people.json")
-    imp.command("coco")(import_coco_cmd)
-    exp = typer.Typer(help="Export exemplars.\n\nExample: gbdb export coco out/people.json")
-    exp.command("coco")(export_coco_cmd)
+    imp = command_group("Import exemplars.\n\nExample: gbdb import coco people.json")
+    add_command(imp, "coco", import_coco_cmd)
+    exp = command_group("Export exemplars.\n\nExample: gbdb export coco out/people.json")
+    add_command(exp, "coco", export_coco_cmd)
     app.add_typer(imp, name="import")
     app.add_typer(exp, name="export")
 
 
 def import_coco_cmd(
-    file: Annotated[Path, typer.Argument(help="COCO keypoint JSON; images relative to it.")],
+    file: Annotated[
+        Path, typer.Argument(metavar="FILE", help="COCO keypoint JSON; images relative to it.")
+    ],
     db: DbOption = None,
     template: Annotated[
-        str | None, typer.Option(help="Skeleton template (default: matched or derived).")
+        str | None,
+        typer.Option(metavar="NAME", help="Skeleton template (default: matched or derived)."),
     ] = None,
+    skip_existing: Annotated[
+        bool,
+        typer.Option(
+            "--skip-existing",
+            help="Skip people already in the database (same image, box and template) instead "
+            "of refusing them: an import can be run again after adding to its file.",
+        ),
+    ] = False,
+    mask_threshold: MaskThresholdOption = None,
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation.
 
+    \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
     """
     lib = open_library(db)
     bar = Progress("importing")
     try:
-        report = import_coco(lib, file, template=template, progress=bar)
+        report = import_coco(
+            lib, file, template=template, progress=bar, mask_threshold=mask_threshold
+        )
     finally:
         bar.close()
     for note in report.notes:
         typer.echo(note)
     for what, reason in report.refused:
         typer.echo(f"refused: {what}: {reason}", err=True)
+    existing = len(report.existing)
+    if existing and not skip_existing:
+        # One line, not one per person: re-running an import meets every one of them.
+        typer.echo(
+            f"refused {_people(existing)} already in the database (--skip-existing skips them)",
+            err=True,
+        )
     estimated = sum(1 for i in report.added if i.mask_estimated)
+    refused = len(report.refused) + (0 if skip_existing else existing)
+    skipped = f", skipped {existing} already in the database" if skip_existing else ""
+    added = len(report.added)
     typer.echo(
-        f"imported {len(report.added)} exemplars ({estimated} with silhouettes estimated by "
-        f"GrabCut), refused {len(report.refused)}"
+        f"imported {added} exemplar{'' if added == 1 else 's'} ({estimated} with silhouettes "
+        f"estimated by GrabCut){skipped}, refused {refused}"
     )
-    if report.refused:
+    if refused:
         raise typer.Exit(1)
 
 
+def _people(n: int) -> str:
+    return f"{n} person" if n == 1 else f"{n} people"
+
+
 def export_coco_cmd(
-    out: Annotated[Path, typer.Argument(help="Output JSON; images and masks go beside it.")],
+    out: Annotated[
+        Path, typer.Argument(metavar="FILE", help="Output JSON; images and masks go beside it.")
+    ],
     db: DbOption = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
 ) -> None:
     """Export the database as a COCO keypoint file (lossless: joints, visibility, silhouettes,
-    edited part masks).
+    edited part masks). One file holds one template: --template chooses it when the database
+    holds several.
 
+    \b
     Example: gbdb export coco export/people.json
     """
     lib = open_library(db)
-    doc = export_coco(lib, out)
+    infos = chosen_exemplars(lib, template=template, sequences=split_names(sequence))
+    if not infos:
+        raise InputError("nothing to export: the database has no exemplars")
+    one_template(infos)
+    doc = export_coco(lib, out, ids=[i.id for i in infos])
     typer.echo(f"wrote {out}: {len(doc['images'])} images, {len(doc['annotations'])} people")

@@ -11,15 +11,23 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, open_library
+from gbdb.cli.common import (
+    DbOption,
+    SequenceOption,
+    TemplateOption,
+    add_command,
+    open_library,
+    chosen_exemplars,
+    split_names,
+)
 
-from gbdb.errors import InputError
+from gbdb.errors import InputError, NotFoundError
 from gbdb.formats.labels_json import Labels, read_labels
 from gbdb.joints import VISIBILITIES, JointLabel
 
 
 def register(app: typer.Typer) -> None:
-    app.command("label")(label)
+    add_command(app, "label", label)
 
 
 def parse_joint_option(text: str) -> JointLabel:
@@ -73,6 +81,22 @@ def _label_from_options(lib, exemplar_id: int, joints: list[str], labels: Path |
     )
 
 
+def _to_label(lib, ids, template, sequences, unlabeled) -> list[int]:
+    """Ids of the exemplars to label; NotFoundError when the selection is empty."""
+    try:
+        infos = chosen_exemplars(
+            lib, ids=ids, template=template, sequences=sequences, unlabeled=unlabeled
+        )
+    except NotFoundError as exc:
+        raise NotFoundError(f"no exemplars to label: {exc}") from None
+    if not infos:
+        what = ["unlabelled"] if unlabeled else []
+        what += [f"template {template}"] if template is not None else []
+        what += [f"sequence {', '.join(sequences)}"] if sequences else []
+        raise NotFoundError(f"no exemplars to label{' (' + ', '.join(what) + ')' if what else ''}")
+    return [i.id for i in infos]
+
+
 def _open_browser(url: str) -> bool:
     """Open ``url`` if this machine has a graphical browser to open it in.
 
@@ -100,30 +124,39 @@ def _open_browser(url: str) -> bool:
 
 def label(
     ids: Annotated[
-        list[int] | None, typer.Argument(help="Exemplar ids to label (default: all).")
+        list[int] | None, typer.Argument(metavar="ID", help="Exemplar ids to label (default: all).")
     ] = None,
     db: DbOption = None,
     unlabeled: Annotated[
         bool, typer.Option("--unlabeled", help="Only exemplars without joints.")
     ] = False,
-    sequence: Annotated[str | None, typer.Option(help="Only this sequence.")] = None,
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
     joint: Annotated[
         list[str] | None,
         typer.Option(
             "--joint",
+            metavar="NAME=X,Y",
             help="Set one joint without the page: NAME=X,Y[,visible|occluded] or NAME=absent "
             "(repeat; other joints are kept).",
         ),
     ] = None,
     labels: Annotated[
         Path | None,
-        typer.Option(help="Set joints and part masks from a labels JSON file (gbdb-labels)."),
+        typer.Option(
+            metavar="FILE", help="Set joints and part masks from a labels JSON file (gbdb-labels)."
+        ),
     ] = None,
     host: Annotated[
         str,
-        typer.Option(help="Interface to serve on; another than 127.0.0.1 shares the page."),
+        typer.Option(
+            metavar="ADDRESS",
+            help="Interface to serve on; another than 127.0.0.1 shares the page.",
+        ),
     ] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="Port (default: a free one).")] = 0,
+    port: Annotated[
+        int, typer.Option(metavar="N", help="Port (default: a free one).", show_default=False)
+    ] = 0,
     no_browser: Annotated[
         bool, typer.Option("--no-browser", help="Print the address, do not open a browser.")
     ] = False,
@@ -135,6 +168,7 @@ def label(
     it in the browser; ctrl-c stops it (a save under way finishes first).
     With --joint or --labels, sets the labels of one exemplar and exits.
 
+    \b
     Example: gbdb label --unlabeled
     Example: gbdb label 3 --joint head=120,44 --joint left_knee=101,230,occluded
     """
@@ -142,7 +176,7 @@ def label(
     if joint or labels is not None:
         if joint and labels is not None:
             raise typer.BadParameter("give --joint or --labels, not both")
-        if not ids or len(ids) != 1 or unlabeled or sequence is not None:
+        if not ids or len(ids) != 1 or unlabeled or sequence or template is not None:
             raise typer.BadParameter(
                 "--joint and --labels label exactly one exemplar: gbdb label ID"
             )
@@ -151,10 +185,10 @@ def label(
     if port < 0 or port > 65535:
         raise typer.BadParameter(f"{port} is not a port number", param_hint="--port")
 
-    from gbdb.label.api import LabelSession, exemplars_to_label
+    from gbdb.label.api import LabelSession
     from gbdb.label.server import LabelServer, is_loopback
 
-    chosen = exemplars_to_label(lib, ids, unlabeled=unlabeled, sequence=sequence)
+    chosen = _to_label(lib, ids, template, split_names(sequence), unlabeled)
     session = LabelSession(lib, chosen)
     log = (lambda line: typer.echo(line, err=True)) if verbose else None
     try:

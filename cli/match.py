@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -9,23 +10,31 @@ from typing import Annotated
 
 import typer
 from gbdb.cli.common import (
+    DEFAULT_WORKERS,
     AllExemplarsOption,
     DbOption,
+    MaskThresholdOption,
     NoMirrorOption,
     Progress,
     RefineOption,
+    SequenceOption,
+    TemplateOption,
     TopKOption,
     WorkersOption,
+    add_command,
     match_settings,
+    one_template,
     open_library,
     parse_bbox,
+    chosen_exemplars,
+    split_names,
 )
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
 
 
 def register(app: typer.Typer) -> None:
-    app.command("match")(match)
+    add_command(app, "match", match)
 
 
 def StderrProgress(label: str) -> Progress:  # noqa: N802 (kept as the name callers use)
@@ -37,47 +46,81 @@ def match(
     images: Annotated[
         list[Path] | None,
         typer.Argument(
-            help="Query image(s); several (or --coco) need --results.", show_default=False
+            metavar="IMAGE",
+            help="Query image(s); several (or --coco) need --results.",
+            show_default=False,
         ),
     ] = None,
     db: DbOption = None,
-    mask: Annotated[Path | None, typer.Option(help="The person's silhouette (one image).")] = None,
+    mask: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="The person's silhouette (one image).")
+    ] = None,
+    mask_threshold: MaskThresholdOption = None,
     background: Annotated[
-        Path | None, typer.Option(help="Empty background plate: background subtraction.")
+        Path | None,
+        typer.Option(metavar="FILE", help="Empty background plate: background subtraction."),
     ] = None,
     bbox: Annotated[
         str | None,
         typer.Option(
+            metavar="X,Y,W,H",
             help="Person box x,y,w,h, drawn about 10 % larger than the person each side: "
-            "GrabCut estimates the silhouette."
+            "GrabCut estimates the silhouette.",
         ),
     ] = None,
-    top: Annotated[int, typer.Option("--top", help="Runners-up to list.")] = 5,
+    runners_up: Annotated[
+        int,
+        typer.Option(
+            "--runners-up",
+            metavar="N",
+            help="Matches after the best one to list (--top-k says how many are matched).",
+        ),
+    ] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result JSON.")] = False,
     out: Annotated[
-        Path | None, typer.Option(help="Picture of the estimated joints over the query (PNG).")
+        Path | None,
+        typer.Option(metavar="FILE", help="Picture of the estimated joints over the query (PNG)."),
     ] = None,
     explain: Annotated[
         Path | None,
-        typer.Option(help="Picture of exemplar and query with the correspondences (PNG)."),
+        typer.Option(
+            metavar="FILE", help="Picture of exemplar and query with the correspondences (PNG)."
+        ),
     ] = None,
-    workers: WorkersOption = 2,
+    workers: WorkersOption = DEFAULT_WORKERS,
     top_k: TopKOption = None,
     all_exemplars: AllExemplarsOption = False,
     no_mirror: NoMirrorOption = False,
-    template: Annotated[
-        str | None, typer.Option(help="Template to match (when the database holds several).")
+    template: TemplateOption = None,
+    sequence: SequenceOption = None,
+    exclude: Annotated[
+        list[int] | None,
+        typer.Option(
+            metavar="ID", help="Leave this exemplar out of the candidates (repeat for several)."
+        ),
+    ] = None,
+    exclude_sequence: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--exclude-sequence",
+            metavar="NAME",
+            help="Leave this sequence's exemplars out (repeat, or comma-separated).",
+        ),
     ] = None,
     results: Annotated[
         Path | None,
-        typer.Option(help="Write COCO keypoint results of every query to this JSON file."),
+        typer.Option(
+            metavar="FILE", help="Write COCO keypoint results of every query to this JSON file."
+        ),
     ] = None,
     coco: Annotated[
         Path | None,
-        typer.Option(help="Queries from a COCO file: its images, ids, boxes and masks."),
+        typer.Option(
+            metavar="FILE", help="Queries from a COCO file: its images, ids, boxes and masks."
+        ),
     ] = None,
     refine: RefineOption = None,
-    seed: Annotated[int, typer.Option(help="Seed of the sampling and RANSAC.")] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed of the sampling and RANSAC.")] = 0,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.
 
@@ -85,10 +128,11 @@ def match(
     and confidence, and the runners-up. With --results (several images, or --coco) writes COCO
     keypoint results instead, one per person.
 
-    Example: gbdb match person.png --mask person-mask.png --out result.png --explain corr.png
+    \b
+    Example: gbdb match me.png --mask me-mask.png --out pose.png --explain why.png
     """
     from gbdb.formats.coco import coco_queries, image_queries
-    from gbdb.pipeline import Matcher, candidates
+    from gbdb.pipeline import Matcher
 
     images = list(images or [])
     box = parse_bbox(bbox)
@@ -97,6 +141,8 @@ def match(
         raise typer.BadParameter("give at most one of --mask, --background, --bbox")
     if workers < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--workers")
+    if runners_up < 0:
+        raise typer.BadParameter("must be at least 0", param_hint="--runners-up")
     batch = coco is not None or len(images) > 1 or results is not None
     if coco is not None and images:
         raise typer.BadParameter("give query images or --coco, not both")
@@ -108,6 +154,10 @@ def match(
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
         raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
+    if mask_threshold is not None and mask is None and coco is None:
+        raise typer.BadParameter(
+            "reads --mask or --coco's mask files", param_hint="--mask-threshold"
+        )
     params = match_settings(
         "batch" if batch else "match",
         top_k=top_k,
@@ -117,15 +167,98 @@ def match(
     )
 
     library = open_library(db)
-    tpl, ids = candidates(library, template)
+    tpl, infos = candidates(
+        library, template, split_names(sequence), exclude, split_names(exclude_sequence)
+    )
+    ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     with Matcher(library, params, workers=workers) as matcher:
-        job = _Job(matcher, ids, skeleton, seed)
+        job = _Job(matcher, ids, skeleton, seed, mask_threshold)
         if batch:
             queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
+            note_self_matches(infos, [q.image_file for q in queries])
             _batch(job, queries, results, background, as_json)
         else:
-            _single(job, images[0], mask, background, box, top, as_json, out, explain)
+            note_self_matches(infos, images)
+            _single(job, images[0], mask, background, box, runners_up, as_json, out, explain)
+
+
+def candidates(
+    library,
+    template: str | None,
+    sequences: list[str] | None,
+    exclude: list[int] | None = None,
+    exclude_sequences: list[str] | None = None,
+):
+    """The template to match and its labelled exemplars: of ``sequences`` if given, without
+    the ``exclude`` ids and the ``exclude_sequences``' exemplars.
+
+    Returns
+    -------
+    template : str
+    infos : list of ExemplarInfo, in id order
+
+    Raises
+    ------
+    NotFoundError
+        An id or sequence to exclude that no exemplar has (a typo would exclude nothing).
+    InputError
+        No labelled exemplar is left, or they are of several templates and none is named.
+    """
+    infos = chosen_exemplars(library, template=template, sequences=sequences, labelled=True)
+    if exclude:
+        library.list(ids=exclude)
+    if exclude_sequences:
+        chosen_exemplars(library, sequences=exclude_sequences)
+    dropped, dropped_seqs = set(exclude or ()), set(exclude_sequences or ())
+    kept = [i for i in infos if i.id not in dropped and i.sequence not in dropped_seqs]
+    if not kept:
+        where = f" in sequence {', '.join(sequences)}" if sequences else ""
+        left = " left after the exclusions" if len(kept) < len(infos) else ""
+        raise InputError(f"the database has no labelled exemplars{where}{left} to match against")
+    tpl = one_template(kept, "labelled exemplars")
+    return tpl, kept
+
+
+def note_self_matches(infos, files) -> None:
+    """One line on stderr when query images are candidates' own images.
+
+    Such a query finds its own exemplar at a cost near zero, which says nothing about how well
+    the database covers new people. The images are known by the hash of their bytes, as the
+    library stores them; files that cannot be read are left to the match to report.
+    """
+    by_sha: dict[str, list] = {}
+    for info in infos:
+        by_sha.setdefault(info.image_sha256, []).append(info)
+    same: list = []
+    n_queries = 0
+    for f in dict.fromkeys(Path(f) for f in files):
+        try:
+            sha = hashlib.sha256(f.read_bytes()).hexdigest()
+        except OSError:
+            continue
+        n_queries += sha in by_sha
+        same += by_sha.get(sha, [])
+    if not same:
+        return
+    ids = sorted({i.id for i in same})
+    seqs = sorted({i.sequence for i in same if i.sequence is not None})
+    hint = " ".join(f"--exclude {i}" for i in ids[:3]) + (" ..." if len(ids) > 3 else "")
+    if seqs:
+        hint += f" (or --exclude-sequence {','.join(seqs[:3])}{',...' if len(seqs) > 3 else ''})"
+    exemplars = f"exemplar {ids[0]}" if len(ids) == 1 else f"exemplars {_id_list(ids)}"
+    if len(files) == 1:
+        what = f"the query is the image of {exemplars}, so it will match itself"
+    else:
+        are, they = ("is an image", "it") if n_queries == 1 else ("are images", "they")
+        what = f"{n_queries} of the queries {are} of {exemplars}, which {they} will match"
+    them = "it" if len(ids) == 1 else "them"
+    typer.echo(f"note: {what}; add {hint} to leave {them} out", err=True)
+
+
+def _id_list(ids: list[int], most: int = 8) -> str:
+    shown = ", ".join(map(str, ids[:most]))
+    return shown + (f" and {len(ids) - most} more" if len(ids) > most else "")
 
 
 @dataclass
@@ -136,16 +269,42 @@ class _Job:
     ids: list[int]
     skeleton: object
     seed: int
+    mask_threshold: int | None = None
 
-    def run(self, image, name, **foreground):
+    def mask(self, query, shape: tuple[int, ...]):
+        """A batch query's silhouette, its mask file read with ``--mask-threshold`` if given."""
+        from gbdb import imageio
+
+        if self.mask_threshold is not None and query.mask_file is not None:
+            return imageio.load_mask(query.mask_file, shape[:2], self.mask_threshold)
+        return query.mask(shape)
+
+    def run(self, image, name, progress: bool = False, **foreground):
+        """The pose of one query; with ``progress`` a bar on stderr (a terminal only) over the
+        ranking, which for a few hundred exemplars takes many seconds, most of them reading the
+        exemplars for the prefilter the first time."""
         from gbdb.pipeline import estimate_pose
 
-        return estimate_pose(
-            self.matcher, image, self.ids, self.skeleton, name=name, seed=self.seed, **foreground
-        )
+        bar = StderrProgress("matching") if progress else None
+        try:
+            return estimate_pose(
+                self.matcher,
+                image,
+                self.ids,
+                self.skeleton,
+                name=name,
+                seed=self.seed,
+                progress=bar,
+                **foreground,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
 
 
-def _single(job: _Job, image_path, mask, background, box, top, as_json, out, explain) -> None:
+def _single(
+    job: _Job, image_path, mask, background, box, runners_up, as_json, out, explain
+) -> None:
     from gbdb.cli.match_text import format_match
 
     from gbdb import draw, imageio
@@ -153,10 +312,14 @@ def _single(job: _Job, image_path, mask, background, box, top, as_json, out, exp
     from gbdb.pipeline.pictures import explain_picture, result_picture
 
     image = imageio.load_image(image_path)
-    m = imageio.load_mask(mask, image.shape[:2]) if mask is not None else None
+    if box is not None:
+        # Before the silhouette is estimated, so a box for another image (or given as corners)
+        # is named as such rather than as a failed segmentation.
+        imageio.box_in_image(box, image.shape)
+    m = imageio.load_mask(mask, image.shape[:2], job.mask_threshold) if mask is not None else None
     plate = imageio.load_image(background) if background is not None else None
-    run = job.run(image, str(image_path), mask=m, background=plate, bbox=box)
-    doc = match_document(run, top_n=top)
+    run = job.run(image, str(image_path), progress=True, mask=m, background=plate, bbox=box)
+    doc = match_document(run, top_n=runners_up)
     if out is not None:
         draw.save_png(out, result_picture(run))
     if explain is not None and run.best is not None:
@@ -178,6 +341,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
     plate = imageio.load_image(background) if background is not None else None
     entries, docs, skipped = [], [], []
     bar = StderrProgress("matching")
+    bar(0, len(queries))  # shown from the start: the first query, reading the exemplars, is slow
     try:
         for n, q in enumerate(queries):
             try:
@@ -185,7 +349,7 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
                 run = job.run(
                     image,
                     q.name,
-                    mask=q.mask(image.shape),
+                    mask=job.mask(q, image.shape),
                     background=plate if q.uses_plate else None,
                     bbox=q.bbox,
                 )

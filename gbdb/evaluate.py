@@ -43,7 +43,9 @@ class EvalConfig:
     ----------
     per_sequence, sequences : frames of each of so many other sequences are a query's exemplars
     all_others : every other image is an exemplar instead
-    queries : sequence names whose exemplars are the queries (None: all)
+    queries : sequence names whose exemplars are the queries (None: all); the exemplars each
+        is matched against are still drawn from every other sequence
+    template : the labelled exemplars evaluated (needed when the database holds several)
     seed : the exemplar draw
     side_swap : score under the better side assignment (None: when the template's sides are
         only consistent within a data set)
@@ -57,6 +59,7 @@ class EvalConfig:
     sequences: int = 7
     all_others: bool = False
     queries: list[str] | None = None
+    template: str | None = None
     seed: int = 0
     side_swap: bool | None = None
     foreground: str = "mask"
@@ -262,11 +265,22 @@ def evaluate(
     infos = [i for i in library.list() if i.labelled]
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
+    templates = sorted({i.template for i in infos})
+    if cfg.template is not None:
+        if cfg.template not in templates:
+            raise InputError(
+                f"no labelled exemplar of template {cfg.template!r} "
+                f"(there are: {', '.join(templates)})"
+            )
+        infos = [i for i in infos if i.template == cfg.template]
+        templates = [cfg.template]
     byid = {i.id: i for i in infos}
     normalised: dict[int, tuple | None] = {}  # exemplars' normalised silhouettes, read once
-    templates = sorted({i.template for i in infos})
     if len(templates) > 1:
-        raise InputError(f"exemplars of several templates ({', '.join(templates)}); evaluate one")
+        raise InputError(
+            f"exemplars of several templates ({', '.join(templates)}); evaluate one "
+            "(EvalConfig.template)"
+        )
     skel = library.skeleton(templates[0])
     side_swap = (not skel.true_sides) if cfg.side_swap is None else cfg.side_swap
     cfg = replace(cfg, side_swap=side_swap)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gbdb import imageio
-from gbdb.errors import GbdbError, InputError
+from gbdb.errors import DuplicateError, GbdbError, InputError
 from gbdb.formats import rle
 from gbdb.joints import JointLabel
 from gbdb.pipeline import add_exemplar, part_masks
@@ -50,8 +50,22 @@ _ANN_FIELDS = {
 
 @dataclass
 class ImportReport:
+    """What :func:`import_coco` did.
+
+    Attributes
+    ----------
+    added : the exemplars added
+    refused : (what, reason) of the people that could not be added
+    existing : (what, reason) of the people already in the database (same image, box and
+        template), not added again; kept apart from ``refused`` because re-running an import
+        meets every one of them
+    notes : how the template was chosen
+    template : its name
+    """
+
     added: list[ExemplarInfo] = field(default_factory=list)
-    refused: list[tuple[str, str]] = field(default_factory=list)  # (what, reason)
+    refused: list[tuple[str, str]] = field(default_factory=list)
+    existing: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     template: str = ""
 
@@ -120,9 +134,11 @@ def choose_template(
     return skel, ["derived a template: " + "; ".join(notes)]
 
 
-def _annotation_mask(ann: dict, base: Path, shape: tuple[int, int]) -> np.ndarray | None:
+def _annotation_mask(
+    ann: dict, base: Path, shape: tuple[int, int], threshold: int | None = None
+) -> np.ndarray | None:
     if ann.get("mask_file"):
-        return imageio.load_mask(base / ann["mask_file"], shape)
+        return imageio.load_mask(base / ann["mask_file"], shape, threshold)
     return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
 
 
@@ -181,11 +197,15 @@ def import_coco(
     *,
     template: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    mask_threshold: int | None = None,
 ) -> ImportReport:
     """Import a COCO keypoint file, one exemplar per person annotation.
 
     Each exemplar is committed on its own; refused ones are reported with their reason and the
-    rest are added. Raises InputError only when the file itself cannot be used.
+    rest are added. People already in the database are not added again and are reported
+    apart (``ImportReport.existing``). ``mask_threshold`` reads the ``mask_file`` images by
+    their brightness (:func:`gbdb.imageio.decode_mask`), for masks that are not strictly
+    binary. Raises InputError only when the file itself cannot be used.
     """
     path = Path(path)
     data = _load_json(path)
@@ -239,7 +259,7 @@ def import_coco(
                         None if vis == "absent" else float(y),
                     )
                 )
-            mask = _annotation_mask(ann, base, shape)
+            mask = _annotation_mask(ann, base, shape, mask_threshold)
             bbox = ann.get("bbox")
             if bbox is not None:
                 if not (isinstance(bbox, list) and len(bbox) == 4):
@@ -271,6 +291,8 @@ def import_coco(
                 original_name=im["file_name"],
             )
             report.added.append(info)
+        except DuplicateError as exc:
+            report.existing.append((what, str(exc)))
         except GbdbError as exc:
             report.refused.append((what, str(exc)))
         if progress:

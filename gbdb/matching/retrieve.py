@@ -10,6 +10,7 @@ not depend on which process matches what: every (exemplar, side) has its own see
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -104,7 +105,11 @@ def sides(params: Params) -> tuple[bool, ...]:
 
 
 def prefilter(
-    query: Query, source: ExemplarProvider, exemplar_ids: list[int], params: Params
+    query: Query,
+    source: ExemplarProvider,
+    exemplar_ids: list[int],
+    params: Params,
+    progress: Callable[[int], None] | None = None,
 ) -> list[tuple[int, bool, float]]:
     """Exemplar sides by a coarse descriptor distance, closest first, the best ``prefilter_top_k``.
 
@@ -112,13 +117,18 @@ def prefilter(
     one matrix product per exemplar, about a fiftieth of a full match. (A histogram of point
     positions ranks far worse: it cannot tell which way a person faces.)
 
+    ``progress(n)``, when given, is called before the n-th exemplar (0-based) is scored:
+    reading the exemplars is most of the prefilter's time the first time round.
+
     Returns
     -------
     list of (exemplar id, mirrored, distance), ties broken by id then side
     """
     q_unit = unit_rows(query.features.descriptors)
     scored = []
-    for eid in exemplar_ids:
+    for n, eid in enumerate(exemplar_ids):
+        if progress is not None:
+            progress(n)
         for mirrored in sides(params):
             ex = source.get(eid, mirrored)
             if ex.features.empty:

@@ -25,7 +25,6 @@ from gbdb.pipeline.library import (
 )
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.pipeline.query import prepare_query
-from gbdb.pipeline.select import candidates
 from gbdb.pipeline.suggest import suggest_joints
 from gbdb.pipeline.uses import WORKERS, settings_for
 
@@ -37,7 +36,6 @@ __all__ = [
     "Matcher",
     "PreparedExemplar",
     "add_exemplar",
-    "candidates",
     "check",
     "default_template",
     "estimate_pose",

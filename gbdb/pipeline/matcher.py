@@ -119,10 +119,20 @@ class Matcher:
         exemplar_ids : the candidates (labelled exemplars of ``skeleton``'s template)
         skeleton : their template
         seed : base seed of the per-(exemplar, side) seeds
-        progress : called with (done, total) as full matches finish
+        progress : called as ``progress(done, total)`` while the prefilter reads the exemplars
+            (a step each) and as the full matches finish (a step each); ``total`` is their sum,
+            first as expected and then, once the prefilter is done, as it turned out
         """
-        pre = prefilter(query, self.source, exemplar_ids, self.params)
+        top_k = self.params.match.ranking.prefilter_top_k
+        n_ids = len(exemplar_ids)
+        n_sides = n_ids * (2 if self.params.match.ranking.mirror else 1)
+        expected = n_ids + (n_sides if top_k is None else min(top_k, n_sides))
+        step = None if progress is None else (lambda n: progress(n, expected))
+        pre = prefilter(query, self.source, exemplar_ids, self.params, step)
         items = [(eid, mir) for eid, mir, _ in pre]
+        total = n_ids + len(items)
+        if progress is not None:
+            progress(n_ids, total)
         if self.workers == 1 or len(items) < POOL_MIN_ITEMS:
             if progress is None:
                 results = match_items(self.source, query, items, self.params, seed)
@@ -130,7 +140,7 @@ class Matcher:
                 results = []
                 for k, item in enumerate(items):
                     results += match_items(self.source, query, [item], self.params, seed)
-                    progress(k + 1, len(items))
+                    progress(n_ids + k + 1, total)
         else:
             pool = self._get_pool()
             n_chunks = min(len(items), self.workers * 3)
@@ -141,7 +151,7 @@ class Matcher:
                 for item, r in zip(chunk, fut.result(), strict=True):
                     got[item] = r
                 if progress is not None:
-                    progress(len(got), len(items))
+                    progress(n_ids + len(got), total)
             results = [got[it] for it in items]
         return rank_results(
             query, results, skeleton, self.params, considered=len(exemplar_ids), prefiltered=pre

@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from gbdb.errors import InputError
+from gbdb.imageio import MIN_GRABCUT_SIDE, box_in_image
 from gbdb.segmentation.prior import PROBABLE_FOREGROUND, SURE_BACKGROUND, SURE_FOREGROUND
 from gbdb.silhouette import largest_component
 
@@ -39,7 +39,7 @@ def grabcut_mask(
     image : (H, W, 3) uint8 RGB
     bbox : (x, y, w, h) in pixels; clipped to the image. Outside it is background.
     prior : (H, W) float in [0, 1], optional
-        How likely each pixel is the person (``gbdb.prior.place_prior``): above
+        How likely each pixel is the person (``gbdb.segmentation.prior.place_prior``): above
         ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
         as probable foreground, below ``sure_background`` it is fixed as background and the
         rest of the box starts as probable background. Without a prior the whole box starts as
@@ -64,12 +64,7 @@ def grabcut_mask(
     iterated graph cuts. SIGGRAPH 2004.
     """
     h, w = image.shape[:2]
-    x0 = int(np.clip(np.floor(bbox[0]), 0, w - 1))
-    y0 = int(np.clip(np.floor(bbox[1]), 0, h - 1))
-    x1 = int(np.clip(np.ceil(bbox[0] + bbox[2]), x0 + 1, w))
-    y1 = int(np.clip(np.ceil(bbox[1] + bbox[3]), y0 + 1, h))
-    if x1 - x0 < 4 or y1 - y0 < 4:
-        raise InputError(f"box {bbox} is too small for GrabCut")
+    x0, y0, x1, y1 = box_in_image(bbox, (h, w), min_side=MIN_GRABCUT_SIDE)
     # The window GrabCut works in: the box and some context around it.
     if context is None:
         wx0, wy0, wx1, wy1 = 0, 0, w, h

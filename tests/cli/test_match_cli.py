@@ -49,7 +49,7 @@ def test_match_prints_foreground_best_joints_and_runners_up(capsys, demo_db):
     root, _ = demo_db
     code, out, err = run(
         capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
-        "--top", "2", *FAST,
+        "--runners-up", "2", *FAST,
     )  # fmt: skip
     assert code == 0, err
     assert "foreground: the given mask" in out
@@ -64,7 +64,7 @@ def test_match_json_is_documented_shape_and_near_the_truth(capsys, demo_db):
     root, held = demo_db
     code, out, err = run(
         capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
-        "--json", "--top", "3", *FAST,
+        "--json", "--runners-up", "3", *FAST,
     )  # fmt: skip
     assert code == 0, err
     doc = json.loads(out)
@@ -255,3 +255,121 @@ def test_real_tud_people_match_and_batch(capsys, shared_data, tmp_path):
     doc = json.loads(out)
     assert doc["foreground"] == "mask" and doc["template"] == "tud13"
     assert doc["exemplars_considered"] == 12
+
+
+def test_a_query_that_is_an_exemplar_is_noted_and_can_be_left_out(capsys, demo_db):
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    root, _ = demo_db
+    lib = Library(open_database(root / "db"))
+    info = lib.get(3)  # sequence walker-0
+    lib.db.dispose()
+    q = ["match", info.image_file, "--mask", info.mask_file, "--db", root / "db", "--json", *FAST]
+    code, out, err = run(capsys, *q)
+    assert code == 0, err
+    # Found by its content: one line on stderr naming the exemplar and how to leave it out.
+    assert err.count("\n") == 1 and err.startswith("note:")
+    assert "exemplar 3" in err and "--exclude 3" in err and "--exclude-sequence walker-0" in err
+    assert json.loads(out)["best"]["exemplar"] == 3
+    code, out, err = run(capsys, *q, "--exclude", "3")
+    assert code == 0, err
+    assert err == ""
+    doc = json.loads(out)
+    assert doc["exemplars_considered"] == 5 and doc["best"]["exemplar"] != 3
+    code, out, err = run(capsys, *q, "--exclude-sequence", "walker-0")
+    assert code == 0 and err == ""
+    doc = json.loads(out)
+    assert doc["exemplars_considered"] == 3
+    assert {r["exemplar"] for r in doc["runners_up"]} | {doc["best"]["exemplar"]} <= {2, 4, 6}
+    # A misspelt id or sequence is refused rather than excluding nothing.
+    code, _, err = run(capsys, *q, "--exclude", "99")
+    assert code == 1 and "no exemplar 99" in err
+    code, _, err = run(capsys, *q, "--exclude-sequence", "walker-9")
+    assert code == 1 and "walker-9" in err
+    code, _, err = run(capsys, *q, "--exclude-sequence", "walker-0,walker-1")
+    assert code == 1 and "left after the exclusions" in err
+
+
+def test_a_new_query_gets_no_note(capsys, demo_db):
+    root, _ = demo_db
+    code, _, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db", *FAST
+    )
+    assert code == 0 and err == ""
+
+
+def test_batch_queries_that_are_exemplars_are_noted_once(capsys, demo_db, tmp_path):
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    root, _ = demo_db
+    lib = Library(open_database(root / "db"))
+    a, b = lib.get(2).image_file, lib.get(5).image_file
+    lib.db.dispose()
+    results = tmp_path / "r.json"
+    code, _, err = run(
+        capsys, "match", a, b, root / "q.png", "--results", results, "--db", root / "db", *FAST
+    )
+    assert code == 0, err
+    assert err.count("\n") == 1
+    assert "2 of the queries are images of exemplars 2, 5" in err
+    assert "--exclude 2 --exclude 5" in err
+
+
+def test_runners_up_replaces_top(capsys, demo_db):
+    root, _ = demo_db
+    q = ["match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db", *FAST]
+    code, out, err = run(capsys, *q, "--runners-up", "0", "--json")
+    assert code == 0, err
+    assert json.loads(out)["runners_up"] == []
+    assert run(capsys, *q, "--top", "2")[0] == 2
+    assert run(capsys, *q, "--runners-up", "-1")[0] == 2
+
+
+@pytest.mark.parametrize("command", [["match"], ["eval"], ["demo"]], ids=" ".join)
+def test_one_workers_default(capsys, command):
+    from gbdb.cli.common import DEFAULT_WORKERS
+
+    code, out, _ = run(capsys, *command, "--help")
+    assert code == 0
+    line = " ".join(out.split("--workers", 1)[1].split("--", 1)[0].split())
+    assert f"[default: {DEFAULT_WORKERS}]" in line
+
+
+def test_few_full_matches_stay_in_this_process(capsys, demo_db, monkeypatch):
+    """The default two workers start no pool for a handful of full matches."""
+    from gbdb.pipeline import Matcher
+
+    def no_pool(self):
+        raise AssertionError("a worker pool was started")
+
+    monkeypatch.setattr(Matcher, "_get_pool", no_pool)
+    root, _ = demo_db
+    code, _, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--refine", "none", "--top-k", "3",
+    )  # fmt: skip
+    assert code == 0, err
+
+
+def test_box_outside_the_query_and_a_jpeg_mask(capsys, demo_db, tmp_path):
+    import cv2
+
+    root, held = demo_db
+    db = ["--db", root / "db", *FAST]
+    code, _, err = run(capsys, "match", root / "q.png", "--bbox", "500,20,80,200", *db)
+    assert code == 1
+    assert err.strip() == "gbdb: error: box 500,20,80,200 lies outside the 240 x 320 image"
+    jpeg = tmp_path / "mask.jpg"
+    ok, buf = cv2.imencode(".jpg", held.mask.astype(np.uint8) * 255)
+    jpeg.write_bytes(buf.tobytes())
+    code, _, err = run(capsys, "match", root / "q.png", "--mask", jpeg, *db)
+    assert code == 1 and "not binary" in err and "--mask-threshold" in err
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", jpeg, "--mask-threshold", "128", "--json", *db
+    )
+    assert code == 0, err
+    assert json.loads(out)["foreground"] == "mask"
+    # Only a mask is read by the threshold.
+    assert run(capsys, "match", root / "q.png", "--mask-threshold", "128", *db)[0] == 2

@@ -56,3 +56,23 @@ def test_one_and_two_workers_agree_with_refinement(small_db):
     one, two = _rank(lib, query, 4, "chains")
     assert len(one.results) == 4
     _assert_same(one, two)
+
+
+def test_progress_counts_the_prefilter_then_the_full_matches(small_db):
+    lib, query = small_db
+    ids = [i.id for i in lib.list()]
+    skel = lib.skeleton(lib.list()[0].template)
+    params = override(DEFAULT, match__ranking__prefilter_top_k=6, match__refine__mode="none")
+    with Matcher(lib, params, workers=1) as plain_matcher:
+        plain = plain_matcher.rank(query, ids, skel, seed=5)
+    for workers in (1, 2):
+        calls: list[tuple[int, int]] = []
+        with Matcher(lib, params, workers=workers) as matcher:
+            ranked = matcher.rank(
+                query, ids, skel, seed=5, progress=lambda *a, c=calls: c.append(a)
+            )
+        # 4 exemplars read by the prefilter, then 6 full matches; the same ranking as without.
+        assert calls[0] == (0, 10) and calls[-1] == (10, 10)
+        assert [d for d, _ in calls] == sorted(d for d, _ in calls)
+        assert ranked.fully_matched == plain.fully_matched
+        assert [r.cost for r in ranked.results] == pytest.approx([r.cost for r in plain.results])
