@@ -325,15 +325,17 @@ def test_suggestion_is_shown_accepted_with_enter_and_saved(lib_figs, page_on):
         assert lib.get(1).joints[0].y == pytest.approx(figs[0].joints[0, 1] - 3)
 
 
-def test_page_says_when_suggestions_need_the_matcher(lib_figs, page_on, monkeypatch):
-    import sys
+def test_page_says_why_there_is_no_suggestion(lib_figs, page_on):
+    from gbdb.errors import InputError
+
+    def failing(library, exemplar_id):
+        raise InputError("the exemplar's image has no edges to match")
 
     lib, _ = lib_figs
-    monkeypatch.setitem(sys.modules, "gbdb.matching.suggest", None)
-    with running(lib) as server:
+    with running(lib, suggest=failing) as server:
         page = page_on(server, 1)
-        page.wait_for_function("() => /need the matcher/.test(gbdbLabel.snapshot().suggestionNote)")
-        assert "need the matcher" in page.locator("#suggestion").inner_text()
+        page.wait_for_function("() => /no edges/.test(gbdbLabel.snapshot().suggestionNote)")
+        assert "no suggestion" in page.locator("#suggestion").inner_text()
         page.keyboard.press("Enter")  # nothing to accept: nothing happens
         assert all(v is None for v in snap(page)["joints"].values())
 

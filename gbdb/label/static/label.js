@@ -103,7 +103,7 @@ async function loadSuggestion(ex) {
     }
   } catch (err) {
     if (ex !== state.ex) return;
-    note = err.status === 503 ? "suggestions need the matcher (not installed)" : err.message;
+    note = `no suggestion: ${err.message}`;
   }
   state.suggestionNote = note;
   refresh();
