@@ -17,10 +17,10 @@ from gbdb.cli.common import (
     TopKOption,
     WorkersOption,
     add_command,
+    chosen_exemplars,
     match_settings,
     one_template,
     open_library,
-    chosen_exemplars,
     split_names,
 )
 

@@ -16,14 +16,13 @@ from gbdb.cli.common import (
     SequenceOption,
     TemplateOption,
     add_command,
+    chosen_exemplars,
     open_library,
     parse_bbox,
-    chosen_exemplars,
     split_names,
     templates_held,
 )
 
-from gbdb import imageio, pipeline
 from gbdb.errors import GbdbError, InputError, NotFoundError
 from gbdb.formats.labels_json import read_labels
 from gbdb.joints import joints_array
@@ -127,6 +126,8 @@ def add_exemplar(
     \b
     Example: gbdb add-exemplar frames/ --masks-like '{dir}/{stem}-mask.png'
     """
+    from gbdb import imageio, pipeline
+
     given = sum(x is not None for x in (mask, masks_like, background))
     if given > 1:
         raise typer.BadParameter("give at most one of --mask, --masks-like, --background")
@@ -266,7 +267,7 @@ def show(
     \b
     Example: gbdb show 3 --out exemplar3.png
     """
-    from gbdb import draw
+    from gbdb import draw, pipeline
 
     lib = open_library(db)
     info = lib.get(exemplar_id)

@@ -13,15 +13,14 @@ from gbdb.cli.common import (
     SequenceOption,
     TemplateOption,
     add_command,
+    chosen_exemplars,
     command_group,
     one_template,
     open_library,
-    chosen_exemplars,
     split_names,
 )
 
 from gbdb.errors import InputError
-from gbdb.formats.coco import export_coco, import_coco
 
 
 def register(app: typer.Typer) -> None:
@@ -57,6 +56,8 @@ def import_coco_cmd(
     \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
     """
+    from gbdb.formats.coco import import_coco
+
     lib = open_library(db)
     bar = Progress("importing")
     try:
@@ -107,6 +108,8 @@ def export_coco_cmd(
     \b
     Example: gbdb export coco export/people.json
     """
+    from gbdb.formats.coco import export_coco
+
     lib = open_library(db)
     infos = chosen_exemplars(lib, template=template, sequences=split_names(sequence))
     if not infos:

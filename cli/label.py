@@ -16,8 +16,8 @@ from gbdb.cli.common import (
     SequenceOption,
     TemplateOption,
     add_command,
-    open_library,
     chosen_exemplars,
+    open_library,
     split_names,
 )
 

@@ -7,7 +7,6 @@ from typing import Annotated
 import typer
 from gbdb.cli.common import DbOption, Progress, add_command, command_group, db_path, open_library
 
-from gbdb import pipeline
 from gbdb.store.database import Database, init_database
 
 
@@ -46,6 +45,8 @@ def check(
     \b
     Example: gbdb check --repair
     """
+    from gbdb import pipeline
+
     lib = open_library(db)
     report = pipeline.check(lib, repair=repair)
     for line in report.damaged:
@@ -72,6 +73,8 @@ def reindex(
     \b
     Example: gbdb reindex
     """
+    from gbdb import pipeline
+
     lib = open_library(db)
     todo = len(lib.needs_descriptors(force))
     bar = Progress("reindexing", todo)

@@ -22,11 +22,11 @@ from gbdb.cli.common import (
     TopKOption,
     WorkersOption,
     add_command,
+    chosen_exemplars,
     match_settings,
     one_template,
     open_library,
     parse_bbox,
-    chosen_exemplars,
     split_names,
 )
 
