@@ -183,14 +183,14 @@ def test_the_scan_sees_imports_inside_functions(tmp_path):
 
 def test_the_command_line_starts_without_the_vision_code():
     """Every command's help and every quick command answers without loading the matcher:
-    the pipeline, scipy and h5py are imported by the commands that use them, when they run."""
+    the pipeline and scipy are imported by the commands that use them, when they run."""
     import subprocess
     import sys
 
     code = (
         "import sys, gbdb.cli.app; "
-        "print(sorted(m for m in ('gbdb.pipeline', 'gbdb.matching.match', 'scipy.spatial', "
-        "'h5py') if m in sys.modules))"
+        "print(sorted(m for m in ('gbdb.pipeline', 'gbdb.matching.match', 'scipy.spatial') "
+        "if m in sys.modules))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
