@@ -29,7 +29,7 @@ from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
 #: Query foregrounds of the protocol: the stored silhouette, GrabCut from the person's box
-#: enlarged by ``gbdb.segmentation.prior.BOX_MARGIN`` on each side (``drawn_box``, the box a
+#: enlarged by ``SegmentationParams.box_margin`` on each side (``drawn_box``, the box a
 #: user would draw), or none.
 FOREGROUNDS = ("mask", "box", "none")
 
@@ -324,7 +324,8 @@ def evaluate(
                         if e not in normalised:
                             normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
                     prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-                    query = prepare_query(image, bbox=drawn_box(box), params=params, prior=prior)
+                    box = drawn_box(box, params.segmentation.box_margin)
+                    query = prepare_query(image, bbox=box, params=params, prior=prior)
                 else:
                     query = prepare_query(image, params=params)
                 ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)

@@ -283,12 +283,19 @@ class TransferParams(_Checked):
     #: Smallest descriptor cost scale for the joints' confidence (normalised L2 lies in [0, 2]),
     #: so that a near perfect match is not judged against nothing.
     min_cost_scale: float = 0.05
+    #: Rows averaged on each side of a row for its middle, a fraction of the person's box height:
+    #: one row's middle jumps with the outline's pixels, a band's follows the body.
+    centre_band: float = 0.05
+    #: Height (fraction of the box) over which the row-middle and the box alignment blend.
+    centre_ramp: float = 0.05
 
     _RANGES = {
         "deform_guard": (0.0, None, True),
         "local_radius": (0.0, None, False),
         "upper_body_centred": (0.0, 1.0, True),
         "min_cost_scale": (0.0, None, False),
+        "centre_band": (0.0, 1.0, True),
+        "centre_ramp": (0.0, 1.0, False),
     }
 
 
@@ -354,6 +361,61 @@ class QueryParams(_Checked):
 
 
 @dataclass(frozen=True)
+class SegmentationParams(_Checked):
+    """How a silhouette is found from a box, a plate or labelled joints (gbdb.segmentation)."""
+
+    #: A box drawn around a person is taken to be this fraction of the person's size larger on
+    #: each side (the protocol's box queries are drawn with exactly this margin).
+    box_margin: float = 0.10
+    #: GrabCut sees the box and this fraction of its size around it on each side, so its
+    #: background colours are those near the person (None: the whole image).
+    grabcut_context: float | None = 0.25
+    #: GrabCut iterations of the full pass, and of the first pass, which only has to say which
+    #: way the person faces.
+    grabcut_iterations: int = 5
+    rough_iterations: int = 1
+    #: The box's lower part, from this fraction of its height down (about the hips), gets a
+    #: GrabCut of its own whose colour models never learn the shirt; None for one pass.
+    legs_from: float | None = 0.5
+    #: Shape-prior probability above which a box pixel is fixed as foreground, above which it
+    #: starts as probable foreground, and below which it is fixed as background (hardly any
+    #: exemplar's silhouette reaches it: without it GrabCut takes in stretches of a textured
+    #: wall).
+    sure_foreground: float = 0.8
+    probable_foreground: float = 0.15
+    sure_background: float = 0.03
+    #: How many exemplars, those whose box is closest in shape to the query's, make the prior
+    #: laid into a box: a wide box is a long stride or a reaching arm.
+    prior_nearest: int = 30
+    #: At most this many of the library's given silhouettes are averaged into the shape prior.
+    prior_masks: int = 200
+    #: Margin around the labelled joints' box, a fraction of its longer side, when an
+    #: exemplar's silhouette is estimated from its joints (the head top and the feet lie past
+    #: them).
+    joint_box_margin: float = 0.15
+    #: Colour distance (0-441) above which a pixel differs from the empty plate.
+    plate_threshold: float = 30.0
+    #: A default part mask reaches this fraction of the person's height from its bones.
+    limb_radius: float = 0.07
+
+    _RANGES = {
+        "box_margin": (0.0, None, True),
+        "grabcut_context": (0.0, None, True),
+        "grabcut_iterations": (1, None, True),
+        "rough_iterations": (1, None, True),
+        "legs_from": (0.0, 1.0, False),
+        "sure_foreground": (0.0, 1.0, True),
+        "probable_foreground": (0.0, 1.0, True),
+        "sure_background": (0.0, 1.0, True),
+        "prior_nearest": (1, None, True),
+        "prior_masks": (1, None, True),
+        "joint_box_margin": (0.0, None, True),
+        "plate_threshold": (0.0, None, False),
+        "limb_radius": (0.0, None, False),
+    }
+
+
+@dataclass(frozen=True)
 class MatchParams(_Checked):
     """Matcher settings (sections 3.2-3.4), one group per stage; not part of the descriptor hash."""
 
@@ -373,6 +435,7 @@ class Params:
 
     descriptor: DescriptorParams = field(default_factory=DescriptorParams)
     sampling: SamplingParams = field(default_factory=SamplingParams)
+    segmentation: SegmentationParams = field(default_factory=SegmentationParams)
     match: MatchParams = field(default_factory=MatchParams)
 
 

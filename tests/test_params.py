@@ -14,6 +14,7 @@ from gbdb.params import (
     MatchParams,
     RankingParams,
     RefineParams,
+    SegmentationParams,
     TransferParams,
     descriptor_hash,
     override,
@@ -62,6 +63,9 @@ def test_a_typo_in_a_choice_raises_when_built(build, field):
         (lambda: ConsensusParams(k=0), "k"),
         (lambda: TransferParams(upper_body_centred=1.5), "upper_body_centred"),
         (lambda: IQPParams(neighbour_radius=float("nan")), "neighbour_radius"),
+        (lambda: SegmentationParams(legs_from=1.5), "legs_from"),
+        (lambda: SegmentationParams(prior_nearest=0), "prior_nearest"),
+        (lambda: SegmentationParams(sure_background=-0.1), "sure_background"),
     ],
 )
 def test_a_number_out_of_range_raises_when_built(build, field):
@@ -70,6 +74,7 @@ def test_a_number_out_of_range_raises_when_built(build, field):
 
 
 def test_none_means_all_where_a_count_allows_it():
+    assert SegmentationParams(legs_from=None, grabcut_context=None).legs_from is None
     assert RefineParams(keep_trials=None).keep_trials is None
     assert RankingParams(prefilter_top_k=None).prefilter_top_k is None
     assert RefineParams(method=None).method is None

@@ -7,9 +7,9 @@ import numpy as np
 
 from gbdb import pipeline
 from gbdb.imageio import encode_png
+from gbdb.params import SegmentationParams
 from gbdb.segmentation.prior import (
     PRIOR_SIZE,
-    SURE_BACKGROUND,
     ShapePrior,
     drawn_box,
     facing_mean,
@@ -176,19 +176,20 @@ def test_the_prior_for_a_box_comes_from_the_exemplars_shaped_like_it():
 
 
 def test_grabcut_never_takes_what_no_exemplar_reaches():
-    """A pixel of the box where the prior is below SURE_BACKGROUND stays background even in
+    """A pixel of the box where the prior is below sure_background stays background even in
     the person's colour (a wall the colour of their coat)."""
     from gbdb.segmentation.grabcut import grabcut_mask
 
+    sure_background = SegmentationParams().sure_background
     rng = np.random.default_rng(0)
     image = rng.integers(0, 60, (120, 120, 3)).astype(np.uint8)
     image[20:100, 40:80] = (200, 30, 30)  # the person
     image[20:50, 80:100] = (200, 30, 30)  # scenery of the same colour, touching them
     prior = np.zeros((120, 120), np.float32)
     prior[20:100, 40:80] = 0.9
-    prior[20:50, 80:100] = SURE_BACKGROUND / 2
+    prior[20:50, 80:100] = sure_background / 2
     free = prior.copy()
-    free[20:50, 80:100] = SURE_BACKGROUND * 2
+    free[20:50, 80:100] = sure_background * 2
     box = (30.0, 10.0, 80.0, 100.0)
     held = grabcut_mask(image, box, prior=prior)
     loose = grabcut_mask(image, box, prior=free)
@@ -220,10 +221,12 @@ def test_grabcut_is_guided_by_the_prior_facing_the_persons_way():
 
 
 def test_the_legs_get_a_grabcut_of_their_own_and_both_are_kept():
-    """Below LEGS_FROM of the box GrabCut runs again on the legs alone: two legs apart below
+    """Below legs_from of the box GrabCut runs again on the legs alone: two legs apart below
     the hips are two components there, and both stay; above the split nothing changes."""
     from gbdb.segmentation.grabcut import grabcut_mask
-    from gbdb.segmentation.person import LEGS_FROM, _legs_pass
+    from gbdb.segmentation.person import _legs_pass
+
+    legs_from = SegmentationParams().legs_from
 
     rng = np.random.default_rng(0)
     image = rng.integers(0, 60, (160, 120, 3)).astype(np.uint8)
@@ -236,7 +239,7 @@ def test_the_legs_get_a_grabcut_of_their_own_and_both_are_kept():
     placed = np.where(truth, 0.9, 0.0).astype(np.float32)
     placed[95:145, 53:67] = 0.5  # between the legs some exemplars have a leg
     box = (34.0, 14.0, 52.0, 137.0)
-    split = int(box[1] + LEGS_FROM * box[3])
+    split = int(box[1] + legs_from * box[3])
     assert split == 82 and not truth[split:, 53:67].any(), "the legs are apart below the split"
     whole = grabcut_mask(image, box, prior=placed)
     legs = _legs_pass(image, box, placed, whole, None)

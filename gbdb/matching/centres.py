@@ -14,20 +14,19 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Rows averaged on each side of a row, as a fraction of the person's box height: one row's
-#: middle jumps with the outline's pixels, a band's follows the body.
-CENTRE_BAND = 0.05
-#: Height (fraction of the box) over which the row-middle and the box alignment blend.
-CENTRE_RAMP = 0.05
+from gbdb.params import TransferParams
 
 
-def row_centres(mask: np.ndarray, height: float) -> np.ndarray:
+def row_centres(
+    mask: np.ndarray, height: float, band: float = TransferParams.centre_band
+) -> np.ndarray:
     """The mean column of each row's silhouette pixels, averaged over a band of rows.
 
     Parameters
     ----------
     mask : (H, W) bool, the silhouette
     height : the person's box height in pixels, which sets the band
+    band : rows averaged on each side of a row, a fraction of ``height``
 
     Returns
     -------
@@ -35,9 +34,9 @@ def row_centres(mask: np.ndarray, height: float) -> np.ndarray:
     holds no silhouette pixel
     """
     m = np.asarray(mask, bool)
-    band = max(1, int(round(CENTRE_BAND * max(float(height), 1.0))))
-    counts = _band_sums(m.sum(axis=1).astype(np.float64), band)
-    sums = _band_sums((m * (np.arange(m.shape[1], dtype=np.float64) + 0.5)).sum(axis=1), band)
+    rows = max(1, int(round(band * max(float(height), 1.0))))
+    counts = _band_sums(m.sum(axis=1).astype(np.float64), rows)
+    sums = _band_sums((m * (np.arange(m.shape[1], dtype=np.float64) + 0.5)).sum(axis=1), rows)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(counts > 0, sums / counts, np.nan)
 
@@ -77,11 +76,12 @@ def centre_upper_body(
     query_centres: np.ndarray,
     scale: float,
     upper: float,
+    ramp: float = TransferParams.centre_ramp,
 ) -> np.ndarray:
     """Exemplar points carried to the query, x about the row middles near the top of the box.
 
-    A point's share of the row-middle position is 1 down to ``upper - CENTRE_RAMP / 2`` of the
-    exemplar's box height and 0 from ``upper + CENTRE_RAMP / 2``, linear between. Where either
+    A point's share of the row-middle position is 1 down to ``upper - ramp / 2`` of the
+    exemplar's box height and 0 from ``upper + ramp / 2``, linear between. Where either
     silhouette has no middle at the point's row (a joint labelled off the silhouette's band),
     the box's x stands.
 
@@ -93,6 +93,7 @@ def centre_upper_body(
     exemplar_centres, query_centres : (H_e,), (H_q,) float, from :func:`row_centres`
     scale : query pixels per exemplar pixel (the boxes' height ratio)
     upper : fraction of the box's height the blend is centred on; 0 leaves ``by_box`` as is
+    ramp : height (fraction of the box) over which the row middles and the box blend
 
     Returns
     -------
@@ -103,7 +104,7 @@ def centre_upper_body(
         return out
     _, ey, _, eh = exemplar_box
     v = (xy[:, 1] - ey) / max(eh, 1e-6)
-    share = np.clip((upper - np.nan_to_num(v, nan=1.0)) / CENTRE_RAMP + 0.5, 0.0, 1.0)
+    share = np.clip((upper - np.nan_to_num(v, nan=1.0)) / ramp + 0.5, 0.0, 1.0)
     # About the middle, offsets scale with the person's height: the box's width grows with
     # the stride, the shoulders' span does not.
     about_row = (

@@ -282,7 +282,10 @@ def whole_body_map(
             out = np.stack([(xy[:, 0] - ex) * sx + qx, (xy[:, 1] - ey) * sy + qy], axis=1)
             if not centred:
                 return out
-            return centre_upper_body(xy, out, ebox, exemplar.centres, query.centres, sy, upper)
+            ramp = params.match.transfer.centre_ramp
+            return centre_upper_body(
+                xy, out, ebox, exemplar.centres, query.centres, sy, upper, ramp
+            )
 
         return by_box
     tol = params.match.ransac.tol * max(query.features.scale, 1e-6)

@@ -29,9 +29,6 @@ from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template
 from gbdb.store.library import CheckReport, ExemplarInfo, Library
 
-#: At most this many silhouettes are averaged into the GrabCut shape prior.
-PRIOR_MASKS = 200
-
 
 @dataclass
 class PreparedExemplar:
@@ -163,7 +160,14 @@ def prepare_exemplar(
         limbs = [(skel.joint_index(a), skel.joint_index(b)) for a, b in skel.edges]
         prior = shape_prior(library) if plate is None and bbox is not None else None
         silhouette, estimated = exemplar_silhouette(
-            pixels, background=plate, bbox=bbox, joints_xy=jxy, limbs=limbs, prior=prior, what=what
+            pixels,
+            background=plate,
+            bbox=bbox,
+            joints_xy=jxy,
+            limbs=limbs,
+            prior=prior,
+            params=library.params.segmentation,
+            what=what,
         )
     if not silhouette.any():
         raise InputError(f"{what}: the silhouette is empty")
@@ -386,10 +390,11 @@ def part_masks(
 _PRIORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def shape_prior(library: Library, max_masks: int = PRIOR_MASKS) -> ShapePrior | None:
+def shape_prior(library: Library) -> ShapePrior | None:
     """The exemplars' given silhouettes, for GrabCut (``gbdb.segmentation``).
 
-    Only silhouettes that were not themselves estimated count. At most ``max_masks`` are read,
+    Only silhouettes that were not themselves estimated count. At most
+    ``SegmentationParams.prior_masks`` of the library's settings are read,
     evenly spaced by id so the result does not depend on when it is asked; the prior is kept
     per library until that set changes.
 
@@ -397,6 +402,7 @@ def shape_prior(library: Library, max_masks: int = PRIOR_MASKS) -> ShapePrior | 
     -------
     ShapePrior, or None when no exemplar has a given silhouette
     """
+    max_masks = library.params.segmentation.prior_masks
     infos = [i for i in library.list() if not i.mask_estimated]
     if not infos:
         return None

@@ -50,7 +50,7 @@ def prepare_query(
         When the foreground is empty or the image has no edges to match.
     """
     fg = query_foreground(
-        image, mask=mask, background=background, bbox=bbox, prior=prior, params=params.match.query
+        image, mask=mask, background=background, bbox=bbox, prior=prior, params=params
     )
     features = extract_features(
         image,
@@ -73,5 +73,7 @@ def prepare_query(
         height=fg.height,
         bbox=fg.box,
         shape_code=fg.shape_code,
-        centres=None if fg.outline is None else row_centres(fg.outline, fg.height),
+        centres=None
+        if fg.outline is None
+        else row_centres(fg.outline, fg.height, params.match.transfer.centre_band),
     )

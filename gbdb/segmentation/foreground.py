@@ -12,15 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from gbdb.errors import InputError
-from gbdb.params import QueryParams
+from gbdb.params import Params, SegmentationParams
 from gbdb.segmentation.person import estimate_person, estimate_silhouette
 from gbdb.segmentation.plate import mask_from_background
 from gbdb.segmentation.prior import ShapePrior, person_box, skeleton_foreground
 from gbdb.silhouette import largest_component, mask_bbox, shape_code
-
-#: Margin around the labelled joints' box, a fraction of its longer side, when an exemplar's
-#: silhouette is estimated from its joints alone (the head top and the feet lie past them).
-JOINT_BOX_MARGIN = 0.15
 
 
 @dataclass
@@ -56,7 +52,7 @@ def query_foreground(
     background: np.ndarray | None = None,
     bbox: tuple[float, float, float, float] | None = None,
     prior: ShapePrior | None = None,
-    params: QueryParams,
+    params: Params,
 ) -> QueryForeground:
     """The search area of a query with the best foreground it comes with.
 
@@ -68,7 +64,7 @@ def query_foreground(
     bbox : (x, y, w, h), a box drawn around the person: GrabCut estimates the silhouette
     prior : ShapePrior, the exemplars' silhouettes that guide GrabCut inside ``bbox``; without
         it GrabCut starts from the bare box, which fails on low-contrast scenes
-    params : QueryParams
+    params : Params (``segmentation`` and ``match.query``)
 
     Returns
     -------
@@ -80,6 +76,7 @@ def query_foreground(
         A mask of the wrong size, or an empty foreground.
     """
     h, w = image.shape[:2]
+    sp, qp = params.segmentation, params.match.query
     placed = None
     if mask is not None:
         if mask.shape != (h, w):
@@ -90,10 +87,10 @@ def query_foreground(
         search, how = mask.astype(bool), "mask"
         code, outline = shape_code(search), search
     elif background is not None:
-        search, how = mask_from_background(image, background), "background"
+        search, how = mask_from_background(image, background, sp.plate_threshold), "background"
         code, outline = None, search
     elif bbox is not None:
-        search, placed = estimate_person(image, bbox, prior)
+        search, placed = estimate_person(image, bbox, prior, params=sp)
         how = "box"
         # GrabCut's own silhouette ranks and aligns the upper body; the search area may be wider.
         code, outline = shape_code(search), search
@@ -101,7 +98,7 @@ def query_foreground(
             # GrabCut misses parts whose colours match the scene (dark legs before a dark car);
             # the likely region of the prior that guided it (shaped like the box and facing the
             # person's way) keeps their edges in the search area.
-            search = search | (placed > params.likely_prior)
+            search = search | (placed > qp.likely_prior)
     else:
         search, how, code, outline = None, "none", None, None
     if search is not None and not search.any():
@@ -109,16 +106,16 @@ def query_foreground(
     if how == "box":
         # The drawn box says how big the person is more reliably than an estimated silhouette,
         # which may miss the legs or take in the scenery.
-        box = person_box(bbox)
+        box = person_box(bbox, sp.box_margin)
         height = box[3]
-        scale = params.scale_per_height * height
+        scale = qp.scale_per_height * height
     elif search is not None:
         box = mask_bbox(search)
         height, scale = box[3], None
     else:
         box = bbox
-        height = params.no_foreground_height * h if bbox is None else bbox[3]
-        scale = params.scale_per_height * height
+        height = qp.no_foreground_height * h if bbox is None else bbox[3]
+        scale = qp.scale_per_height * height
     return QueryForeground(how, search, outline, code, box, float(height), scale)
 
 
@@ -133,15 +130,18 @@ def box_mask(bbox: tuple[float, float, float, float], shape: tuple[int, int]) ->
 
 
 def joints_box(
-    joints_xy: np.ndarray, shape: tuple[int, int]
+    joints_xy: np.ndarray,
+    shape: tuple[int, int],
+    margin: float = SegmentationParams.joint_box_margin,
 ) -> tuple[float, float, float, float] | None:
-    """The labelled joints' box with a margin, clipped to the image; None for fewer than two."""
+    """The labelled joints' box with ``margin`` of its longer side around it, clipped to the
+    image; None for fewer than two joints."""
     pts = joints_xy[np.isfinite(joints_xy).all(axis=1)]
     if len(pts) < 2:
         return None
     h, w = shape
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    margin = JOINT_BOX_MARGIN * max(hi - lo)
+    margin = margin * max(hi - lo)
     x0, y0 = max(0.0, lo[0] - margin), max(0.0, lo[1] - margin)
     x1, y1 = min(float(w), hi[0] + margin), min(float(h), hi[1] + margin)
     return (x0, y0, x1 - x0, y1 - y0)
@@ -155,6 +155,7 @@ def exemplar_silhouette(
     joints_xy: np.ndarray | None = None,
     limbs: list[tuple[int, int]] | None = None,
     prior: ShapePrior | None = None,
+    params: SegmentationParams,
     what: str = "image",
 ) -> tuple[np.ndarray, bool]:
     """An exemplar's silhouette when the user gave no mask.
@@ -173,6 +174,7 @@ def exemplar_silhouette(
     joints_xy : (J, 2) float, NaN where unlabelled, or None
     limbs : pairs of joint indices joined by a limb
     prior : ShapePrior or None
+    params : SegmentationParams
     what : the image's name, for messages
 
     Returns
@@ -187,14 +189,14 @@ def exemplar_silhouette(
     """
     h, w = image.shape[:2]
     if background is not None:
-        silhouette = mask_from_background(image, background)
+        silhouette = mask_from_background(image, background, params.plate_threshold)
         if bbox is not None:
             silhouette = largest_component(silhouette & box_mask(bbox, (h, w)))
         return silhouette, False
     from_joints = bbox is None
     box = bbox
     if box is None and joints_xy is not None:
-        box = joints_box(joints_xy, (h, w))
+        box = joints_box(joints_xy, (h, w), params.joint_box_margin)
     if box is None:
         raise InputError(
             f"{what}: no silhouette; give a mask, a background plate, a box or joints "
@@ -204,4 +206,4 @@ def exemplar_silhouette(
     if joints_xy is not None and np.isfinite(joints_xy).any() and limbs:
         sure = skeleton_foreground(joints_xy, limbs, (h, w), box[3])
     guide = None if from_joints else prior
-    return estimate_silhouette(image, box, guide, sure_foreground=sure), True
+    return estimate_silhouette(image, box, guide, sure_foreground=sure, params=params), True

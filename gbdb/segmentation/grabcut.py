@@ -12,24 +12,21 @@ import cv2
 import numpy as np
 
 from gbdb.imageio import MIN_GRABCUT_SIDE, box_in_image
-from gbdb.segmentation.prior import PROBABLE_FOREGROUND, SURE_BACKGROUND, SURE_FOREGROUND
+from gbdb.params import SegmentationParams
 from gbdb.silhouette import largest_component
 
-#: How much of the box's size around it (each side) GrabCut sees: a local background colour
-#: model separates a person from the wall behind better than the whole street's, and the
-#: graph is smaller.
-GRABCUT_CONTEXT = 0.25
+#: The settings' defaults, shared (they are frozen).
+_DEFAULTS = SegmentationParams()
 
 
 def grabcut_mask(
     image: np.ndarray,
     bbox: tuple[float, float, float, float],
-    iterations: int = 5,
+    iterations: int | None = None,
     *,
     prior: np.ndarray | None = None,
     sure_foreground: np.ndarray | None = None,
-    context: float | None = GRABCUT_CONTEXT,
-    sure_background: float = SURE_BACKGROUND,
+    params: SegmentationParams = _DEFAULTS,
     largest: bool = True,
 ) -> np.ndarray:
     """Estimate a person's silhouette from a box with OpenCV's GrabCut.
@@ -38,19 +35,18 @@ def grabcut_mask(
     ----------
     image : (H, W, 3) uint8 RGB
     bbox : (x, y, w, h) in pixels; clipped to the image. Outside it is background.
+    iterations : GrabCut's iterations (None: ``params.grabcut_iterations``)
     prior : (H, W) float in [0, 1], optional
         How likely each pixel is the person (``gbdb.segmentation.prior.place_prior``): above
-        ``SURE_FOREGROUND`` it is fixed as foreground, above ``PROBABLE_FOREGROUND`` it starts
-        as probable foreground, below ``sure_background`` it is fixed as background and the
-        rest of the box starts as probable background. Without a prior the whole box starts as
-        probable foreground.
+        ``params.sure_foreground`` it is fixed as foreground, above
+        ``params.probable_foreground`` it starts as probable foreground, below
+        ``params.sure_background`` it is fixed as background and the rest of the box starts as
+        probable background. Without a prior the whole box starts as probable foreground.
     sure_foreground : (H, W) bool, optional
         Pixels known to be the person (the labelled limbs), fixed as foreground.
-    context : float or None
-        GrabCut sees only the box and this fraction of its size around it on each side, so
-        its background colours are those near the person (None: the whole image).
-    sure_background : float
-        See ``prior``; 0 fixes none of the box as background.
+    params : SegmentationParams
+        Also ``grabcut_context``: GrabCut sees only the box and this fraction of its size
+        around it on each side, so its background colours are those near the person.
     largest : bool
         Keep only the largest foreground component (False: all of them).
 
@@ -63,6 +59,8 @@ def grabcut_mask(
     C. Rother, V. Kolmogorov, A. Blake. "GrabCut": interactive foreground extraction using
     iterated graph cuts. SIGGRAPH 2004.
     """
+    context = params.grabcut_context
+    iterations = params.grabcut_iterations if iterations is None else int(iterations)
     h, w = image.shape[:2]
     x0, y0, x1, y1 = box_in_image(bbox, (h, w), min_side=MIN_GRABCUT_SIDE)
     # The window GrabCut works in: the box and some context around it.
@@ -82,9 +80,9 @@ def grabcut_mask(
     else:
         p = prior[window]
         gc[inside] = cv2.GC_PR_BGD
-        gc[inside & (p < sure_background)] = cv2.GC_BGD
-        gc[inside & (p > PROBABLE_FOREGROUND)] = cv2.GC_PR_FGD
-        gc[inside & (p > SURE_FOREGROUND)] = cv2.GC_FGD
+        gc[inside & (p < params.sure_background)] = cv2.GC_BGD
+        gc[inside & (p > params.probable_foreground)] = cv2.GC_PR_FGD
+        gc[inside & (p > params.sure_foreground)] = cv2.GC_FGD
     if sure_foreground is not None:
         gc[inside & sure_foreground[window]] = cv2.GC_FGD
     # GrabCut needs some background in its window; a box covering all of it has none.

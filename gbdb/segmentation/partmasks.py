@@ -11,10 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from gbdb.params import SegmentationParams
 from gbdb.skeleton import Skeleton
-
-#: Limb radius as a fraction of the person's height (its box height).
-LIMB_RADIUS = 0.07
 
 
 def part_cores(
@@ -56,6 +54,7 @@ def default_part_masks(
     joints_xy: np.ndarray,
     silhouette: np.ndarray,
     person_height: float | None = None,
+    limb_radius: float = SegmentationParams.limb_radius,
 ) -> dict[str, np.ndarray]:
     """The part masks the joints and the silhouette imply.
 
@@ -64,6 +63,7 @@ def default_part_masks(
     joints_xy : (J, 2) float, NaN where a joint is not placed.
     silhouette : (H, W) bool
     person_height : float, defaults to the silhouette's box height.
+    limb_radius : a part reaches this fraction of the person's height from its bones.
 
     Returns
     -------
@@ -76,7 +76,7 @@ def default_part_masks(
     if person_height is None:
         ys = np.nonzero(silhouette.any(axis=1))[0]
         person_height = float(ys.max() - ys.min() + 1)
-    radius = max(2.0, LIMB_RADIUS * person_height)
+    radius = max(2.0, limb_radius * person_height)
     names = list(cores)
     dist = np.stack(
         [cv2.distanceTransform((1 - cores[n]).astype(np.uint8), cv2.DIST_L2, 3) for n in names]

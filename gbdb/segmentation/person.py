@@ -21,16 +21,13 @@ from __future__ import annotations
 import numpy as np
 
 from gbdb.errors import InputError
+from gbdb.params import SegmentationParams
 from gbdb.segmentation.grabcut import grabcut_mask
 from gbdb.segmentation.prior import ShapePrior, normalised_silhouette, place_prior
 from gbdb.silhouette import largest_component
 
-#: GrabCut iterations of the first pass, which only has to say which way the person faces (more
-#: iterations choose the same way).
-ROUGH_ITERATIONS = 1
-#: The box's lower part, from this fraction of its height down, gets a GrabCut of its own
-#: (:func:`_legs_pass`): about where the hips are in a standing person's box.
-LEGS_FROM = 0.5
+#: The settings' defaults, shared (they are frozen).
+_DEFAULTS = SegmentationParams()
 
 
 def estimate_silhouette(
@@ -39,9 +36,10 @@ def estimate_silhouette(
     prior: ShapePrior | None,
     *,
     sure_foreground: np.ndarray | None = None,
+    params: SegmentationParams = _DEFAULTS,
 ) -> np.ndarray:
     """The person inside a drawn box: the mask of :func:`estimate_person` alone."""
-    return estimate_person(image, bbox, prior, sure_foreground=sure_foreground)[0]
+    return estimate_person(image, bbox, prior, sure_foreground=sure_foreground, params=params)[0]
 
 
 def estimate_person(
@@ -50,21 +48,21 @@ def estimate_person(
     prior: ShapePrior | None,
     *,
     sure_foreground: np.ndarray | None = None,
-    legs_from: float | None = LEGS_FROM,
+    params: SegmentationParams = _DEFAULTS,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The person inside a drawn box, and the prior that guided GrabCut to it.
 
     Parameters
     ----------
     image : (H, W, 3) uint8 RGB
-    bbox : (x, y, w, h), the box as drawn (``gbdb.segmentation.prior.BOX_MARGIN`` larger than the person)
+    bbox : (x, y, w, h), the box as drawn (``params.box_margin`` larger than the person)
     prior : ShapePrior or None
         The exemplars' silhouettes; None runs GrabCut from the bare box.
     sure_foreground : (H, W) bool, optional
         Pixels known to be the person (labelled limbs).
-    legs_from : float or None
-        Where the legs' own GrabCut starts, a fraction of the box's height
-        (:func:`_legs_pass`); None keeps the whole box's silhouette.
+    params : SegmentationParams
+        Among them ``legs_from``, where the legs' own GrabCut starts, a fraction of the box's
+        height (:func:`_legs_pass`); None keeps the whole box's silhouette.
 
     Returns
     -------
@@ -78,12 +76,13 @@ def estimate_person(
         When the box is too small for GrabCut.
     """
     shape = image.shape[:2]
+    sp, margin = params, params.box_margin
     if prior is None:
-        return grabcut_mask(image, bbox, sure_foreground=sure_foreground), None
-    symmetric, facing = prior.for_box(bbox)
-    placed = place_prior(symmetric, bbox, shape)
+        return grabcut_mask(image, bbox, sure_foreground=sure_foreground, params=sp), None
+    symmetric, facing = prior.for_box(bbox, sp.prior_nearest, margin)
+    placed = place_prior(symmetric, bbox, shape, margin)
     rough = grabcut_mask(
-        image, bbox, ROUGH_ITERATIONS, prior=placed, sure_foreground=sure_foreground
+        image, bbox, sp.rough_iterations, prior=placed, sure_foreground=sure_foreground, params=sp
     )
     seen = normalised_silhouette(rough)
     if seen is None:
@@ -91,10 +90,10 @@ def estimate_person(
     # The way the rough silhouette agrees with better is the way the person faces.
     if (seen * facing[:, ::-1]).sum() > (seen * facing).sum():
         facing = facing[:, ::-1]
-    placed = place_prior(facing, bbox, shape)
-    mask = grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground)
-    if legs_from is not None:
-        mask = _legs_pass(image, bbox, placed, mask, sure_foreground, legs_from)
+    placed = place_prior(facing, bbox, shape, margin)
+    mask = grabcut_mask(image, bbox, prior=placed, sure_foreground=sure_foreground, params=sp)
+    if sp.legs_from is not None:
+        mask = _legs_pass(image, bbox, placed, mask, sure_foreground, sp)
     return mask, placed
 
 
@@ -104,13 +103,13 @@ def _legs_pass(
     placed: np.ndarray,
     mask: np.ndarray,
     sure_foreground: np.ndarray | None,
-    legs_from: float = LEGS_FROM,
+    params: SegmentationParams = _DEFAULTS,
 ) -> np.ndarray:
     """The silhouette with its lower part (the legs) re-estimated by a GrabCut of their own.
 
     One GrabCut over the whole box models the person's colours with the shirt's among them, so
     a white car or a grey road seen between a stride's legs passes for the person. Below
-    ``legs_from`` of the box the colour models are learnt afresh from the legs and the scenery
+    ``params.legs_from`` of the box the colour models are learnt afresh from the legs and the scenery
     around them (the window stops at the split, so the shirt is in neither), with the same
     prior.
 
@@ -121,13 +120,13 @@ def _legs_pass(
     placed : (H, W) float32, the prior laid into the image
     mask : (H, W) bool, the whole box's silhouette
     sure_foreground : (H, W) bool or None
-    legs_from : float, where the lower part starts, a fraction of the box's height
+    params : SegmentationParams, with ``legs_from`` set
 
     Returns
     -------
     (H, W) bool, the largest component of the upper part of ``mask`` joined with the legs
     """
-    top = int(np.clip(np.floor(bbox[1] + legs_from * bbox[3]), 0, image.shape[0]))
+    top = int(np.clip(np.floor(bbox[1] + params.legs_from * bbox[3]), 0, image.shape[0]))
     bottom = int(np.clip(np.ceil(bbox[1] + bbox[3]), 0, image.shape[0]))
     if bottom - top < 4:
         return mask
@@ -138,6 +137,7 @@ def _legs_pass(
             lower_box,
             prior=placed[top:],
             sure_foreground=None if sure_foreground is None else sure_foreground[top:],
+            params=params,
             largest=False,  # two legs apart below the hips are two components
         )
     except InputError:

@@ -6,10 +6,15 @@ import cv2
 import numpy as np
 
 from gbdb.errors import InputError
+from gbdb.params import SegmentationParams
 from gbdb.silhouette import largest_component
 
 
-def mask_from_background(image: np.ndarray, background: np.ndarray, threshold: float = 30.0):
+def mask_from_background(
+    image: np.ndarray,
+    background: np.ndarray,
+    threshold: float = SegmentationParams.plate_threshold,
+):
     """Foreground by background subtraction against an empty plate of the same scene.
 
     Parameters

@@ -27,26 +27,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from gbdb.params import SegmentationParams
 from gbdb.silhouette import crop_to_box
 
 #: (width, height) of the normalised mean silhouette.
 PRIOR_SIZE = (64, 128)
-#: A box given for GrabCut is taken to be this fraction of the person's size larger on each
-#: side (the protocol's estimated-silhouette setting uses exactly this margin).
-BOX_MARGIN = 0.10
-#: Prior probability above which a pixel is marked surely foreground, and above which probably.
-SURE_FOREGROUND = 0.8
-PROBABLE_FOREGROUND = 0.15
-#: Prior probability below which a pixel of the drawn box is marked surely background: hardly
-#: any exemplar's silhouette reaches it (the box's margin, where the prior is zero, included).
-#: Without it GrabCut takes in whole stretches of a textured wall.
-SURE_BACKGROUND = 0.03
-#: How many exemplars, those whose box is closest in shape (width over height) to the query's,
-#: make the prior laid into a box. A wide box is a long stride or a reaching arm, and a prior
-#: averaged over every pose puts the torso where the stride's back leg is. Fewer than this fit
-#: the silhouette a little better, but their narrower likely region (which also widens a box
-#: query's search area) keeps fewer of a limb's edges.
-PRIOR_NEAREST = 30
+#: The margin a drawn box is taken to have around the person (``SegmentationParams``).
+BOX_MARGIN = SegmentationParams.box_margin
 
 
 def normalised_silhouette(mask: np.ndarray) -> np.ndarray | None:
@@ -178,19 +165,30 @@ class ShapePrior:
         """(128, 64) float32, the mean of all silhouettes and their mirror images."""
         return mean_of_normalised(self.silhouettes)
 
-    def nearest(self, bbox: tuple[float, float, float, float], n: int = PRIOR_NEAREST):
-        """The silhouettes whose box is most like the person's inside ``bbox`` (as drawn).
+    def nearest(
+        self,
+        bbox: tuple[float, float, float, float],
+        n: int = SegmentationParams.prior_nearest,
+        margin: float = BOX_MARGIN,
+    ):
+        """The silhouettes whose box is most like the person's inside ``bbox`` (as drawn,
+        ``margin`` larger than the person).
 
         Returns
         -------
         (n', 128, 64) float32, closest first, n' = min(n, N)
         """
-        _, _, w, h = person_box(bbox)
+        _, _, w, h = person_box(bbox, margin)
         aspect = max(w, 1e-6) / max(h, 1e-6)
         order = np.argsort(np.abs(np.log(np.maximum(self.aspects, 1e-6) / aspect)), kind="stable")
         return self.silhouettes[order[:n]]
 
-    def for_box(self, bbox: tuple[float, float, float, float], n: int = PRIOR_NEAREST):
+    def for_box(
+        self,
+        bbox: tuple[float, float, float, float],
+        n: int = SegmentationParams.prior_nearest,
+        margin: float = BOX_MARGIN,
+    ):
         """The two priors for a drawn box: symmetric, and facing one way.
 
         Returns
@@ -201,7 +199,7 @@ class ShapePrior:
             The mean of the same silhouettes, each turned (mirrored or not) to agree with the
             others (:func:`facing_mean`); its mirror image faces the other way.
         """
-        near = self.nearest(bbox, n)
+        near = self.nearest(bbox, n, margin)
         return mean_of_normalised(near), facing_mean(near)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from gbdb import synth
 from gbdb.features import extract_features
-from gbdb.matching.centres import CENTRE_BAND, at_rows, centre_upper_body, row_centres
+from gbdb.matching.centres import at_rows, centre_upper_body, row_centres
 from gbdb.matching.match import Exemplar, whole_body_map
 from gbdb.matching.retrieve import mirror_exemplar
 from gbdb.params import DEFAULT, override
@@ -24,7 +24,7 @@ def test_row_centres_are_the_middle_of_each_band_of_rows():
     mask[10:30, 20:30] = True  # a head: columns 20-29, middle 25
     mask[30:90, 10:50] = True  # a body: middle 30
     centres = row_centres(mask, height=80.0)
-    band = round(CENTRE_BAND * 80)
+    band = round(DEFAULT.match.transfer.centre_band * 80)
     assert centres[15] == 25.0
     assert centres[60] == 30.0
     # within a band of the head's bottom both shapes count, in proportion to their pixels
