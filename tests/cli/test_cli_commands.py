@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 import pytest
-from gbdb.cli.app import main
+import typer
+from gbdb.cli.app import app, main
 
 EXPECTED_COMMANDS = [
     ["init"],
@@ -27,13 +28,37 @@ EXPECTED_COMMANDS = [
 ]
 
 
+def registered_commands() -> list[list[str]]:
+    """Every command and command group the typer app registers, as argument paths.
+
+    Read from the app itself (click's ``.commands``, recursing into groups), so a command added
+    without help or without an example fails the help test below.
+    """
+    found = []
+
+    def walk(command, path):
+        for name, sub in sorted(getattr(command, "commands", {}).items()):
+            found.append([*path, name])
+            walk(sub, [*path, name])
+
+    walk(typer.main.get_command(app), [])
+    return found
+
+
+def test_the_expected_commands_are_registered():
+    # the floor: an optional module whose registration is skipped must not shrink the help test
+    registered = registered_commands()
+    missing = [c for c in EXPECTED_COMMANDS if c not in registered]
+    assert not missing, f"not registered: {missing}"
+
+
 def run(capsys, *args) -> tuple[int, str, str]:
     code = main(list(args))
     out, err = capsys.readouterr()
     return code, out, err
 
 
-@pytest.mark.parametrize("command", EXPECTED_COMMANDS, ids=" ".join)
+@pytest.mark.parametrize("command", registered_commands(), ids=" ".join)
 def test_every_command_has_help_with_an_example(capsys, command):
     code, out, _ = run(capsys, *command, "--help")
     assert code == 0, f"gbdb {' '.join(command)} is missing"
