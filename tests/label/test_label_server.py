@@ -361,13 +361,9 @@ def test_suggestion_none_and_malformed_answers(lib_figs):
         assert status == 400 and "malformed" in body["error"]
 
 
-def test_suggestion_from_the_real_matcher_when_it_has_landed(tmp_path):
-    try:
-        from gbdb.matching import suggest as matcher
-    except ImportError:
-        matcher = None
-    if not hasattr(matcher, "suggest_joints"):
-        pytest.skip("gbdb.matching.suggest.suggest_joints has not landed yet")
+def test_suggestion_from_the_real_matcher(tmp_path):
+    from gbdb.matching.suggest import suggest_joints  # noqa: F401  (the server's default matcher)
+
     lib, _ = make_library(tmp_path / "db", n=3, labelled=(1, 2))
     try:
         with running(lib) as srv:

@@ -51,7 +51,8 @@ def test_one_and_two_workers_agree(small_db):
 
 
 def test_one_and_two_workers_agree_with_refinement(small_db):
-    pytest.importorskip("gbdb.matching.refine", reason="the chain-wise refinement is not built")
+    from gbdb.matching import refine  # noqa: F401  (what refine="chains" runs)
+
     lib, query, pool = small_db
     # Four pairs, the fewest the pool takes: the refinement is the slow part.
     one, two = _rank(lib, query, pool, 4, "chains")
