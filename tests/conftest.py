@@ -15,6 +15,26 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 STRICT = os.environ.get("GBDB_STRICT") == "1"
 
 
+#: Fixtures that need something outside the checkout, and the marker each gives a test using it
+#: (directly or through other fixtures), so ``-m "not postgres"`` and the like need no test file
+#: to mark itself. A test's own markers (pytestmark, @pytest.mark..., pytest.param marks) stay.
+MARKERS_BY_FIXTURE = {
+    "shared_data": "shared_data",
+    "postgres_server": "postgres",
+    "postgres_url": "postgres",
+    "browser": "browser",  # tests/label/test_label_browser.py: Chromium through Playwright
+}
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
+def pytest_collection_modifyitems(items) -> None:
+    for item in items:
+        for name in sorted(set(item.fixturenames) & MARKERS_BY_FIXTURE.keys()):
+            marker = MARKERS_BY_FIXTURE[name]
+            if item.get_closest_marker(marker) is None:
+                item.add_marker(marker)
+
+
 def skip_or_fail(reason: str) -> None:
     """Skip, or under GBDB_STRICT=1 (CI) fail: a missing service must not pass silently."""
     if STRICT:

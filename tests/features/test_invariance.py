@@ -17,7 +17,7 @@ from gbdb.params import DEFAULT
 
 
 @pytest.fixture(scope="module")
-def tud_people():
+def tud_people(shared_data):
     return load_tud_people(2)
 
 
