@@ -68,6 +68,7 @@ def test_eval_usage_errors(capsys, db):
     assert run(capsys, "eval", "--db", db, "--top-k", "2", "--all-exemplars")[0] == 2
 
 
+@pytest.mark.slow  # 4.5-5.3 s: four eval runs (two pooled draws, then each alone)
 def test_eval_pools_several_exemplar_draws(capsys, db):
     """--draws 2 runs the seeds 0 and 1 and pools them: each draw's mean is what a run with
     that seed alone gives, and every query counts once per draw."""

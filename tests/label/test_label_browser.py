@@ -9,7 +9,7 @@ from label_support import build_template, chromium, copy_library, fake_suggest, 
 from gbdb import imageio
 from gbdb.errors import InputError
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]  # 29 s: Chromium and 12 pages
 
 SCREENSHOT = "/tmp/gbdb-label.png"
 VIEWPORT = {"width": 1280, "height": 800}
