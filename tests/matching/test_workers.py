@@ -9,6 +9,9 @@ from gbdb.demo import build_demo_database
 from gbdb.matching.query import prepare_query
 from gbdb.matching.retrieve import Matcher
 
+#: A pool of two spawned interpreters: 4-7 s for the module's first test, more on a busy machine.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def small_db(tmp_path_factory):
