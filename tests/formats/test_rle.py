@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gbdb.formats import rle
-from gbdb.imageio import mask_bbox
+from gbdb.silhouette import mask_bbox
 
 #: The fixed profile: the same examples on every run and machine, no example database on disk.
 FIXED = settings(max_examples=150, derandomize=True, deadline=None, database=None)
