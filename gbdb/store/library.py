@@ -235,7 +235,7 @@ class Library:
 
     # -- reading -----------------------------------------------------------------------------
     def _info(self, ex: ExemplarRow) -> ExemplarInfo:
-        sets = [d for d in ex.descriptor_sets if d.status == "complete"]
+        sets = list(ex.descriptor_sets)
         current = next((d for d in sets if d.param_hash == self.param_hash), None)
         return ExemplarInfo(
             id=ex.id,
@@ -512,7 +512,6 @@ class Library:
                         param_hash=self.param_hash,
                         file=desc_rel,
                         n_points=int(len(features.xy)),
-                        status="complete",
                         point_parts=point_parts.tobytes(),
                     )
                 ]
@@ -653,7 +652,6 @@ class Library:
                 select(DescriptorSet).where(
                     DescriptorSet.exemplar_id == info.id,
                     DescriptorSet.param_hash == self.param_hash,
-                    DescriptorSet.status == "complete",
                 )
             ).scalar_one_or_none()
         if row is None:
@@ -710,7 +708,6 @@ class Library:
                     param_hash=self.param_hash,
                     file=rel,
                     n_points=int(len(features.xy)),
-                    status="complete",
                     point_parts=np.asarray(point_parts, np.int8).tobytes(),
                 )
             )

@@ -176,6 +176,8 @@ class DescriptorSet(Base):
     param_hash: Mapped[str] = mapped_column(String(32))
     file: Mapped[str255]
     n_points: Mapped[int]
+    #: Unused: a row exists only once its file is complete. Kept so that catalogs need no
+    #: migration for it; the next schema change drops it.
     status: Mapped[str] = mapped_column(String(16), default="complete")
     #: Part index of each point (int8, -1 for none), kept here because it changes with labels
     #: while the descriptor file is written once.
