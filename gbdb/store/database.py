@@ -162,6 +162,16 @@ class Database:
     def quarantine_dir(self) -> Path:
         return self.root / "quarantine"
 
+    @property
+    def files_lock(self):
+        """The lock that keeps file writers and the deleters of unreferenced files apart
+        (:mod:`gbdb.store.locks`)."""
+        from gbdb.store.locks import FilesLock
+
+        if getattr(self, "_files_lock", None) is None:
+            self._files_lock = FilesLock(self.root, self.engine)
+        return self._files_lock
+
     # -- sessions --------------------------------------------------------------------------------
     def session(self) -> Session:
         """A session for reading (and small writes that can wait)."""

@@ -52,6 +52,9 @@ from gbdb.store.models import (
 )
 
 #: Named places in add_exemplar where ``GBDB_CRASH_AT=<name>`` kills the process (crash tests).
+#: Other operations have their own: ``labels_written`` (set_labels, part-mask files written, rows
+#: not yet committed), ``descriptors_replaced`` (replace_descriptors, likewise), ``removed``
+#: (remove_exemplar, rows gone, files not yet deleted).
 CRASH_POINTS = (
     "image_written",
     "mask_written",
@@ -454,74 +457,83 @@ class Library:
         if dup is not None:
             raise DuplicateError(f"{what}: this person is already exemplar {dup}")
 
-        # 2. Files, each complete before the next.
-        uid = uuid.uuid4().hex
-        _, image_rel = self._content_file(data, _image_ext(data))
-        _crash_point("image_written")
-        mask_sha, mask_rel = self._content_file(imageio.encode_png(silhouette), ".png")
-        _crash_point("mask_written")
-        part_rows = []
-        for part, m in edited.items():
-            psha, prel = self._content_file(imageio.encode_png(m), ".png")
-            part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
-        _crash_point("part_masks_written")
-        desc_rel = f"{DESCRIPTORS_DIR}/{uid}-{self.param_hash}.h5"
-        descriptor_store.write_features(self._abs(desc_rel), features)
-        _crash_point("descriptors_written")
+        # Files and rows under the shared files lock: a repair or a removal running meanwhile
+        # must not take a file for an orphan before the rows that refer to it are committed.
+        with self.db.files_lock.shared():
+            # 2. Files, each complete before the next.
+            uid = uuid.uuid4().hex
+            _, image_rel = self._content_file(data, _image_ext(data))
+            _crash_point("image_written")
+            mask_sha, mask_rel = self._content_file(imageio.encode_png(silhouette), ".png")
+            _crash_point("mask_written")
+            part_rows = []
+            for part, m in edited.items():
+                psha, prel = self._content_file(imageio.encode_png(m), ".png")
+                part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
+            _crash_point("part_masks_written")
+            desc_rel = f"{DESCRIPTORS_DIR}/{uid}-{self.param_hash}.h5"
+            descriptor_store.write_features(self._abs(desc_rel), features)
+            _crash_point("descriptors_written")
 
-        # 3. The catalog rows: the point of no return.
-        try:
-            with self.db.write() as s:
-                tpl = self._template_row(s, skel)
-                img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one_or_none()
-                if img is None:
-                    try:
-                        with s.begin_nested():
-                            img = Image(
-                                sha256=image_sha,
-                                file=image_rel,
-                                width=w,
-                                height=h,
-                                original_name=original_name,
-                            )
-                            s.add(img)
-                    except IntegrityError:  # the same image, added by another process just now
-                        img = s.execute(select(Image).where(Image.sha256 == image_sha)).scalar_one()
-                ex = ExemplarRow(
-                    uid=uid,
-                    image_id=img.id,
-                    template_id=tpl.id,
-                    bbox_x=bbox[0],
-                    bbox_y=bbox[1],
-                    bbox_w=bbox[2],
-                    bbox_h=bbox[3],
-                    box_key=box_key,
-                    mask_sha256=mask_sha,
-                    mask_file=mask_rel,
-                    mask_estimated=estimated,
-                    source=source or original_name,
-                    sequence=sequence,
-                    external_id=external_id,
-                    extra=extra,
-                    version=1,
-                )
-                ex.joints = _joint_rows(joints)
-                ex.part_masks = part_rows
-                ex.descriptor_sets = [
-                    DescriptorSet(
-                        param_hash=self.param_hash,
-                        file=desc_rel,
-                        n_points=int(len(features.xy)),
-                        point_parts=point_parts.tobytes(),
+            # 3. The catalog rows: the point of no return.
+            try:
+                with self.db.write() as s:
+                    tpl = self._template_row(s, skel)
+                    img = s.execute(
+                        select(Image).where(Image.sha256 == image_sha)
+                    ).scalar_one_or_none()
+                    if img is None:
+                        try:
+                            with s.begin_nested():
+                                img = Image(
+                                    sha256=image_sha,
+                                    file=image_rel,
+                                    width=w,
+                                    height=h,
+                                    original_name=original_name,
+                                )
+                                s.add(img)
+                        except IntegrityError:  # the same image, added by another process just now
+                            img = s.execute(
+                                select(Image).where(Image.sha256 == image_sha)
+                            ).scalar_one()
+                    ex = ExemplarRow(
+                        uid=uid,
+                        image_id=img.id,
+                        template_id=tpl.id,
+                        bbox_x=bbox[0],
+                        bbox_y=bbox[1],
+                        bbox_w=bbox[2],
+                        bbox_h=bbox[3],
+                        box_key=box_key,
+                        mask_sha256=mask_sha,
+                        mask_file=mask_rel,
+                        mask_estimated=estimated,
+                        source=source or original_name,
+                        sequence=sequence,
+                        external_id=external_id,
+                        extra=extra,
+                        version=1,
                     )
-                ]
-                s.add(ex)
-                s.flush()
-                new_id = ex.id
-                _crash_point("before_commit")
-        except IntegrityError:
-            self._abs(desc_rel).unlink(missing_ok=True)
-            raise DuplicateError(f"{what}: this person was just added by another process") from None
+                    ex.joints = _joint_rows(joints)
+                    ex.part_masks = part_rows
+                    ex.descriptor_sets = [
+                        DescriptorSet(
+                            param_hash=self.param_hash,
+                            file=desc_rel,
+                            n_points=int(len(features.xy)),
+                            point_parts=point_parts.tobytes(),
+                        )
+                    ]
+                    s.add(ex)
+                    s.flush()
+                    new_id = ex.id
+                    _crash_point("before_commit")
+            except IntegrityError:
+                self._abs(desc_rel).unlink(missing_ok=True)
+                raise DuplicateError(
+                    f"{what}: this person was just added by another process"
+                ) from None
         _crash_point("after_commit")
         return self.get(new_id)
 
@@ -557,57 +569,62 @@ class Library:
             if joints is not None
             else validate_joints(info.joints, skel, size)
         )
-        new_files = {}
-        edited = self.edited_masks(info)
-        for part, m in (part_masks or {}).items():
-            skel.part(part)
-            if m is None:
-                new_files[part] = None
-                edited.pop(part, None)
-                continue
-            m = np.asarray(m)
-            if m.shape != size:
-                raise InputError(
-                    f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
-                    f"image's {size[1]} x {size[0]}"
-                )
-            edited[part] = m.astype(bool)
-            new_files[part] = self._content_file(imageio.encode_png(edited[part]), ".png")
-        parts = None
-        if point_parts is not None:
-            if info.n_points is not None and len(point_parts) != info.n_points:
-                raise InputError(
-                    f"{len(point_parts)} point parts for exemplar {exemplar_id}'s "
-                    f"{info.n_points} feature points"
-                )
-            parts = np.asarray(point_parts, np.int8).tobytes()
-        with self.db.write() as s:
-            ex = self._load(s, exemplar_id)
-            if expected_version is not None and ex.version != expected_version:
-                raise ConflictError(
-                    f"exemplar {exemplar_id} was changed by someone else (version {ex.version}, "
-                    f"your edit started from {expected_version})",
-                    ex.version,
-                )
-            if template:
-                ex.template_id = self._template_row(s, skel).id
-            if joints is not None:
-                ex.joints.clear()
-                s.flush()
-                ex.joints.extend(_joint_rows(new_joints))
-            by_part = {p.part: p for p in ex.part_masks}
-            for part, val in new_files.items():
-                if part in by_part:
-                    ex.part_masks.remove(by_part.pop(part))
+        # The part-mask files and the rows that refer to them under the shared files lock.
+        with self.db.files_lock.shared():
+            new_files = {}
+            edited = self.edited_masks(info)
+            for part, m in (part_masks or {}).items():
+                skel.part(part)
+                if m is None:
+                    new_files[part] = None
+                    edited.pop(part, None)
+                    continue
+                m = np.asarray(m)
+                if m.shape != size:
+                    raise InputError(
+                        f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
+                        f"image's {size[1]} x {size[0]}"
+                    )
+                edited[part] = m.astype(bool)
+                new_files[part] = self._content_file(imageio.encode_png(edited[part]), ".png")
+            parts = None
+            if point_parts is not None:
+                if info.n_points is not None and len(point_parts) != info.n_points:
+                    raise InputError(
+                        f"{len(point_parts)} point parts for exemplar {exemplar_id}'s "
+                        f"{info.n_points} feature points"
+                    )
+                parts = np.asarray(point_parts, np.int8).tobytes()
+            _crash_point("labels_written")
+            with self.db.write() as s:
+                ex = self._load(s, exemplar_id)
+                if expected_version is not None and ex.version != expected_version:
+                    raise ConflictError(
+                        f"exemplar {exemplar_id} was changed by someone else (version {ex.version}, "
+                        f"your edit started from {expected_version})",
+                        ex.version,
+                    )
+                if template:
+                    ex.template_id = self._template_row(s, skel).id
+                if joints is not None:
+                    ex.joints.clear()
                     s.flush()
-                if val is not None:
-                    ex.part_masks.append(PartMask(part=part, mask_sha256=val[0], mask_file=val[1]))
-            ex.version += 1
-            ex.updated_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
-            if parts is not None:
-                for d in ex.descriptor_sets:
-                    if d.param_hash == self.param_hash:
-                        d.point_parts = parts
+                    ex.joints.extend(_joint_rows(new_joints))
+                by_part = {p.part: p for p in ex.part_masks}
+                for part, val in new_files.items():
+                    if part in by_part:
+                        ex.part_masks.remove(by_part.pop(part))
+                        s.flush()
+                    if val is not None:
+                        ex.part_masks.append(
+                            PartMask(part=part, mask_sha256=val[0], mask_file=val[1])
+                        )
+                ex.version += 1
+                ex.updated_at = dt.datetime.now(dt.UTC).replace(tzinfo=None)
+                if parts is not None:
+                    for d in ex.descriptor_sets:
+                        if d.param_hash == self.param_hash:
+                            d.point_parts = parts
         return self.get(exemplar_id)
 
     # -- removing ----------------------------------------------------------------------------
@@ -626,12 +643,16 @@ class Library:
             if others == 0:
                 files.append(img.file)
                 s.delete(img)
+        _crash_point("removed")
         # After the commit: delete what nothing refers to any more (a crash here leaves orphans
-        # for `check`, never a row without its files).
-        referenced = self._referenced_files()
-        for rel in files:
-            if rel not in referenced:
-                self._abs(rel).unlink(missing_ok=True)
+        # for `check`, never a row without its files). Alone under the files lock: an add in
+        # flight may rely on an image file it found already there, and refers to it only once
+        # it commits.
+        with self.db.files_lock.exclusive():
+            referenced = self._referenced_files()
+            for rel in files:
+                if rel not in referenced:
+                    self._abs(rel).unlink(missing_ok=True)
 
     # -- descriptors -------------------------------------------------------------------------
     def load_features(self, info: ExemplarInfo):
@@ -691,26 +712,28 @@ class Library:
                 f"exemplar {info.id}: features for parameters {features.param_hash}, the "
                 f"library's are {self.param_hash}"
             )
-        rel = f"{DESCRIPTORS_DIR}/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
-        descriptor_store.write_features(self._abs(rel), features)
-        old_files = []
-        with self.db.write() as s:
-            ex = s.get(ExemplarRow, info.id)
-            if ex is None:
-                self._abs(rel).unlink(missing_ok=True)
-                return
-            for d in list(ex.descriptor_sets):
-                old_files.append(d.file)
-                ex.descriptor_sets.remove(d)
-            s.flush()
-            ex.descriptor_sets.append(
-                DescriptorSet(
-                    param_hash=self.param_hash,
-                    file=rel,
-                    n_points=int(len(features.xy)),
-                    point_parts=np.asarray(point_parts, np.int8).tobytes(),
+        with self.db.files_lock.shared():
+            rel = f"{DESCRIPTORS_DIR}/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
+            descriptor_store.write_features(self._abs(rel), features)
+            _crash_point("descriptors_replaced")
+            old_files = []
+            with self.db.write() as s:
+                ex = s.get(ExemplarRow, info.id)
+                if ex is None:
+                    self._abs(rel).unlink(missing_ok=True)
+                    return
+                for d in list(ex.descriptor_sets):
+                    old_files.append(d.file)
+                    ex.descriptor_sets.remove(d)
+                s.flush()
+                ex.descriptor_sets.append(
+                    DescriptorSet(
+                        param_hash=self.param_hash,
+                        file=rel,
+                        n_points=int(len(features.xy)),
+                        point_parts=np.asarray(point_parts, np.int8).tobytes(),
+                    )
                 )
-            )
         for f in old_files:
             self._abs(f).unlink(missing_ok=True)
 
@@ -724,6 +747,15 @@ class Library:
         return refs
 
     def check(self, repair: bool = False) -> CheckReport:
+        """Verify that every row has its files and every file its row (:meth:`_check`).
+
+        Alone under the files lock: files a writer has written but not yet committed are
+        neither reported as orphans nor moved.
+        """
+        with self.db.files_lock.exclusive():
+            return self._check(repair)
+
+    def _check(self, repair: bool) -> CheckReport:
         """Verify that every row has its files and every file its row.
 
         With ``repair``, files no row refers to (what a crash left half-done) move to
