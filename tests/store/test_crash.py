@@ -145,3 +145,56 @@ def test_random_kills_during_a_bulk_add(tmp_path):
             break
     assert kills >= 50, f"only {kills} kills happened"
     assert left_work > 0, "no kill left anything for --repair to do"
+
+
+@pytest.mark.parametrize(
+    "point, command",
+    [
+        ("labels_written", "label"),
+        ("descriptors_replaced", "reindex"),
+        ("removed", "rm"),
+        ("image_written", "import"),
+        ("before_commit", "import"),
+    ],
+)
+def test_every_other_operation_killed_at_its_crash_point(tmp_path, walker_files, point, command):
+    """Killed between files and rows (or, for rm, between rows and files), each operation
+    leaves a database that check finds and repair makes whole, with the exemplars it had
+    before, or without the removed one."""
+    import json
+
+    db = tmp_path / "db"
+    assert gbdb("init", "--db", db).returncode == 0
+    img, mask, _ = walker_files[0]
+    assert gbdb("add-exemplar", img, "--mask", mask, "--db", db).returncode == 0
+    crash = {"GBDB_CRASH_AT": point}
+    if command == "label":
+        proc = gbdb("label", "1", "--joint", "head=20,20", "--db", db, env=crash)
+        expected = {1}
+    elif command == "reindex":
+        proc = gbdb("reindex", "--force", "--db", db, env=crash)
+        expected = {1}
+    elif command == "rm":
+        proc = gbdb("rm", "1", "--yes", "--db", db, env=crash)
+        expected = set()
+    else:
+        coco = {
+            "images": [{"id": 7, "file_name": str(walker_files[1][0]), "width": 0, "height": 0}],
+            "annotations": [
+                {
+                    "id": 1,
+                    "image_id": 7,
+                    "category_id": 1,
+                    "mask_file": str(walker_files[1][1]),
+                    "keypoints": [],
+                }
+            ],
+            "categories": [{"id": 1, "name": "person", "keypoints": ["head"], "skeleton": []}],
+        }
+        people = tmp_path / "people.json"
+        people.write_text(json.dumps(coco))
+        proc = gbdb("import", "coco", people, "--template", "default14", "--db", db, env=crash)
+        expected = {1}
+    assert proc.returncode == -signal.SIGKILL, f"{command} did not reach {point}: {proc.stderr}"
+    ids, _ = consistent(db)
+    assert ids == expected
