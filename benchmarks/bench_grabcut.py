@@ -5,10 +5,11 @@ Run from the repository root::
     python benchmarks/bench_grabcut.py                    # tud-arms, every query
     python benchmarks/bench_grabcut.py --step 3 --db /tmp/tud-db
 
-Each query's box is its silhouette's box 10 % larger on each side (``gbdb.prior.drawn_box``, the
-issue's protocol), and its shape prior comes from the protocol's draw of exemplars for it
-(``select_exemplars`` with ``EvalConfig()``: other sequences only, never the query itself), as
-``gbdb eval --foreground grabcut`` does. Rows, each one way of turning the box into a silhouette:
+Each query's box is its silhouette's box 10 % larger on each side
+(``gbdb.segmentation.prior.drawn_box``, the issue's protocol), and its shape prior comes from the
+protocol's draw of exemplars for it (``select_exemplars`` with ``EvalConfig()``: other sequences
+only, never the query itself), as ``gbdb eval --foreground box`` does. Rows, each one way of
+turning the box into a silhouette:
 
 - ``bare box``: GrabCut from the box alone;
 - ``mean prior``: the symmetric mean of the draw's silhouettes laid into the box, one GrabCut,
@@ -16,8 +17,8 @@ issue's protocol), and its shape prior comes from the protocol's draw of exempla
 - ``+ sure background``: the same with the box's pixels under ``SURE_BACKGROUND`` fixed;
 - ``facing prior, one GrabCut``: the two passes with the prior of the exemplars nearest in
   box shape, facing the person's way, each over the whole box (no GrabCut of the legs' own);
-- ``+ the legs' own (default)``: ``gbdb.segment.estimate_silhouette``, which then re-estimates
-  the lower half of the box with a GrabCut of its own.
+- ``+ the legs' own (default)``: ``gbdb.segmentation.person.estimate_silhouette``, which then
+  re-estimates the lower half of the box with a GrabCut of its own.
 
 Times are wall clock per query, OpenCV pinned to one thread. Data: TUD Pedestrians
 (``../shared/data/tud/tud-arms.json``, Andriluka, Roth, Schiele, CVPR 2008), imported into a
@@ -47,10 +48,17 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 def main(argv: list[str] | None = None) -> None:
     from bench_match import open_tud
 
-    from gbdb import imageio
     from gbdb.evaluate import EvalConfig, select_exemplars
+    from gbdb.segmentation.grabcut import grabcut_mask
     from gbdb.segmentation.person import estimate_person, estimate_silhouette
-    from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect, place_prior
+    from gbdb.segmentation.prior import (
+        SURE_BACKGROUND,
+        ShapePrior,
+        drawn_box,
+        normalised_with_aspect,
+        place_prior,
+    )
+    from gbdb.silhouette import mask_bbox
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=int, default=1, help="every step-th query")
@@ -63,13 +71,13 @@ def main(argv: list[str] | None = None) -> None:
 
     def mean_prior(image, box, prior, sure_background):
         placed = place_prior(prior.mean(), box, image.shape[:2])
-        return imageio.grabcut_mask(image, box, prior=placed, sure_background=sure_background)
+        return grabcut_mask(image, box, prior=placed, sure_background=sure_background)
 
     ways = {
-        "bare box": lambda image, box, prior: imageio.grabcut_mask(image, box),
+        "bare box": lambda image, box, prior: grabcut_mask(image, box),
         "mean prior": lambda image, box, prior: mean_prior(image, box, prior, 0.0),
         "+ sure background": lambda image, box, prior: mean_prior(
-            image, box, prior, imageio.SURE_BACKGROUND
+            image, box, prior, SURE_BACKGROUND
         ),
         "facing prior, one GrabCut": without_legs_pass,
         "+ the legs' own (default)": estimate_silhouette,
@@ -90,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
                     normalised[e] = normalised_with_aspect(lib.load_mask(byid[e]))
             prior = ShapePrior.from_normalised(normalised[e] for e in ids)
             image, truth = lib.load_image(q), lib.load_mask(q)
-            box = drawn_box(imageio.mask_bbox(truth))
+            box = drawn_box(mask_bbox(truth))
             for name, way in ways.items():
                 t0 = time.perf_counter()
                 mask = way(image, box, prior)

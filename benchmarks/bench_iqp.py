@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from gbdb.matching import iqp
-from gbdb.params import MatchParams
+from gbdb.params import IQPParams
 
 
 def person_like_points(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -56,7 +56,7 @@ def best_of(fn, repeats: int) -> float:
 def bench(n: int, m: int, k: int, repeats: int = 7, seed: int = 0) -> None:
     rng = np.random.default_rng(seed)
     args, truth = make_problem(n, m, k, rng)
-    params = MatchParams()
+    params = IQPParams()
     problem = iqp.IQPProblem(*args[:4], unit=args[4], params=params)
     print(f"n={n} m={m} k={k}: {problem.n_edges} pairs, {problem.n_edges * m * m} block entries")
 
@@ -84,7 +84,7 @@ def bench_refinement(parts: int = 9, angles: int = 9, n: int = 25, m: int = 15, 
     """The refinement's shape: one small IQP per part and trial rotation."""
     rng = np.random.default_rng(1)
     made = [make_problem(n, m, k, rng) for _ in range(parts * angles)]
-    params = MatchParams()
+    params = IQPParams()
 
     def problems():
         return [iqp.IQPProblem(*a[:4], unit=a[4], params=params) for a, _ in made]

@@ -153,7 +153,7 @@ def bench_query(lib, n_queries: int, params, workers: int, foreground: str = "ma
     """Wall time of prepare_query + rank against the protocol's exemplars, pool kept.
 
     ``foreground="box"``: the query comes with a box only (its silhouette's, 10 % larger on
-    each side) and GrabCut, guided by the library's shape prior (``gbdb.segment``), estimates
+    each side) and GrabCut, guided by the library's shape prior (``gbdb.segmentation``), estimates
     the silhouette, as ``gbdb match --bbox`` does.
     """
 

@@ -3,7 +3,7 @@
 Run from the repository root (one core: OpenCV and BLAS are pinned to one thread)::
 
     python benchmarks/bench_refine.py                      # pairs: time and error
-    python benchmarks/bench_refine.py --pairs 60 --set match.rotation_window_deg=60
+    python benchmarks/bench_refine.py --pairs 60 --set match.refine.rotation_window_deg=60
     python benchmarks/bench_refine.py --eval 100 --workers 2   # the protocol, both ways
 
 ``--pairs``: random (query, exemplar) pairs of people from different sequences of
@@ -16,8 +16,12 @@ the mean joint error per joint group (side-swap invariant: TUD's ``_a``/``_b`` a
 the median time per match in total and of the refinement with its parts, and the angles found.
 
 ``--eval``: the evaluation protocol (``gbdb.evaluate``) on that many queries, without and with
-refinement. ``--data tud-dev`` uses the tud-dev images of sequences outside tud-arms (the tuning
-split). The database is imported into a temporary folder unless ``--db`` names one.
+refinement (``match.refine.mode`` "none", then "chains"). ``--data tud-dev`` uses the tud-dev
+images of sequences outside tud-arms (the tuning split). The database is imported into a temporary
+folder unless ``--db`` names one.
+
+``--set`` changes one setting by its dotted path in :class:`gbdb.params.Params`, the value read as
+a Python literal (``--set match.refine.keep_trials=None --set match.iqp.alpha=0.4``).
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import dataclasses  # noqa: E402
 import math  # noqa: E402
 import statistics  # noqa: E402
 import tempfile  # noqa: E402
@@ -38,15 +41,15 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from gbdb.matching.query import prepare_query  # noqa: E402
 
+from gbdb.errors import InputError  # noqa: E402
 from gbdb.evaluate import EvalConfig, evaluate, format_table, joint_groups, score_joints  # noqa: E402
 from gbdb.formats.coco import import_coco  # noqa: E402
 from gbdb.joints import joints_array  # noqa: E402
 from gbdb.matching import refine as R  # noqa: E402
 from gbdb.matching.match import match_exemplar  # noqa: E402
-from gbdb.matching.retrieve import ExemplarSource  # noqa: E402
-from gbdb.params import DEFAULT, Params  # noqa: E402
+from gbdb.params import DEFAULT, Params, override  # noqa: E402
+from gbdb.pipeline import ExemplarSource, prepare_query  # noqa: E402
 from gbdb.store.database import init_database  # noqa: E402
 from gbdb.store.library import Library  # noqa: E402
 
@@ -56,20 +59,24 @@ TUD = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tud"
 
 
 def with_settings(settings: list[str]) -> Params:
-    """Params with ``section.field=value`` overrides (values parsed as Python literals)."""
+    """Params with ``dotted.path=value`` overrides (``match.refine.rotation_window_deg=60``;
+    values parsed as Python literals, else kept as text)."""
     import ast
 
-    params = DEFAULT
+    changes = {}
     for item in settings:
-        key, _, text = item.partition("=")
-        section, _, name = key.partition(".")
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"bench_refine: --set {item!r} is not path=value")
         try:
             value = ast.literal_eval(text)
         except (ValueError, SyntaxError):
             value = text
-        part = dataclasses.replace(getattr(params, section), **{name: value})
-        params = dataclasses.replace(params, **{section: part})
-    return params
+        changes[key.strip().replace(".", "__")] = value
+    try:
+        return override(DEFAULT, **changes)
+    except InputError as exc:
+        raise SystemExit(f"bench_refine: --set: {exc}") from exc
 
 
 def open_library(data: str, db: str | None) -> Library:
@@ -113,7 +120,9 @@ def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) 
             if q.sequence != e.sequence:
                 break
         if q.id not in queries:
-            queries[q.id] = prepare_query(library.load_image(q), mask=library.load_mask(q))
+            queries[q.id] = prepare_query(
+                library.load_image(q), mask=library.load_mask(q), params=params
+            )
         query = queries[q.id]
         truth, vis = joints_array(q.joints, skel)
         truth = np.where((vis > 0)[:, None], truth, np.nan)
@@ -182,15 +191,14 @@ def bench_pairs(library: Library, params: Params, n_pairs: int, seed: int, ids) 
 def bench_eval(library, params, n_queries, workers, ids) -> None:
     if ids is not None:
         ids = ids[:: max(1, len(ids) // n_queries)][:n_queries]
-    for refine in (None, "chains"):
+    for refine in ("none", "chains"):
         cfg = EvalConfig(
-            refine=refine,
             workers=workers,
             max_queries=None if ids else n_queries,
             query_ids=ids,
         )
         t = time.perf_counter()
-        report = evaluate(library, cfg, params)
+        report = evaluate(library, cfg, override(params, match__refine__mode=refine))
         seconds = [o.seconds for o in report.outcomes]
         print(
             f"\nrefine={refine}: {len(report.outcomes)} queries in {time.perf_counter() - t:.0f} s, "
@@ -207,7 +215,7 @@ def main() -> None:
     ap.add_argument("--data", default="tud-arms", choices=("tud-arms", "tud-dev"))
     ap.add_argument("--db", default=None, help="database folder (imported if empty)")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--set", action="append", default=[], help="e.g. match.refine_pool=96")
+    ap.add_argument("--set", action="append", default=[], help="e.g. match.refine.keep_trials=2")
     args = ap.parse_args()
     params = with_settings(args.set)
     library = open_library(args.data, args.db)
