@@ -14,7 +14,7 @@ turning the box into a silhouette:
 - ``bare box``: GrabCut from the box alone;
 - ``mean prior``: the symmetric mean of the draw's silhouettes laid into the box, one GrabCut,
   nothing fixed as background;
-- ``+ sure background``: the same with the box's pixels under ``SURE_BACKGROUND`` fixed;
+- ``+ sure background``: the same with the box's pixels under ``SegmentationParams.sure_background`` fixed;
 - ``facing prior, one GrabCut``: the two passes with the prior of the exemplars nearest in
   box shape, facing the person's way, each over the whole box (no GrabCut of the legs' own);
 - ``+ the legs' own (default)``: ``gbdb.segmentation.person.estimate_silhouette``, which then
@@ -49,10 +49,10 @@ def main(argv: list[str] | None = None) -> None:
     from bench_match import open_tud
 
     from gbdb.evaluate import EvalConfig, select_exemplars
+    from gbdb.params import SegmentationParams, override
     from gbdb.segmentation.grabcut import grabcut_mask
     from gbdb.segmentation.person import estimate_person, estimate_silhouette
     from gbdb.segmentation.prior import (
-        SURE_BACKGROUND,
         ShapePrior,
         drawn_box,
         normalised_with_aspect,
@@ -65,19 +65,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--db", type=Path, help="database folder to reuse (imported if empty)")
     args = ap.parse_args(argv)
 
+    defaults = SegmentationParams()
+
     def without_legs_pass(image, box, prior):
         # The facing prior's two passes over the whole box, legs included; no legs' own pass.
-        return estimate_person(image, box, prior, legs_from=None)[0]
+        return estimate_person(image, box, prior, params=override(defaults, legs_from=None))[0]
 
     def mean_prior(image, box, prior, sure_background):
         placed = place_prior(prior.mean(), box, image.shape[:2])
-        return grabcut_mask(image, box, prior=placed, sure_background=sure_background)
+        sp = override(defaults, sure_background=sure_background)
+        return grabcut_mask(image, box, prior=placed, params=sp)
 
     ways = {
         "bare box": lambda image, box, prior: grabcut_mask(image, box),
         "mean prior": lambda image, box, prior: mean_prior(image, box, prior, 0.0),
         "+ sure background": lambda image, box, prior: mean_prior(
-            image, box, prior, SURE_BACKGROUND
+            image, box, prior, defaults.sure_background
         ),
         "facing prior, one GrabCut": without_legs_pass,
         "+ the legs' own (default)": estimate_silhouette,
