@@ -59,7 +59,7 @@ def parse_joint_option(text: str) -> JointLabel:
 def _label_from_options(lib, exemplar_id: int, joints: list[str], labels: Path | None) -> None:
     info = lib.get(exemplar_id)
     if labels is not None:
-        doc = read_labels(labels)
+        doc = read_labels(labels, (info.height, info.width))
     else:
         # --joint edits: the joints named change, the others stay as they are.
         given = {}

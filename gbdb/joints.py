@@ -44,7 +44,7 @@ def parse_joint(d: object) -> JointLabel:
         return JointLabel(name, vis)
     try:
         x, y = float(d["x"]), float(d["y"])
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(f"joint {name!r}: {vis} joints need numeric x and y") from None
     return JointLabel(name, vis, x, y)
 

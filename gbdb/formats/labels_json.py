@@ -42,35 +42,68 @@ class Labels:
         return out
 
 
-def parse_labels(data: object, what: str = "labels") -> Labels:
-    """Parse the labels format from a decoded JSON value (masks are not size-checked here)."""
+def parse_labels(
+    data: object, what: str = "labels", shape: tuple[int, int] | None = None
+) -> Labels:
+    """Parse the labels format from a decoded JSON value.
+
+    Parameters
+    ----------
+    data : the decoded JSON document
+    what : what to call the document in messages (its path)
+    shape : (H, W) of the exemplar's image, when known: each part mask's declared size is
+        checked against it before the mask is decoded. Without it only the pixel limit of
+        :func:`gbdb.formats.rle.decode` applies, and the store checks the sizes later.
+
+    Raises
+    ------
+    InputError
+        For anything malformed: not an object, another format or a newer version, a field of
+        the wrong type, a joint or an RLE that does not parse, or a mask of another size.
+    """
     if not isinstance(data, dict):
         raise InputError(f"{what}: expected a JSON object")
     if data.get("format", FORMAT) != FORMAT:
         raise InputError(f"{what}: format {data.get('format')!r} is not {FORMAT!r}")
-    if int(data.get("version", VERSION)) > VERSION:
-        raise InputError(f"{what}: version {data['version']} is newer than this gbdb reads")
+    version = data.get("version", VERSION)
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise InputError(f"{what}: 'version' must be a whole number from 1, got {version!r}")
+    if version > VERSION:
+        raise InputError(f"{what}: version {version} is newer than this gbdb reads")
+    template = data.get("template")
+    if template is not None and (not isinstance(template, str) or not template):
+        raise InputError(f"{what}: 'template' must be a template's name, got {template!r}")
     joints_raw = data.get("joints", [])
     if isinstance(joints_raw, dict):  # tolerate {name: {...}} as well as a list
+        if not all(isinstance(v, dict) for v in joints_raw.values()):
+            raise InputError(f"{what}: each joint in 'joints' must be an object")
         joints_raw = [{"name": k, **v} for k, v in joints_raw.items()]
     if not isinstance(joints_raw, list):
         raise InputError(f"{what}: 'joints' must be a list")
-    joints = [parse_joint(j) for j in joints_raw]
+    try:
+        joints = [parse_joint(j) for j in joints_raw]
+    except InputError as exc:
+        raise InputError(f"{what}: {exc}") from None
     masks: dict[str, np.ndarray | None] = {}
-    raw_masks = data.get("part_masks") or {}
+    raw_masks = data.get("part_masks")
+    if raw_masks is None:
+        raw_masks = {}
     if not isinstance(raw_masks, dict):
         raise InputError(f"{what}: 'part_masks' must be an object of part name to RLE")
     for part, r in raw_masks.items():
-        masks[str(part)] = None if r is None else rle.decode(r)
-    return Labels(data.get("template"), joints, masks)
+        masks[part] = (
+            None if r is None else rle.decode(r, shape, what=f"{what}: part mask {part!r}")
+        )
+    return Labels(template, joints, masks)
 
 
-def read_labels(path: str | Path) -> Labels:
+def read_labels(path: str | Path, shape: tuple[int, int] | None = None) -> Labels:
+    """Read a labels JSON file; see :func:`parse_labels` (``shape`` checks the masks' size)."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such labels file")
     try:
         data = json.loads(p.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise InputError(f"{p}: not valid JSON ({exc})") from None
-    return parse_labels(data, str(p))
+    return parse_labels(data, str(p), shape)

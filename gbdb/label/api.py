@@ -209,11 +209,11 @@ class LabelSession:
         ------
         InputError
             For a malformed document, unknown joints, points outside the image, masks of the
-            wrong size, or a missing ``expected_version``.
+            wrong size (refused before they are decoded), or a missing ``expected_version``.
         ConflictError
             If the exemplar changed since ``expected_version``.
         """
-        self._info(exemplar_id)
+        info = self._info(exemplar_id)
         if not isinstance(body, dict):
             raise InputError("save: expected a labels JSON object")
         version = body.get("expected_version")
@@ -221,7 +221,8 @@ class LabelSession:
             raise InputError(
                 "save: 'expected_version' (the version the edit started from) is required"
             )
-        labels = parse_labels(body, "save")
+        # The masks' declared sizes are checked against the image before any is decoded.
+        labels = parse_labels(body, "save", (info.height, info.width))
         with self.save_lock:
             apply_labels(self.library, exemplar_id, labels, expected_version=version)
         return self.exemplar(exemplar_id)

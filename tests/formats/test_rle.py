@@ -7,6 +7,10 @@ uint8 arrays, so every mask handed to it goes through ``_fortran``.
 
 from __future__ import annotations
 
+import re
+import time
+import tracemalloc
+
 import numpy as np
 import pytest
 from conftest import skip_or_fail
@@ -14,7 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from gbdb.errors import InputError
 from gbdb.formats import rle
+from gbdb.imageio import MAX_PIXELS
 from gbdb.silhouette import mask_bbox
 
 #: The fixed profile: the same examples on every run and machine, no example database on disk.
@@ -105,3 +111,128 @@ def test_the_strategy_reaches_long_runs_and_both_corner_values():
 
     look()
     assert all(seen.values()), seen
+
+
+# -- malformed and hostile RLE ----------------------------------------------------------------
+#: Hostile inputs: fewer examples than the reference comparisons, each of them cheap.
+HOSTILE = settings(max_examples=200, derandomize=True, deadline=None, database=None)
+
+
+def _peak_bytes(fn) -> tuple[object, int]:
+    """``fn()``'s result (or the exception it raised) and the most memory it held at once."""
+    tracemalloc.start()
+    try:
+        try:
+            out = fn()
+        except Exception as exc:  # returned, for the caller's assertion to name it
+            out = exc
+        return out, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_a_huge_declared_size_is_refused_before_anything_is_allocated():
+    bomb = {"size": [100_000, 100_000], "counts": [10_000_000_000]}
+    start = time.perf_counter()
+    out, peak = _peak_bytes(lambda: rle.decode(bomb, (320, 240)))
+    assert time.perf_counter() - start < 1.0
+    assert isinstance(out, InputError), out
+    assert "100000 x 100000" in str(out) and "240 x 320" in str(out)
+    assert peak < 1_000_000, f"{peak} bytes held to refuse it"
+    # with no image to compare with, the pixel limit refuses it
+    out, peak = _peak_bytes(lambda: rle.decode(bomb))
+    assert isinstance(out, InputError) and "over the limit" in str(out)
+    assert peak < 1_000_000
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ([], "expected an object"),
+        ({"counts": [4]}, "expected an object"),
+        ({"size": [2], "counts": [4]}, "'size'"),
+        ({"size": [2, -2], "counts": [4]}, "'size'"),
+        ({"size": ["2", 2], "counts": [4]}, "'size'"),
+        ({"size": [True, 2], "counts": [4]}, "'size'"),
+        ({"size": [2.5, 2], "counts": [4]}, "'size'"),
+        ({"size": [float("inf"), 2], "counts": [4]}, "'size'"),
+        ({"size": [2, 2], "counts": [3]}, "add up to 3"),
+        ({"size": [2, 2], "counts": [5, -1]}, "0-4"),
+        ({"size": [2, 2], "counts": [2**70, 1]}, "0-4"),
+        ({"size": [2, 2], "counts": [1.5, 2.5]}, "whole numbers"),
+        ({"size": [2, 2], "counts": [True, 3]}, "whole numbers"),
+        ({"size": [2, 2], "counts": ["4"]}, "whole numbers"),
+        ({"size": [2, 2], "counts": [[4]]}, "whole numbers"),
+        ({"size": [2, 2], "counts": [0, 1, 0, 1, 0, 1, 1]}, "7 runs"),
+        ({"size": [2, 2], "counts": {"a": 4}}, "'counts' must be"),
+        ({"size": [2, 2], "counts": None}, "'counts' must be"),
+        ({"size": [2, 2], "counts": "4 "}, "character"),
+        ({"size": [2, 2], "counts": "é"}, "character"),
+        ({"size": [2, 2], "counts": "o"}, "middle of a count"),
+        ({"size": [2, 2], "counts": "0" * 70}, "longer than"),
+        ({"size": [100, 100], "counts": "o" * 20 + "0"}, "too long"),
+    ],
+)
+def test_malformed_rle_is_an_input_error_naming_the_field(bad, message):
+    with pytest.raises(InputError, match=re.escape(message)):
+        rle.decode(bad)
+
+
+def test_whole_floats_and_compressed_strings_decode():
+    assert rle.decode({"size": [2.0, 2], "counts": [1.0, 3]}).sum() == 3
+    m = np.zeros((6, 7), bool)
+    m[1:4, 2:6] = True
+    assert np.array_equal(rle.decode(rle.encode(m), (6, 7)), m)
+
+
+#: JSON values of every kind, nested: what a hostile or broken file may hold anywhere.
+JSONISH = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=6), inner),
+    max_leaves=20,
+)
+
+#: RLE-shaped inputs: real keys with sizes from tiny to absurd and counts near and far from right.
+SIZES = st.lists(
+    st.integers(-3, 50) | st.sampled_from([10**5, 10**9, 2**63]) | st.floats(), max_size=3
+)
+COUNTS = (
+    st.lists(st.integers(-5, 2000) | st.sampled_from([2**40, 2**64]), max_size=40)
+    | st.text(alphabet=st.characters(min_codepoint=40, max_codepoint=120), max_size=40)
+    | JSONISH
+)
+RLE_LIKE = st.fixed_dictionaries({"size": SIZES, "counts": COUNTS}) | JSONISH
+
+
+@HOSTILE
+@given(value=RLE_LIKE, expected=st.none() | st.tuples(st.integers(0, 30), st.integers(0, 30)))
+def test_any_json_value_decodes_or_is_refused_as_input(value, expected):
+    out, peak = _peak_bytes(lambda: rle.decode(value, expected))
+    if isinstance(out, Exception):
+        assert isinstance(out, InputError), repr(out)
+        assert "\n" not in str(out)
+    else:
+        assert out.dtype == bool and out.ndim == 2
+        if expected is not None:
+            assert out.shape == expected
+        else:
+            assert out.size <= MAX_PIXELS
+    if expected is not None:
+        # nothing near the declared size is held when it is not the image's
+        assert peak < 200_000, f"{peak} bytes for {value!r}"
+
+
+@HOSTILE
+@given(mask=masks(), change=st.integers(-3, 3))
+def test_counts_changed_by_a_few_pixels_are_refused(mask, change):
+    doc = rle.encode(mask)
+    doc["counts"][-1] += change
+    if change == 0:
+        assert np.array_equal(rle.decode(doc, mask.shape), mask)
+    else:
+        with pytest.raises(InputError):
+            rle.decode(doc, mask.shape)
