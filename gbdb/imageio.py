@@ -13,7 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PIL import Image
+from PIL import Image, UnidentifiedImageError
 
 from gbdb.errors import InputError, NotFoundError
 
@@ -41,6 +41,9 @@ def _open_checked(data: bytes, what: str) -> Image.Image:
             img.load()  # full decode: a truncated file raises here
     except InputError:
         raise
+    except UnidentifiedImageError:
+        # Pillow's own message names the in-memory buffer, which says nothing to the user.
+        raise InputError(f"{what}: not a readable image (not a format Pillow reads)") from None
     except (OSError, SyntaxError, ValueError, Image.DecompressionBombWarning) as exc:
         raise InputError(f"{what}: not a readable image ({exc})") from None
     return img
@@ -52,6 +55,27 @@ def read_bytes(path: str | Path) -> bytes:
     if not p.is_file():
         raise NotFoundError(f"{p}: no such file")
     return p.read_bytes()
+
+
+def read_size(path: str | Path) -> tuple[int, int]:
+    """(H, W) of an image file from its header alone, without decoding the pixels.
+
+    Raises
+    ------
+    NotFoundError
+        If there is no such file.
+    InputError
+        If the file is not an image Pillow can open.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise NotFoundError(f"{p}: no such file")
+    try:
+        with Image.open(p) as img:
+            w, h = img.size
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise InputError(f"{p}: not a readable image ({exc})") from None
+    return h, w
 
 
 def decode_image(data: bytes, what: str = "image") -> np.ndarray:

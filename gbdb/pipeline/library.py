@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gbdb import imageio
-from gbdb.errors import DuplicateError, InputError
+from gbdb.errors import DuplicateError, GbdbError, InputError, NotFoundError
 from gbdb.features import extract_features, label_points
 from gbdb.featureset import Features
 from gbdb.fileio import sha256_hex
@@ -365,13 +365,28 @@ def reindex(
 
 
 def check(library: Library, repair: bool = False) -> CheckReport:
-    """:meth:`Library.check`, and with ``repair`` the missing descriptor files recomputed."""
+    """:meth:`Library.check`, and with ``repair`` the missing descriptor files recomputed.
+
+    An exemplar whose descriptors cannot be recomputed (its image or silhouette is missing or
+    unreadable too) stays in ``missing_descriptors`` and the reason goes to ``damaged``: check
+    reports what it cannot mend instead of failing on it.
+    """
     report = library.check(repair=repair)
     if repair:
+        left = []
         for ex_id in report.missing_descriptors:
-            reindex_one(library, library.get(ex_id))
+            try:
+                info = library.get(ex_id)
+            except NotFoundError:  # removed since the check read it: nothing to recompute
+                continue
+            try:
+                reindex_one(library, info)
+            except (GbdbError, OSError) as exc:  # its image or silhouette is gone too
+                left.append(ex_id)
+                report.damaged.append(f"exemplar {ex_id}: descriptors not recomputed ({exc})")
+                continue
             report.repaired.append(f"recomputed descriptors of exemplar {ex_id}")
-        report.missing_descriptors = []
+        report.missing_descriptors = left
     return report
 
 

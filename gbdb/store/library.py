@@ -723,27 +723,79 @@ class Library:
             refs |= set(s.execute(select(DescriptorSet.file)).scalars())
         return refs
 
+    def _damage(self, info: ExemplarInfo, sizes: dict[Path, tuple[int, int]]) -> list[str]:
+        """What is wrong with the files an exemplar's rows refer to, one line each."""
+        out = []
+        shape = (info.height, info.width)
+
+        def problem(label: str, path: Path, read: Callable[[], object]) -> None:
+            try:
+                read()
+            except (GbdbError, OSError) as exc:
+                if not path.is_file():
+                    out.append(f"exemplar {info.id}: {label} file {path} is missing")
+                    return
+                reason = str(exc).removeprefix(f"{path}: ")
+                out.append(f"exemplar {info.id}: {label} file {path} is unreadable: {reason}")
+
+        def image_size() -> None:
+            # The header alone: decoding every image would make check as slow as a reindex.
+            if info.image_file not in sizes:
+                sizes[info.image_file] = imageio.read_size(info.image_file)
+            if sizes[info.image_file] != shape:
+                h, w = sizes[info.image_file]
+                raise InputError(f"{w} x {h}, the catalog says {info.width} x {info.height}")
+
+        problem("image", info.image_file, image_size)
+        problem("mask", info.mask_file, lambda: imageio.load_mask(info.mask_file, shape))
+        for part, path in sorted(info.part_mask_files.items()):
+            problem(f"part mask {part!r}", path, lambda p=path: imageio.load_mask(p, shape))
+        return out
+
+    def _descriptor_files(self) -> list[tuple[int, str, Path]]:
+        """(exemplar id, parameter hash, file) of every descriptor set, current or not."""
+        with self.db.session() as s:
+            rows = s.execute(
+                select(DescriptorSet.exemplar_id, DescriptorSet.param_hash, DescriptorSet.file)
+            ).all()
+        return [(ex_id, phash, self._abs(rel)) for ex_id, phash, rel in rows]
+
     def check(self, repair: bool = False) -> CheckReport:
         """Verify that every row has its files and every file its row.
 
+        Every file a row refers to is checked: the image (its header, against the stored size),
+        the silhouette and each edited part mask (decoded, against the image's size) and the
+        descriptor files of every parameter set. A missing or unreadable one is reported in
+        ``damaged``; a missing or damaged descriptor file for the library's parameters in
+        ``missing_descriptors`` (recomputing it is the pipeline's, ``gbdb.pipeline.check``).
+        Nothing here raises on a damaged file.
+
         With ``repair``, files no row refers to (what a crash left half-done) move to
-        ``quarantine/<time>/``. Missing or damaged descriptor files are reported in
-        ``missing_descriptors``; recomputing them is the pipeline's (``gbdb.pipeline.check``).
-        Complete exemplars are never touched.
+        ``quarantine/<time>/``. A file is moved only if no committed row refers to it when it is
+        moved, so a row committed while check ran keeps its files; referenced files, damaged or
+        not, are never moved or deleted.
         """
         report = CheckReport()
         refs = self._referenced_files()
         infos = self.list()
         report.exemplars = len(infos)
+        sizes: dict[Path, tuple[int, int]] = {}
+        current = {}
         for info in infos:
-            for label, path in (("image", info.image_file), ("mask", info.mask_file)):
-                if not path.is_file():
-                    report.damaged.append(f"exemplar {info.id}: {label} file {path} is missing")
+            report.damaged.extend(self._damage(info, sizes))
+            current[info.id] = info.descriptor_file
             if info.descriptor_file is not None:
                 try:
                     descriptor_store.read_features(info.descriptor_file)
-                except GbdbError:  # missing or damaged
+                except (GbdbError, OSError):  # missing or damaged
                     report.missing_descriptors.append(info.id)
+        for ex_id, phash, path in self._descriptor_files():
+            # Sets of other parameters are only kept until a reindex replaces them; their file
+            # must still be there, since removing the exemplar deletes it by name.
+            if ex_id in current and path != current[ex_id] and not path.is_file():
+                report.damaged.append(
+                    f"exemplar {ex_id}: descriptor file {path} (parameters {phash}) is missing"
+                )
         for base in (self.db.images_dir, self.db.descriptors_dir):
             if not base.is_dir():
                 continue
@@ -753,13 +805,20 @@ class Library:
                     if rel not in refs:
                         report.orphans.append(path)
         if repair:
-            if report.orphans:
-                stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-                qdir = self.db.quarantine_dir / stamp
-                for path in report.orphans:
-                    dest = qdir / path.relative_to(self.db.root)
-                    dest.parent.mkdir(parents=True, exist_ok=True)
+            # Read again: an add or a save that committed since the first read owns its files.
+            refs = self._referenced_files()
+            stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+            qdir = self.db.quarantine_dir / stamp
+            for path in report.orphans:
+                rel = path.relative_to(self.db.root)
+                if rel.as_posix() in refs:
+                    continue
+                dest = qdir / rel
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                try:
                     shutil.move(str(path), dest)
-                    report.repaired.append(f"moved {path.relative_to(self.db.root)} to {dest}")
+                except FileNotFoundError:  # gone meanwhile (another repair, an rm): nothing to do
+                    continue
+                report.repaired.append(f"moved {rel} to {dest}")
             report.orphans = []
         return report

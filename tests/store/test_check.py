@@ -1,0 +1,92 @@
+"""``check`` covers every file a row refers to, and ``--repair`` never moves one of them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gbdb import pipeline
+from gbdb.demo import figure_labels
+from gbdb.imageio import encode_png
+from gbdb.store.library import Library
+
+
+def _edited(library, fig):
+    info = pipeline.add_exemplar(
+        library, encode_png(fig.image), mask=fig.mask, joints=figure_labels(fig)
+    )
+    torso = np.zeros_like(fig.mask)
+    torso[20:60, 30:70] = True
+    return pipeline.set_part_masks(library, info.id, {"torso": torso})
+
+
+def _files(root) -> set:
+    return {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize("damage", ["deleted", "garbage"])
+def test_a_lost_part_mask_is_reported_and_repair_leaves_the_rest(library, walkers, db_path, damage):
+    info = _edited(library, walkers[1])
+    assert pipeline.check(library).ok
+    path = info.part_mask_files["torso"]
+    if damage == "deleted":
+        path.unlink()
+    else:
+        path.write_bytes(b"not a png")
+    report = pipeline.check(library)
+    assert not report.ok
+    [line] = report.damaged
+    assert f"exemplar {info.id}" in line and "part mask 'torso'" in line
+    assert ("missing" if damage == "deleted" else "unreadable") in line
+    before = _files(db_path / "images") | _files(db_path / "descriptors")
+    fixed = pipeline.check(library, repair=True)
+    assert fixed.damaged == report.damaged and not fixed.repaired
+    assert _files(db_path / "images") | _files(db_path / "descriptors") == before
+
+
+def test_a_lost_image_is_reported_and_repair_cannot_recompute_from_it(library, walkers, db_path):
+    fig = walkers[0]
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
+    info.image_file.unlink()
+    info.descriptor_file.unlink()
+    report = pipeline.check(library)
+    assert report.missing_descriptors == [info.id]
+    assert any("image file" in d and "missing" in d for d in report.damaged)
+    for _ in range(2):  # a second repair reports the same, never "no such file" as a failure
+        fixed = pipeline.check(library, repair=True)
+        assert fixed.missing_descriptors == [info.id]
+        assert any("descriptors not recomputed" in d for d in fixed.damaged)
+        assert info.mask_file.is_file(), "a referenced file is never moved"
+
+
+def test_an_image_of_another_size_than_its_row_is_damaged(library, walkers):
+    fig = walkers[0]
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
+    info.image_file.write_bytes(encode_png(fig.image[:-5]))
+    [line] = pipeline.check(library).damaged
+    assert "unreadable" in line and f"the catalog says {info.width} x {info.height}" in line
+
+
+def test_repair_keeps_the_files_of_a_row_committed_while_it_ran(
+    library, walkers, db_path, monkeypatch
+):
+    # An add commits between the check's first reading of the catalog and its moving of orphans:
+    # its files look orphaned to the scan, and its committed row must keep them.
+    fig = walkers[2]
+    first = Library._referenced_files
+    added = []
+
+    def read_then_add(self):
+        refs = first(self)
+        if not added:
+            added.append(pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask).id)
+        return refs
+
+    monkeypatch.setattr(Library, "_referenced_files", read_then_add)
+    fixed = pipeline.check(library, repair=True)
+    monkeypatch.undo()
+    assert added and not fixed.repaired
+    assert pipeline.check(library).ok
+    info = library.get(added[0])
+    assert info.image_file.is_file() and info.mask_file.is_file()
+    assert library.load_features(info)[0].xy.shape == (info.n_points, 2)
