@@ -22,6 +22,7 @@ from gbdb.formats import rle
 from gbdb.formats.labels_json import Labels, parse_labels
 from gbdb.joints import joints_array, parse_joint, validate_joints
 from gbdb.segmentation.partmasks import default_part_masks
+from gbdb.skeleton import load_template
 from gbdb.store.library import ExemplarInfo, Library
 
 #: Media types of the image files the library stores (it keeps the bytes it was given).
@@ -194,9 +195,12 @@ class LabelSession:
         if not isinstance(body, dict) or not isinstance(body.get("joints"), list):
             raise InputError("default masks: expected {'joints': [...]}")
         skel = self.library.skeleton(info.template)
-        joints = validate_joints(
-            [parse_joint(j) for j in body["joints"]], skel, (info.height, info.width)
-        )
+        try:
+            joints = validate_joints(
+                [parse_joint(j) for j in body["joints"]], skel, (info.height, info.width)
+            )
+        except InputError as exc:
+            raise InputError(f"default masks: {exc}") from None
         xy, _ = joints_array(joints, skel)
         masks = default_part_masks(skel, xy, self.library.load_mask(info), info.bbox[3])
         return {"part_masks": {part: rle.encode(m) for part, m in masks.items()}}
@@ -205,13 +209,31 @@ class LabelSession:
     def save(self, exemplar_id: int, body: object) -> dict:
         """Save a labels document carrying the version the edit started from.
 
+        :meth:`parse_save` then :meth:`save_parsed`; the server holds the save between the two
+        so that stopping waits for it.
+
+        Returns
+        -------
+        the exemplar as :meth:`exemplar` gives it, after the save
+
         Raises
         ------
         InputError
-            For a malformed document, unknown joints, points outside the image, masks of the
-            wrong size (refused before they are decoded), or a missing ``expected_version``.
+            For a malformed document, unknown joints or parts, points outside the image, masks
+            of the wrong size (refused before they are decoded), or a missing
+            ``expected_version``.
         ConflictError
             If the exemplar changed since ``expected_version``.
+        """
+        self.save_parsed(exemplar_id, self.parse_save(exemplar_id, body))
+        return self.exemplar(exemplar_id)
+
+    def parse_save(self, exemplar_id: int, body: object) -> tuple[Labels, int]:
+        """Check a save's document without touching the library: its labels and version.
+
+        Everything about the body is checked here, so that a malformed one is an InputError
+        (the page's 400) and never a missing thing (404): only the exemplar itself may be
+        missing.
         """
         info = self._info(exemplar_id)
         if not isinstance(body, dict):
@@ -223,9 +245,24 @@ class LabelSession:
             )
         # The masks' declared sizes are checked against the image before any is decoded.
         labels = parse_labels(body, "save", (info.height, info.width))
+        try:
+            skel = (
+                load_template(labels.template)
+                if labels.template and labels.template != info.template
+                else self.library.skeleton(info.template)
+            )
+            validate_joints(labels.joints, skel, (info.height, info.width))
+            for part in labels.part_masks:
+                skel.part(part)
+        except NotFoundError as exc:  # an unknown template or part named in the body
+            raise InputError(f"save: {exc}") from None
+        return labels, version
+
+    def save_parsed(self, exemplar_id: int, parsed: tuple[Labels, int]) -> ExemplarInfo:
+        """Apply what :meth:`parse_save` returned; saves go one at a time."""
+        labels, version = parsed
         with self.save_lock:
-            apply_labels(self.library, exemplar_id, labels, expected_version=version)
-        return self.exemplar(exemplar_id)
+            return apply_labels(self.library, exemplar_id, labels, expected_version=version)
 
     # -- suggestions ---------------------------------------------------------------------------
     def suggestion(self, exemplar_id: int) -> dict:

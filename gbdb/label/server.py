@@ -11,8 +11,10 @@ Routes (every one needs the token, see below)::
     PUT  /api/exemplars/<id>/labels          save a labels document with "expected_version"
     GET  /api/exemplars/<id>/suggestion      joints suggested by the matcher
 
-Errors are JSON ``{"error": "one line"}`` with 400 (bad input), 401 (no token), 403 (another
-origin or host), 404, 409 (a stale save; the body adds ``current_version``), 503 (no matcher).
+Errors are JSON ``{"error": "one line"}`` with 400 (bad input: any body that is not a well-formed
+document of the route, whatever is wrong with it), 401 (no token), 403 (another origin or host),
+404 (no such route or exemplar), 408 (a request that took too long to arrive), 409 (a stale save;
+the body adds ``current_version``), 503 (no matcher, or the server is stopping).
 
 Security, for a server that can write the database: a random token is required on every request,
 as the ``X-Gbdb-Token`` header or the cookie the token URL sets; the ``Host`` header must name this
@@ -21,9 +23,15 @@ must say the request comes from the page itself (against other sites' forms and 
 are matched against fixed patterns and images are found by exemplar id through the library, so no
 part of a request path ever reaches the file system.
 
-The server speaks HTTP/1.0 (one request per connection) on non-daemon threads, and
-``server_close`` joins them: a save under way when ctrl-c arrives finishes before the process
-exits, and the library's own ordering (files first, catalog last) covers a harder kill.
+The server speaks HTTP/1.0 (one request per connection), one thread per connection. A connection
+idle for ``idle_timeout`` seconds, or whose request has not fully arrived after
+``request_deadline`` seconds, is closed, so idle or slow clients cannot pile up threads.
+``server_close`` stops accepting, drops every connection that is not in the middle of a save at
+once, and waits for the saves under way: a save either finishes before the process exits or,
+if its request had not fully arrived, is never started. The threads are daemons so that a
+suggestion being computed for a dropped connection cannot keep the process alive; the saves are
+waited for explicitly instead, and the library's own ordering (files first, catalog last) covers
+a harder kill.
 """
 
 from __future__ import annotations
@@ -35,7 +43,10 @@ import re
 import secrets
 import socket
 import threading
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from http import HTTPStatus
 from http.cookies import CookieError, SimpleCookie
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -50,6 +61,12 @@ from gbdb.store.library import ConflictError
 TOKEN_HEADER = "X-Gbdb-Token"
 #: Largest request body accepted: a labels document of a large image's masks fits easily.
 MAX_BODY = 64 * 1024 * 1024
+#: Seconds a connection may stay silent (no byte of a request, or a client not reading the answer).
+IDLE_TIMEOUT = 5.0
+#: Seconds a request may take to arrive whole: a client trickling bytes cannot hold a thread.
+REQUEST_DEADLINE = 30.0
+#: Seconds ``server_close`` gives the dropped connections' threads to end (saves are not bounded).
+CLOSE_GRACE = 0.5
 
 STATIC_TYPES = {
     ".html": "text/html; charset=utf-8",
@@ -118,6 +135,23 @@ def is_wildcard(host: str) -> bool:
     return host in ("", "0.0.0.0", "::")
 
 
+class ClientGone(Exception):
+    """The connection failed or was dropped; nobody is left to answer."""
+
+
+class Stopping(Exception):
+    """The server is stopping: a save that had not started yet is refused."""
+
+
+@dataclass
+class _Connection:
+    thread: threading.Thread
+    opened: float
+    #: Whether the whole request has arrived (from then on only the idle timeout applies).
+    arrived: bool = False
+    saving: bool = False
+
+
 class LabelServer(ThreadingHTTPServer):
     """A ThreadingHTTPServer serving one :class:`LabelSession`.
 
@@ -128,10 +162,17 @@ class LabelServer(ThreadingHTTPServer):
     port : 0 picks a free port.
     token : the secret; a fresh random one by default.
     log : called with one line per request (the CLI passes a printer); silent by default.
+    idle_timeout : seconds a connection may stay silent before it is closed.
+    request_deadline : seconds a request may take to arrive whole before it is closed.
     """
 
-    daemon_threads = False  # a save under way must finish, not be cut off at exit
-    block_on_close = True
+    # Daemons, so that no computation for a dropped connection keeps the process alive; the
+    # saves under way are waited for by server_close instead (see the module's docstring).
+    daemon_threads = True
+    block_on_close = False
+    # A page opens several connections at once; a full backlog would make the next ones wait
+    # for TCP's one-second retry.
+    request_queue_size = 64
 
     def __init__(
         self,
@@ -141,6 +182,8 @@ class LabelServer(ThreadingHTTPServer):
         *,
         token: str | None = None,
         log: Callable[[str], None] | None = None,
+        idle_timeout: float = IDLE_TIMEOUT,
+        request_deadline: float = REQUEST_DEADLINE,
     ):
         host = host.strip("[]")
         if ":" in host:
@@ -150,6 +193,11 @@ class LabelServer(ThreadingHTTPServer):
         self.log = log
         self.static = static_files()
         self.host = host
+        self.idle_timeout = idle_timeout
+        self.request_deadline = request_deadline
+        self._connections: dict[socket.socket, _Connection] = {}
+        self._changed = threading.Condition()
+        self._closing = False
         super().__init__((host, port), LabelHandler)
         self.port = self.server_address[1]
         self.cookie_name = f"gbdb_token_{self.port}"  # cookies ignore ports: one per server
@@ -165,6 +213,97 @@ class LabelServer(ThreadingHTTPServer):
         names = {f"[{n}]" if ":" in n else n for n in names}
         allowed = {f"{n}:{self.port}" for n in names}
         return allowed | names if self.port == 80 else allowed  # Host may omit the default port
+
+    # -- connections ---------------------------------------------------------------------------
+    def process_request(self, request, client_address) -> None:
+        """Serve one connection on a thread of its own, registered so that stopping can drop it."""
+        thread = threading.Thread(
+            target=self.process_request_thread,
+            args=(request, client_address),
+            name="gbdb-label-request",
+            daemon=True,
+        )
+        with self._changed:
+            if self._closing:
+                self.shutdown_request(request)
+                return
+            self._connections[request] = _Connection(thread, time.monotonic())
+        thread.start()
+
+    def shutdown_request(self, request) -> None:
+        with self._changed:
+            self._connections.pop(request, None)
+            self._changed.notify_all()
+        super().shutdown_request(request)
+
+    def handle_error(self, request, client_address) -> None:
+        # The handler answers every error itself; what reaches here is a connection that broke
+        # in the base class's own reading, which deserves a log line, not a traceback.
+        if self.log is not None:
+            self.log(f"{client_address[0]} connection error")
+
+    def arrived(self, request) -> None:
+        """Mark a connection's request as fully read: the request deadline no longer applies."""
+        with self._changed:
+            if request in self._connections:
+                self._connections[request].arrived = True
+
+    @contextmanager
+    def saving(self, request) -> Iterator[None]:
+        """Hold a save: ``server_close`` waits for it. Raises Stopping once the server stops."""
+        with self._changed:
+            conn = self._connections.get(request)
+            if self._closing or conn is None:
+                raise Stopping("the server is stopping: the labels were not saved")
+            conn.saving = True
+        try:
+            yield
+        finally:
+            with self._changed:
+                conn.saving = False
+                self._changed.notify_all()
+
+    @staticmethod
+    def _drop(request: socket.socket) -> None:
+        # shutdown, not close: the handler thread still owns the socket, and a blocked read or
+        # write in it returns (or fails) at once instead of waiting for the timeout.
+        try:
+            request.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+
+    def service_actions(self) -> None:
+        """Between polls of serve_forever: drop requests that are taking too long to arrive."""
+        now = time.monotonic()
+        with self._changed:
+            late = [
+                r
+                for r, c in self._connections.items()
+                if not c.arrived and now - c.opened > self.request_deadline
+            ]
+        for request in late:
+            self._drop(request)
+
+    def server_close(self) -> None:
+        """Stop accepting, drop every connection not in a save, wait for the saves, then return.
+
+        Connections dropped while their request is still arriving never start a save; answers
+        being computed (a suggestion) go nowhere. Only saves under way are waited for, however
+        long they take; the other threads get ``CLOSE_GRACE`` seconds to end.
+        """
+        with self._changed:
+            self._closing = True
+        super().server_close()  # the listening socket: nothing new is accepted
+        with self._changed:
+            for request, conn in self._connections.items():
+                if not conn.saving:
+                    self._drop(request)
+            while any(c.saving for c in self._connections.values()):
+                self._changed.wait(0.1)
+            threads = [c.thread for c in self._connections.values()]
+        deadline = time.monotonic() + CLOSE_GRACE
+        for thread in threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
 
     @property
     def url(self) -> str:
@@ -188,6 +327,10 @@ class LabelHandler(BaseHTTPRequestHandler):
     sys_version = ""
 
     # -- plumbing ------------------------------------------------------------------------------
+    def setup(self) -> None:
+        self.timeout = self.server.idle_timeout  # StreamRequestHandler sets it on the socket
+        super().setup()
+
     def log_message(self, format: str, *args) -> None:  # noqa: A002 (the base class's name)
         if self.server.log is not None:
             line = f"{self.address_string()} {format % args}"
@@ -208,9 +351,12 @@ class LabelHandler(BaseHTTPRequestHandler):
         self.send_header("Content-Length", str(len(body)))
         for k, v in {**SECURITY_HEADERS, **(headers or {})}.items():
             self.send_header(k, v)
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
+        try:
+            self.end_headers()
+            if self.command != "HEAD":
+                self.wfile.write(body)
+        except OSError as exc:  # the client went away, stopped reading, or was dropped
+            raise ClientGone(str(exc)) from None
 
     def _json(self, status: int, data: dict) -> None:
         self._send(status, json.dumps(data).encode(), "application/json")
@@ -225,11 +371,24 @@ class LabelHandler(BaseHTTPRequestHandler):
             raise HttpError(HTTPStatus.LENGTH_REQUIRED, "Content-Length is required") from None
         if length < 0 or length > MAX_BODY:
             raise HttpError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, "request body is too large")
-        raw = self.rfile.read(length)
         try:
-            return json.loads(raw)
-        except (ValueError, UnicodeDecodeError) as exc:
+            raw = self.rfile.read(length)
+        except TimeoutError:
+            raise HttpError(
+                HTTPStatus.REQUEST_TIMEOUT, "the request body stopped arriving"
+            ) from None
+        except OSError as exc:
+            raise ClientGone(str(exc)) from None
+        if len(raw) < length:
+            raise ClientGone("the connection closed before the whole body arrived")
+        self.server.arrived(self.connection)
+        try:
+            data = json.loads(raw)
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             raise HttpError(HTTPStatus.BAD_REQUEST, f"body is not valid JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise HttpError(HTTPStatus.BAD_REQUEST, "body must be a JSON object")
+        return data
 
     # -- the checks every request passes -------------------------------------------------------
     def _check_origin(self) -> None:
@@ -260,6 +419,8 @@ class LabelHandler(BaseHTTPRequestHandler):
 
     # -- dispatch ------------------------------------------------------------------------------
     def _handle(self, method: str) -> None:
+        if method == "GET":
+            self.server.arrived(self.connection)  # the headers were the whole request
         try:
             self._check_origin()
             split = urlsplit(self.path)
@@ -282,23 +443,33 @@ class LabelHandler(BaseHTTPRequestHandler):
             if wrong_method:
                 raise HttpError(HTTPStatus.METHOD_NOT_ALLOWED, f"{method} is not for {path}")
             raise HttpError(HTTPStatus.NOT_FOUND, f"no such page: {path}")
+        except ClientGone:
+            self.close_connection = True
         except HttpError as exc:
-            self._json(exc.status, {"error": str(exc), **exc.extra})
+            self._answer_error(exc.status, {"error": str(exc), **exc.extra})
+        except Stopping as exc:
+            self._answer_error(HTTPStatus.SERVICE_UNAVAILABLE, {"error": str(exc)})
         except ConflictError as exc:
-            self._json(
+            self._answer_error(
                 HTTPStatus.CONFLICT, {"error": str(exc), "current_version": exc.current_version}
             )
         except NotFoundError as exc:
-            self._json(HTTPStatus.NOT_FOUND, {"error": str(exc)})
+            self._answer_error(HTTPStatus.NOT_FOUND, {"error": str(exc)})
         except InputError as exc:
-            self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
+            self._answer_error(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
         except GbdbError as exc:
-            self._json(HTTPStatus.INTERNAL_SERVER_ERROR, {"error": str(exc)})
-        except (BrokenPipeError, ConnectionResetError):
-            pass  # the browser went away mid-answer; nothing to tell it
+            self._answer_error(HTTPStatus.INTERNAL_SERVER_ERROR, {"error": str(exc)})
         except Exception as exc:  # the page shows the message instead of a silent failure
             self.log_error("internal error: %r", exc)
-            self._json(HTTPStatus.INTERNAL_SERVER_ERROR, {"error": f"internal error: {exc}"})
+            self._answer_error(
+                HTTPStatus.INTERNAL_SERVER_ERROR, {"error": f"internal error: {exc}"}
+            )
+
+    def _answer_error(self, status: int, data: dict) -> None:
+        try:
+            self._json(status, data)
+        except ClientGone:
+            self.close_connection = True
 
     def _login(self, token: str) -> None:
         """Trade the token in the URL for a cookie, and drop it from the address bar."""
@@ -333,7 +504,11 @@ class LabelHandler(BaseHTTPRequestHandler):
 
     def _route_save(self, exemplar_id: str) -> None:
         body = self._body()
-        self._json(HTTPStatus.OK, self.server.session.save(int(exemplar_id), body))
+        session = self.server.session
+        doc = session.parse_save(int(exemplar_id), body)
+        with self.server.saving(self.connection):
+            session.save_parsed(int(exemplar_id), doc)
+        self._json(HTTPStatus.OK, session.exemplar(int(exemplar_id)))
 
     def _route_suggestion(self, exemplar_id: str) -> None:
         self._json(HTTPStatus.OK, self.server.session.suggestion(int(exemplar_id)))

@@ -357,3 +357,28 @@ def test_a_console_browser_is_not_started(monkeypatch):
     monkeypatch.setattr(label_cli.webbrowser, "get", lambda: Desktop("firefox"))
     assert label_cli._open_browser("http://127.0.0.1:1/") is True
     assert opened == ["http://127.0.0.1:1/"]
+
+
+def test_ctrl_c_stops_at_once_with_idle_connections_open(db):
+    import socket
+    from urllib.parse import urlsplit
+
+    proc, url = start(db)
+    socks = []
+    try:
+        port = urlsplit(url).port
+        for _ in range(30):
+            socks.append(socket.create_connection(("127.0.0.1", port), timeout=3))
+        assert http(url)[0] == 200  # served beside them, and they have all been taken
+        start_time = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+        elapsed = time.perf_counter() - start_time
+    finally:
+        for s in socks:
+            s.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0 and "stopped" in out, err
+    assert elapsed < 1.0, f"{elapsed:.2f} s to stop"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import select
 import threading
 import time
 
@@ -320,7 +322,7 @@ def test_invalid_saves_are_refused_with_a_message_and_change_nothing(
     before = snapshot(tmp_path / "db")
     doc = {"format": "gbdb-labels", "version": 1, "joints": [], "expected_version": 1, **change}
     status, body = request_json(server, "PUT", "/api/exemplars/1/labels", body=doc)
-    assert status in (400, 404), body
+    assert status == 400, body
     assert message in body["error"] and "\n" not in body["error"]
     assert snapshot(tmp_path / "db") == before
 
@@ -396,3 +398,235 @@ def test_stopping_waits_for_a_save_under_way(lib_figs, monkeypatch):
     client.join(5)
     assert answers and answers[0][0] == 200
     assert lib.get(1).version == 2 and len(lib.get(1).joints) == 14
+
+
+# -- malformed bodies ----------------------------------------------------------------------------
+BOMB = {"torso": {"size": [100_000, 100_000], "counts": [10_000_000_000]}}
+
+
+@pytest.mark.parametrize(
+    "path, body",
+    [
+        ("/api/exemplars/1/labels", b"[1, 2]"),
+        ("/api/exemplars/1/labels", b'"labels"'),
+        ("/api/exemplars/1/labels", b"null"),
+        ("/api/exemplars/1/labels", b"\xff\xfe{}"),
+        ("/api/exemplars/1/labels", b"[" * 100_000),
+        ("/api/exemplars/1/labels", {"expected_version": "1"}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "version": "one"}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "template": 7}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "template": "no-such-template"}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "joints": "head"}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "joints": [3]}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "joints": {"head": 3}}),
+        (
+            "/api/exemplars/1/labels",
+            {"expected_version": 1, "joints": [{"name": "head", "x": 1e400, "y": 1}]},
+        ),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "part_masks": [1]}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "part_masks": {"torso": "x"}}),
+        ("/api/exemplars/1/labels", {"expected_version": 1, "part_masks": BOMB}),
+        (
+            "/api/exemplars/1/labels",
+            {"expected_version": 1, "part_masks": {"torso": {"size": [320, 240], "counts": [-1]}}},
+        ),
+        (
+            "/api/exemplars/1/labels",
+            {"expected_version": 1, "part_masks": {"torso": {"size": [320, 240], "counts": "~~"}}},
+        ),
+        ("/api/exemplars/1/default-masks", b"[]"),
+        ("/api/exemplars/1/default-masks", {"joints": "head"}),
+        ("/api/exemplars/1/default-masks", {"joints": [{"name": "tail", "x": 1, "y": 1}]}),
+        ("/api/exemplars/1/default-masks", {"joints": [{"name": "head", "x": [], "y": 1}]}),
+    ],
+)
+def test_every_malformed_body_is_400_and_changes_nothing(server, tmp_path, path, body):
+    before = snapshot(tmp_path / "db")
+    method = "PUT" if path.endswith("labels") else "POST"
+    start = time.perf_counter()
+    status, answer = request_json(server, method, path, body=body)
+    assert status == 400, answer
+    assert answer["error"] and "\n" not in answer["error"]
+    assert time.perf_counter() - start < 5
+    assert snapshot(tmp_path / "db") == before
+
+
+def test_any_json_body_gets_an_answer_never_a_500(lib_figs, tmp_path):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    jsonish = st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner),
+        max_leaves=12,
+    )
+    field = st.sampled_from(
+        ["expected_version", "version", "format", "template", "joints", "part_masks"]
+    )
+    bodies = st.dictionaries(field, jsonish) | jsonish
+    lib, _ = lib_figs
+    statuses = set()
+    with running(lib) as srv:
+
+        @settings(
+            max_examples=60,
+            derandomize=True,
+            deadline=None,
+            database=None,
+            suppress_health_check=[HealthCheck.too_slow],
+        )
+        @given(body=bodies, route=st.sampled_from(["labels", "default-masks"]))
+        def send(body, route):
+            method = "PUT" if route == "labels" else "POST"
+            raw = json.dumps(body).encode()  # sent as bytes: null is a body too
+            status, answer = request_json(srv, method, f"/api/exemplars/1/{route}", body=raw)
+            assert status in (200, 400, 409), answer
+            statuses.add(status)
+
+        send()
+    assert 400 in statuses
+
+
+# -- idle connections and stopping ---------------------------------------------------------------
+def _wait_for(condition, seconds: float) -> bool:
+    """Poll ``condition`` every 10 ms for at most ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+def _open_idle(port: int, n: int) -> list:
+    import socket
+
+    socks = []
+    for _ in range(n):
+        s = socket.create_connection(("127.0.0.1", port), timeout=3)
+        socks.append(s)
+    return socks
+
+
+def test_stopping_drops_idle_connections_at_once(lib_figs):
+    from gbdb.label.api import LabelSession
+    from gbdb.label.server import LabelServer, serve_in_thread, stop
+
+    lib, _ = lib_figs
+    baseline = threading.active_count()
+    server = LabelServer(LabelSession(lib, [1, 2, 3]), idle_timeout=60)
+    thread = serve_in_thread(server)
+    socks = _open_idle(server.port, 30)
+    try:
+        socks[0].sendall(b"PUT /api/exemplars/1/labels HTTP/1.0\r\n")  # one half a request
+        assert _wait_for(lambda: threading.active_count() >= baseline + 31, 5)
+        start = time.perf_counter()
+        stop(server, thread)
+        assert time.perf_counter() - start < 1.0
+        assert _wait_for(lambda: threading.active_count() <= baseline, 1.0)
+        for s in socks[:3]:
+            assert s.recv(1) == b"", "the server closed its end"
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_an_idle_connection_is_closed_after_the_timeout(lib_figs):
+    lib, _ = lib_figs
+    with running(lib, idle_timeout=0.3) as srv:
+        [sock] = _open_idle(srv.port, 1)
+        try:
+            start = time.perf_counter()
+            assert sock.recv(1) == b""
+            assert 0.2 < time.perf_counter() - start < 3
+        finally:
+            sock.close()
+        assert request_json(srv, "GET", "/api/exemplars")[0] == 200  # still serving
+
+
+def test_a_request_trickling_in_is_dropped_at_the_deadline(lib_figs):
+    lib, _ = lib_figs
+    with running(lib, idle_timeout=2, request_deadline=0.5) as srv:
+        [sock] = _open_idle(srv.port, 1)
+        try:
+            head = (
+                f"PUT /api/exemplars/1/labels HTTP/1.0\r\nHost: 127.0.0.1:{srv.port}\r\n"
+                f"X-Gbdb-Token: {srv.token}\r\nContent-Type: application/json\r\n"
+                "Content-Length: 100000\r\n\r\n"
+            )
+            sock.sendall(head.encode())
+            start = time.perf_counter()
+            dropped = False
+            for _ in range(40):  # a byte every 0.05 s: never idle, never complete
+                readable, _, _ = select.select([sock], [], [], 0.05)
+                try:
+                    if readable and not sock.recv(1):
+                        dropped = True
+                        break
+                    sock.sendall(b" ")
+                except OSError:
+                    dropped = True
+                    break
+            assert dropped and time.perf_counter() - start < 1.8
+        finally:
+            sock.close()
+    assert lib.get(1).version == 1
+
+
+def test_a_save_still_arriving_when_the_server_stops_is_not_committed(lib_figs, tmp_path):
+    from gbdb.label.api import LabelSession
+    from gbdb.label.server import LabelServer, serve_in_thread, stop
+
+    lib, figs = lib_figs
+    before = snapshot(tmp_path / "db")
+    server = LabelServer(LabelSession(lib, [1, 2, 3]))
+    thread = serve_in_thread(server)
+    [sock] = _open_idle(server.port, 1)
+    try:
+        body = json.dumps(joints_doc(figs[0].joints, NAMES, 1)).encode()
+        head = (
+            f"PUT /api/exemplars/1/labels HTTP/1.0\r\nHost: 127.0.0.1:{server.port}\r\n"
+            f"X-Gbdb-Token: {server.token}\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n"
+        )
+        sock.sendall(head.encode() + body[: len(body) // 2])
+        time.sleep(0.2)  # the server is now reading the body
+        start = time.perf_counter()
+        stop(server, thread)
+        assert time.perf_counter() - start < 1.0
+    finally:
+        sock.close()
+    assert snapshot(tmp_path / "db") == before
+
+
+def test_a_suggestion_being_computed_does_not_hold_the_stop(lib_figs):
+    lib, figs = lib_figs
+    computing, release = threading.Event(), threading.Event()
+    suggest = fake_suggest(figs)
+
+    def slow_suggest(library, exemplar_id):
+        computing.set()
+        release.wait(10)  # the matcher at work, for longer than stopping may take
+        return suggest(library, exemplar_id)
+
+    asked = []
+    client = None
+    try:
+        with running(lib, suggest=slow_suggest) as srv:
+
+            def ask():
+                try:
+                    asked.append(request_json(srv, "GET", "/api/exemplars/1/suggestion"))
+                except OSError as exc:  # dropped by the stop: the expected outcome
+                    asked.append(exc)
+
+            client = threading.Thread(target=ask)
+            client.start()
+            assert computing.wait(5)
+            start = time.perf_counter()
+        assert time.perf_counter() - start < 1.0
+    finally:
+        release.set()
+        if client is not None:
+            client.join(5)
+    assert asked and isinstance(asked[0], OSError)
