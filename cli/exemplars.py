@@ -168,7 +168,12 @@ def add_exemplar(
                         m = imageio.load_mask(m, pixels.shape[:2], mask_threshold)
                 lab = None
                 if labels:
-                    lab = read_labels(fill_pattern(labels, path) if "{" in labels else labels)
+                    # The image's size from its header, so that the part masks' declared sizes
+                    # are checked before any is decoded.
+                    shape = pixels.shape[:2] if pixels is not None else imageio.read_size(path)
+                    lab = read_labels(
+                        fill_pattern(labels, path) if "{" in labels else labels, shape
+                    )
                 chosen = lab.template if lab and lab.template else template
                 if held and chosen not in held and chosen not in warned:
                     warned.add(chosen)

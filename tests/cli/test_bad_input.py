@@ -139,6 +139,21 @@ def test_labels_with_unknown_joint_or_outside_the_image(populated, capsys, tmp_p
         str(lf),
         match="not valid JSON",
     )
+    # a mask bomb: its declared size is compared with the image's before anything is decoded
+    lf.write_text(
+        json.dumps({"part_masks": {"torso": {"size": [100000, 100000], "counts": [10**10]}}})
+    )
+    refused(
+        capsys,
+        populated,
+        "add-exemplar",
+        str(img),
+        "--mask",
+        str(mask),
+        "--labels",
+        str(lf),
+        match="100000 x 100000 does not match the image's 240 x 320",
+    )
 
 
 def test_coco_not_json_or_missing_fields(populated, capsys, tmp_path):
