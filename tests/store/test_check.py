@@ -90,3 +90,41 @@ def test_repair_keeps_the_files_of_a_row_committed_while_it_ran(
     info = library.get(added[0])
     assert info.image_file.is_file() and info.mask_file.is_file()
     assert library.load_features(info)[0].xy.shape == (info.n_points, 2)
+
+
+def test_a_lost_descriptor_file_of_other_parameters_is_damaged(library, walkers):
+    import dataclasses
+
+    from gbdb.params import DEFAULT
+
+    fig = walkers[0]
+    info = pipeline.add_exemplar(library, encode_png(fig.image), mask=fig.mask)
+    changed = dataclasses.replace(
+        DEFAULT, sampling=dataclasses.replace(DEFAULT.sampling, n_exemplar_points=120)
+    )
+    other = Library(library.db, changed)  # the exemplar's descriptors are of the old settings
+    assert pipeline.check(other).ok
+    info.descriptor_file.unlink()
+    [line] = pipeline.check(other).damaged
+    assert f"parameters {library.param_hash}" in line and "missing" in line
+
+
+def test_gbdb_check_reports_a_deleted_part_mask_and_exits_1(walkers, db_path, capsys, monkeypatch):
+    # SQLite only: the command leaves its engine to the process's exit, and an in-process run
+    # against PostgreSQL would leave an open connection to the garbage collector.
+    from gbdb.cli.app import main
+
+    from gbdb.store.database import init_database
+
+    monkeypatch.delenv("GBDB_DATABASE_URL", raising=False)
+    library = Library(init_database(db_path))
+    info = _edited(library, walkers[1])
+    library.db.dispose()
+    info.part_mask_files["torso"].unlink()
+    code = main(["check", "--db", str(db_path)])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "damaged: exemplar 1: part mask 'torso'" in out and "consistent" not in out
+    code = main(["check", "--db", str(db_path), "--repair"])
+    assert code == 1 and "damaged:" in capsys.readouterr().out
+    assert info.image_file.is_file() and info.mask_file.is_file()
