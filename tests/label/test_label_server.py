@@ -630,3 +630,56 @@ def test_a_suggestion_being_computed_does_not_hold_the_stop(lib_figs):
         if client is not None:
             client.join(5)
     assert asked and isinstance(asked[0], OSError)
+
+
+def test_a_save_not_yet_started_when_the_server_stops_is_refused(lib_figs, tmp_path, monkeypatch):
+    # The body has arrived and is being checked when the stop comes: the save must then not
+    # start, since stopping waits only for saves already under way.
+    from gbdb.label.api import LabelSession
+    from gbdb.label.server import LabelServer, serve_in_thread, stop
+
+    lib, figs = lib_figs
+    before = snapshot(tmp_path / "db")
+    session = LabelSession(lib, [1, 2, 3])
+    checking, go_on = threading.Event(), threading.Event()
+    original = session.parse_save
+
+    def slow_parse(*a):
+        checking.set()
+        go_on.wait(5)
+        return original(*a)
+
+    monkeypatch.setattr(session, "parse_save", slow_parse)
+    server = LabelServer(session)
+    thread = serve_in_thread(server)
+    answers = []
+
+    def save():
+        try:
+            answers.append(
+                request_json(
+                    server,
+                    "PUT",
+                    "/api/exemplars/1/labels",
+                    body=joints_doc(figs[0].joints, NAMES, 1),
+                )
+            )
+        except OSError as exc:  # dropped by the stop
+            answers.append(exc)
+
+    client = threading.Thread(target=save)
+    client.start()
+    try:
+        assert checking.wait(5)
+        stopper = threading.Thread(target=stop, args=(server, thread))
+        start = time.perf_counter()
+        stopper.start()
+        time.sleep(0.1)  # the stop has begun and dropped the connection
+        go_on.set()
+        stopper.join(5)
+        assert not stopper.is_alive() and time.perf_counter() - start < 1.0
+    finally:
+        go_on.set()
+        client.join(5)
+    assert answers and isinstance(answers[0], OSError)
+    assert snapshot(tmp_path / "db") == before
