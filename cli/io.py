@@ -34,7 +34,10 @@ def register(app: typer.Typer) -> None:
 
 def import_coco_cmd(
     file: Annotated[
-        Path, typer.Argument(metavar="FILE", help="COCO keypoint JSON; images relative to it.")
+        Path,
+        typer.Argument(
+            metavar="FILE", help="COCO keypoint JSON; images relative to it (or to --images)."
+        ),
     ],
     db: DbOption = None,
     template: Annotated[
@@ -50,11 +53,21 @@ def import_coco_cmd(
         ),
     ] = False,
     mask_threshold: MaskThresholdOption = None,
+    images: Annotated[
+        Path | None,
+        typer.Option(
+            "--images",
+            metavar="DIR",
+            help="Folder the file_name and mask_file names are read under (default: the COCO "
+            "file's folder); names that leave it are refused.",
+        ),
+    ] = None,
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation.
 
     \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
+    Example: gbdb import coco annotations/person_keypoints_val2017.json --images val2017
     """
     from gbdb.formats.coco import import_coco
 
@@ -62,7 +75,12 @@ def import_coco_cmd(
     bar = Progress("importing")
     try:
         report = import_coco(
-            lib, file, template=template, progress=bar, mask_threshold=mask_threshold
+            lib,
+            file,
+            template=template,
+            images_dir=images,
+            progress=bar,
+            mask_threshold=mask_threshold,
         )
     finally:
         bar.close()

@@ -18,7 +18,7 @@ import json
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
@@ -85,6 +85,48 @@ def _load_json(path: Path) -> dict:
     return data
 
 
+def safe_relative_name(name: object) -> str | None:
+    """Why ``name`` is not a plain relative file name inside its folder, or None when it is.
+
+    Only the text is looked at (no file system): absolute paths (POSIX or Windows, drive letters
+    included) and ``..`` components are refused, since either can name a file outside the folder
+    the name is meant to be read from or written to.
+    """
+    if not isinstance(name, str):
+        return f"is {type(name).__name__} {name!r}, not a file name"
+    if not name or "\x00" in name:
+        return f"{name!r} is not a file name"
+    win = PureWindowsPath(name)
+    if PurePosixPath(name).is_absolute() or win.drive or win.root:
+        return f"{name!r} is an absolute path"
+    if ".." in win.parts:  # Windows parsing splits on both separators
+        return f"{name!r} has a '..' component"
+    return None
+
+
+def resolve_under(root: Path, name: object, what: str) -> Path:
+    """``root / name``, refused unless it stays inside ``root`` once symlinks are followed.
+
+    Parameters
+    ----------
+    root : the folder names are read from
+    name : a file name from the COCO file
+    what : the record and field, for the message (``"image 3 file_name"``)
+
+    Raises
+    ------
+    InputError
+        The name is not a string, is absolute, has a ``..`` component, or resolves (through a
+        symlink) outside ``root``.
+    """
+    why = safe_relative_name(name)
+    if why is None and not (root / name).resolve().is_relative_to(root.resolve()):
+        why = f"{name!r} resolves outside {root} (through a symlink)"
+    if why is not None:
+        raise InputError(f"{what} {why}; names must stay inside {root}")
+    return root / name
+
+
 def choose_template(
     category: dict, template: str | None, annotations: list[dict] | None = None
 ) -> tuple[Skeleton, list[str]]:
@@ -138,7 +180,8 @@ def _annotation_mask(
     ann: dict, base: Path, shape: tuple[int, int], threshold: int | None = None
 ) -> np.ndarray | None:
     if ann.get("mask_file"):
-        return imageio.load_mask(base / ann["mask_file"], shape, threshold)
+        file = resolve_under(base, ann["mask_file"], "mask_file")
+        return imageio.load_mask(file, shape, threshold)
     return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
 
 
@@ -196,6 +239,7 @@ def import_coco(
     path: str | os.PathLike,
     *,
     template: str | None = None,
+    images_dir: str | os.PathLike | None = None,
     progress: Callable[[int, int], None] | None = None,
     mask_threshold: int | None = None,
 ) -> ImportReport:
@@ -205,11 +249,18 @@ def import_coco(
     rest are added. People already in the database are not added again and are reported
     apart (``ImportReport.existing``). ``mask_threshold`` reads the ``mask_file`` images by
     their brightness (:func:`gbdb.imageio.decode_mask`), for masks that are not strictly
-    binary. Raises InputError only when the file itself cannot be used.
+    binary.
+
+    Image (``file_name``) and mask (``mask_file``) names are read under one root folder:
+    ``images_dir`` when given (COCO's own layout keeps ``val2017/`` beside ``annotations/``),
+    else the COCO file's folder. A name that leaves it (absolute, ``..``, a symlink out) refuses
+    its annotation. Raises InputError only when the file itself cannot be used.
     """
     path = Path(path)
     data = _load_json(path)
-    base = path.parent
+    base = Path(images_dir) if images_dir is not None else path.parent
+    if not base.is_dir():
+        raise InputError(f"{base}: no such folder (the images' root)")
     cats = [c for c in data["categories"] if isinstance(c, dict) and c.get("keypoints")]
     if not cats:
         raise InputError(f"{path}: no category with keypoints")
@@ -233,7 +284,7 @@ def import_coco(
             if im is None:
                 raise InputError(f"image {ann['image_id']} is not in the file")
             what = f"{im['file_name']} ({what})"
-            img_path = base / im["file_name"]
+            img_path = resolve_under(base, im["file_name"], f"image {im['id']} file_name")
             data_bytes = imageio.read_bytes(img_path)
             if im["id"] not in decoded:
                 decoded.clear()  # annotations of one image usually follow each other
@@ -300,14 +351,61 @@ def import_coco(
     return report
 
 
+class _OutputNames:
+    """File names in an export's folder: each used once, none leaving the folder.
+
+    A stored name (an image's original name, an imported ``mask_file``) is kept, folders
+    included, when it is a safe relative name not yet taken; on a clash the content hash (or
+    uid) goes before the suffix; a name that is not safe, or that a symlink in the output folder
+    would carry out of it, gives way to the fallback name.
+    """
+
+    def __init__(self, base: Path, reserved: str) -> None:
+        self.base = base
+        self.root = base.resolve()
+        # case-folded: two names that differ only in case are one file on macOS and Windows
+        self.taken = {reserved.casefold()}
+
+    def claim(self, wanted: str | None, tag: str, fallback: str) -> str:
+        """A free name for a file: ``wanted`` if possible, else it with ``tag``, else
+        ``fallback``.
+
+        Raises
+        ------
+        InputError
+            Even the fallback would be written outside the output folder.
+        """
+        candidates = []
+        if wanted and safe_relative_name(wanted) is None:
+            p = PurePosixPath(wanted)
+            candidates += [wanted, str(p.with_name(f"{p.stem}-{tag}{p.suffix}"))]
+        candidates.append(fallback)
+        for name in candidates:
+            if name.casefold() not in self.taken and self._inside(name):
+                self.taken.add(name.casefold())
+                return name
+        raise InputError(
+            f"cannot write {fallback} inside {self.base}: the name is taken or leaves it"
+        )
+
+    def _inside(self, name: str) -> bool:
+        return (self.base / name).resolve().is_relative_to(self.root)
+
+
 def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None = None) -> dict:
     """Write the library (or some exemplars) as a COCO keypoint file beside its images and masks.
 
-    Images are written to ``<out's folder>/<their original file name>``, silhouettes to
-    ``mask_file`` (the imported name, else ``masks/<uid>.png``). Returns the written document.
+    Every file is written inside ``out``'s folder, each under its own name: images under their
+    original relative name (folders kept), silhouettes under ``mask_file`` (the imported name,
+    else ``masks/<uid>.png``); on a clash of names the first 8 hex digits of the image's content
+    hash (for masks, the uid) are added, and a stored name that would leave the folder
+    (absolute, ``..``) is replaced. Images several exemplars share are one image record.
+    Returns the written document.
     """
     out = Path(out)
     base = out.parent
+    base.mkdir(parents=True, exist_ok=True)
+    names = _OutputNames(base, out.name)
     infos = library.list(ids=ids)
     if not infos:
         raise InputError("nothing to export: the database has no exemplars")
@@ -324,7 +422,11 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
     for info in infos:
         extra = info.extra or {}
         if info.image_sha256 not in images:
-            name = info.original_name or f"images/{info.image_sha256[:16]}{info.image_file.suffix}"
+            name = names.claim(
+                info.original_name,
+                info.image_sha256[:8],
+                f"images/{info.image_sha256[:16]}{info.image_file.suffix}",
+            )
             image_id = extra.get("image_id")
             if image_id is None or image_id in used_image_ids:
                 image_id = max([0, *[i for i in used_image_ids if isinstance(i, int)]]) + 1
@@ -352,7 +454,10 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
             else:
                 kp += [j.x, j.y, V_OF[j.visibility]]
         mask = library.load_mask(info)
-        mask_name = extra.get("mask_file") or f"masks/{info.uid}.png"
+        stored = extra.get("mask_file")
+        mask_name = names.claim(
+            stored if isinstance(stored, str) else None, info.uid[:8], f"masks/{info.uid}.png"
+        )
         mdest = base / mask_name
         mdest.parent.mkdir(parents=True, exist_ok=True)
         mdest.write_bytes(imageio.encode_png(mask))
@@ -443,17 +548,17 @@ def image_queries(files, bbox: tuple[float, float, float, float] | None = None) 
     return out
 
 
-def coco_queries(path) -> list[BatchQuery]:
+def coco_queries(path, images_dir=None) -> list[BatchQuery]:
     """One batch query per person annotation of a COCO file (images without one: the image).
 
     The silhouette is the annotation's ``mask_file``, else its ``segmentation``, else GrabCut
-    from its ``bbox``; an image without annotations is searched whole. Image files are read
-    relative to the COCO file.
+    from its ``bbox``; an image without annotations is searched whole. Image and mask files are
+    read under ``images_dir``, else the COCO file's folder, as in :func:`import_coco`.
 
     Raises
     ------
     InputError
-        The file is missing, not JSON, or lacks ``images``.
+        The file is missing, not JSON, or lacks ``images``; a name leaves the root folder.
     """
     path = Path(path)
     if not path.is_file():
@@ -464,7 +569,7 @@ def coco_queries(path) -> list[BatchQuery]:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise InputError(f"{path}: expected a COCO object with a list of images")
-    base = path.parent
+    base = Path(images_dir) if images_dir is not None else path.parent
     cats = [c for c in data.get("categories") or [] if isinstance(c, dict)]
     person_ids = {c.get("id") for c in cats if c.get("keypoints")} or {c.get("id") for c in cats}
     by_image: dict = {}
@@ -478,7 +583,7 @@ def coco_queries(path) -> list[BatchQuery]:
     for img in data["images"]:
         if not isinstance(img, dict) or "id" not in img or "file_name" not in img:
             raise InputError(f"{path}: an image without id or file_name")
-        file = base / img["file_name"]
+        file = resolve_under(base, img["file_name"], f"image {img['id']} file_name")
         anns = by_image.get(img["id"], [])
         if not anns:
             out.append(BatchQuery(name=str(img["file_name"]), image_file=file, image_id=img["id"]))
@@ -491,7 +596,11 @@ def coco_queries(path) -> list[BatchQuery]:
                     image_file=file,
                     image_id=img["id"],
                     bbox=box,
-                    mask_file=base / ann["mask_file"] if ann.get("mask_file") else None,
+                    mask_file=resolve_under(
+                        base, ann["mask_file"], f"annotation {ann.get('id', '?')} mask_file"
+                    )
+                    if ann.get("mask_file")
+                    else None,
                     segmentation=ann.get("segmentation") or None,
                     uses_plate=False,
                 )
