@@ -15,6 +15,7 @@ T.-Y. Lin et al. Microsoft COCO: common objects in context. ECCV 2014.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -135,6 +136,8 @@ def choose_template(
     names = category.get("keypoints")
     if not isinstance(names, list) or not names:
         raise InputError("the person category has no 'keypoints' list")
+    if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+        raise InputError("the person category's 'keypoints' are not distinct joint names")
     if template:
         skel = load_template(template)
         if list(skel.joints) != list(names):
@@ -152,14 +155,20 @@ def choose_template(
     for e in category.get("skeleton") or []:
         try:
             a, b = int(e[0]) - 1, int(e[1]) - 1
+            if a < 0 or b < 0:  # 1-based: a 0 would silently name the last joint
+                raise IndexError
             edges.append((names[a], names[b]))
-        except (TypeError, ValueError, IndexError):
-            raise InputError(f"malformed skeleton edge {e!r}") from None
+        except (TypeError, ValueError, IndexError, KeyError, OverflowError):
+            raise InputError(f"malformed skeleton edge {_show(e)}") from None
     lengths: dict[tuple[str, str], list[float]] = {}
     heights = []
     for ann in annotations or []:
-        kp = np.asarray(ann.get("keypoints") or [], float).reshape(-1, 3)
-        if len(kp) != len(names):
+        kp = ann.get("keypoints")
+        try:  # a malformed annotation is refused later, with its reason; here it only drops out
+            kp = np.asarray(kp if isinstance(kp, list) else [], float).reshape(-1, 3)
+        except (TypeError, ValueError, OverflowError):
+            continue
+        if len(kp) != len(names) or not np.isfinite(kp).all():
             continue
         ok = kp[:, 2] > 0
         if ok.sum() >= 2:
@@ -176,26 +185,19 @@ def choose_template(
     return skel, ["derived a template: " + "; ".join(notes)]
 
 
-def _annotation_mask(
-    ann: dict, base: Path, shape: tuple[int, int], threshold: int | None = None
-) -> np.ndarray | None:
-    if ann.get("mask_file"):
-        file = resolve_under(base, ann["mask_file"], "mask_file")
-        return imageio.load_mask(file, shape, threshold)
-    return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
-
-
 def segmentation_mask(seg, shape: tuple[int, int], what: str) -> np.ndarray | None:
-    """A COCO ``segmentation`` (RLE or polygons) as an (H, W) bool mask; None when absent."""
+    """A COCO ``segmentation`` (RLE or polygons) as an (H, W) bool mask; None when absent.
+
+    ``what`` names the field in messages. A malformed one (wrong types, non-finite numbers, an
+    RLE of another size than ``shape``) is refused before anything is decoded.
+    """
+    _check_segmentation(seg, what)
     if isinstance(seg, dict):
-        return rle.decode(seg, shape)
+        return _decode_rle(seg, shape, what)
     if isinstance(seg, list) and seg:
         m = np.zeros(shape, bool)
         for poly in seg:
-            try:
-                pts = np.asarray(poly, float).reshape(-1, 2)
-            except ValueError:
-                raise InputError(f"malformed polygon in {what}") from None
+            pts = np.asarray(poly, float).reshape(-1, 2)
             if len(pts) >= 3:
                 m ^= polygon_mask(pts, shape)
         return m
@@ -234,6 +236,185 @@ def polygon_mask(xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
+def _show(value: object, limit: int = 40) -> str:
+    """A value for a one-line message, cut short: a malformed field can be megabytes long."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _label(value: object) -> str:
+    """An id or name as written in messages: as it is when short, else cut short."""
+    if isinstance(value, int | str) and not isinstance(value, bool) and len(str(value)) <= 40:
+        return str(value)
+    return _show(value)
+
+
+def _number(value: object, label: str) -> float:
+    """A JSON number as a finite float, else InputError naming the field."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{label} {_show(value)} is not a number")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer past float's range
+        out = math.inf
+    if not math.isfinite(out):
+        raise InputError(f"{label} {_show(value)} is not finite")
+    return out
+
+
+def _check_id(value: object, label: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise InputError(f"{label} {_show(value)} is not an integer or string")
+
+
+def _check_rle(seg: object, label: str) -> None:
+    """Refuse an RLE whose fields have the wrong types, before anything is decoded."""
+    if not isinstance(seg, dict):
+        raise InputError(f"{label} {_show(seg)} is not an RLE object")
+    size = seg.get("size")
+    if not (
+        isinstance(size, list)
+        and len(size) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in size)
+    ):
+        raise InputError(f"{label} size {_show(size)} is not [height, width]")
+    counts = seg.get("counts")
+    if isinstance(counts, str):
+        return
+    if not isinstance(counts, list) or not all(
+        isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts
+    ):
+        raise InputError(f"{label} counts {_show(counts)} is neither a string nor a list of counts")
+
+
+def _decode_rle(seg: object, shape: tuple[int, int], label: str) -> np.ndarray:
+    _check_rle(seg, label)
+    try:
+        return rle.decode(seg, shape)  # compares the size with the image before decoding
+    except InputError as exc:
+        raise InputError(f"{label}: {exc}") from None
+
+
+def _parse_joints(kp: object, skel: Skeleton) -> list[JointLabel]:
+    """An annotation's ``keypoints`` as joint labels; [] when it has none."""
+    if kp is None or kp == []:
+        return []
+    if not isinstance(kp, list):
+        raise InputError(f"keypoints {_show(kp)} is not a list [x, y, v, ...]")
+    if len(kp) != 3 * len(skel.joints):
+        raise InputError(
+            f"keypoints has {len(kp)} numbers, but template {skel.name} needs "
+            f"{3 * len(skel.joints)} (x, y, v for {len(skel.joints)} joints)"
+        )
+    joints = []
+    for j, name in enumerate(skel.joints):
+        x = _number(kp[3 * j], f"keypoints[{3 * j}] ({name} x)")
+        y = _number(kp[3 * j + 1], f"keypoints[{3 * j + 1}] ({name} y)")
+        v = kp[3 * j + 2]
+        if isinstance(v, bool) or not isinstance(v, int | float) or v not in VIS_OF:
+            raise InputError(f"keypoints[{3 * j + 2}] ({name} v) {_show(v)} is not 0, 1 or 2")
+        vis = VIS_OF[int(v)]
+        joints.append(JointLabel(name, vis, *((None, None) if vis == "absent" else (x, y))))
+    return joints
+
+
+def _parse_bbox(bbox: object) -> tuple[float, float, float, float] | None:
+    if bbox is None:
+        return None
+    if not isinstance(bbox, list) or len(bbox) != 4:
+        raise InputError(f"bbox {_show(bbox)} is not [x, y, w, h]")
+    return tuple(_number(v, f"bbox[{i}]") for i, v in enumerate(bbox))
+
+
+def _check_segmentation(seg: object, label: str) -> None:
+    """Refuse a ``segmentation`` that is neither polygons nor RLE, before anything is decoded."""
+    if seg is None or seg == []:
+        return
+    if isinstance(seg, dict):
+        _check_rle(seg, label)
+        return
+    if not isinstance(seg, list):
+        raise InputError(f"{label} {_show(seg)} is neither polygons nor RLE")
+    for i, poly in enumerate(seg):
+        if not isinstance(poly, list) or len(poly) % 2:
+            raise InputError(f"{label}[{i}] {_show(poly)} is not a polygon [x, y, x, y, ...]")
+        for k, v in enumerate(poly):
+            _number(v, f"{label}[{i}][{k}]")
+
+
+@dataclass
+class _Person:
+    """One annotation's fields, checked: everything :func:`add_exemplar` needs but the pixels."""
+
+    image: dict
+    image_file: Path
+    joints: list[JointLabel]
+    bbox: tuple[float, float, float, float] | None
+    mask_file: Path | None
+    segmentation: object
+    part_masks: dict
+    sequence: str | None
+
+
+def _index_images(records: list, report: ImportReport, path: Path) -> tuple[dict, dict]:
+    """The image records by id, and why some ids cannot be used (an id given twice)."""
+    images: dict = {}
+    problems: dict = {}
+    for k, im in enumerate(records):
+        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
+            raise InputError(f"{path}: an image record lacks 'id' or 'file_name'")
+        try:
+            _check_id(im["id"], "id")
+        except InputError as exc:
+            report.refused.append((f"images[{k}]", str(exc)))
+            continue
+        if im["id"] in images:
+            # Which record an annotation means cannot be known: refuse all of them.
+            problems[im["id"]] = f"image id {_show(im['id'])} appears more than once in images"
+        images[im["id"]] = im
+    return images, problems
+
+
+def _check_person(ann: dict, images: dict, problems: dict, skel: Skeleton, base: Path) -> _Person:
+    """Every field of an annotation and its image checked, nothing read or written yet.
+
+    Raises
+    ------
+    InputError
+        One line naming the field (``bbox[2]``, ``image 3 file_name``, ...) and what is wrong.
+    """
+    if "id" in ann:
+        _check_id(ann["id"], "id")
+    if "image_id" not in ann:
+        raise InputError("no image_id")
+    _check_id(ann["image_id"], "image_id")
+    if ann["image_id"] in problems:
+        raise InputError(f"image_id: {problems[ann['image_id']]}")
+    im = images.get(ann["image_id"])
+    if im is None:
+        raise InputError(f"image_id: image {_show(ann['image_id'])} is not in the file")
+    image_file = resolve_under(base, im["file_name"], f"image {im['id']} file_name")
+    sequence = im.get("sequence")
+    if sequence is not None and not isinstance(sequence, str):
+        raise InputError(f"image {im['id']} sequence {_show(sequence)} is not a string")
+    joints = _parse_joints(ann.get("keypoints"), skel)
+    bbox = _parse_bbox(ann.get("bbox"))
+    mask_file = None
+    if ann.get("mask_file") is not None and ann.get("mask_file") != "":
+        mask_file = resolve_under(base, ann["mask_file"], "mask_file")
+    seg = ann.get("segmentation")
+    _check_segmentation(seg, "segmentation")
+    parts = ann.get("gbdb_part_masks")
+    if parts is None:
+        parts = {}
+    if not isinstance(parts, dict):
+        raise InputError(f"gbdb_part_masks {_show(parts)} is not an object of part masks")
+    for name, r in parts.items():
+        skel.part(name)  # an unknown part is refused with its name
+        _check_rle(r, f"gbdb_part_masks[{name!r}]")
+    return _Person(im, image_file, joints, bbox, mask_file, seg, parts, sequence)
+
+
 def import_coco(
     library: Library,
     path: str | os.PathLike,
@@ -254,7 +435,17 @@ def import_coco(
     Image (``file_name``) and mask (``mask_file``) names are read under one root folder:
     ``images_dir`` when given (COCO's own layout keeps ``val2017/`` beside ``annotations/``),
     else the COCO file's folder. A name that leaves it (absolute, ``..``, a symlink out) refuses
-    its annotation. Raises InputError only when the file itself cannot be used.
+    its annotation.
+
+    A malformed field (a wrong type, a non-finite number, an image id given twice) refuses its
+    annotation with one line naming the field; every field is checked and every mask decoded
+    before the exemplar is stored, so a refused annotation leaves nothing behind.
+
+    Raises
+    ------
+    InputError
+        Only when the file itself cannot be used (not JSON, no category with keypoints, an
+        image record without ``id`` or ``file_name``).
     """
     path = Path(path)
     data = _load_json(path)
@@ -269,73 +460,45 @@ def import_coco(
     cat_anns = [a for a in anns if a.get("category_id", cat.get("id")) == cat.get("id")]
     skel, notes = choose_template(cat, template, cat_anns)
     report = ImportReport(notes=notes, template=skel.name)
-    images = {}
-    for im in data["images"]:
-        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
-            raise InputError(f"{path}: an image record lacks 'id' or 'file_name'")
-        images[im["id"]] = im
+    images, problems = _index_images(data["images"], report, path)
     decoded: dict[object, np.ndarray] = {}
     for k, ann in enumerate(cat_anns):
-        what = f"annotation {ann.get('id', k)}"
+        what = f"annotation {_label(ann.get('id', k))}"
         try:
-            if "image_id" not in ann:
-                raise InputError("no image_id")
-            im = images.get(ann["image_id"])
-            if im is None:
-                raise InputError(f"image {ann['image_id']} is not in the file")
-            what = f"{im['file_name']} ({what})"
-            img_path = resolve_under(base, im["file_name"], f"image {im['id']} file_name")
-            data_bytes = imageio.read_bytes(img_path)
+            person = _check_person(ann, images, problems, skel, base)
+            im = person.image
+            what = f"{_label(im['file_name'])} ({what})"
+            data_bytes = imageio.read_bytes(person.image_file)
             if im["id"] not in decoded:
                 decoded.clear()  # annotations of one image usually follow each other
-                decoded[im["id"]] = imageio.decode_image(data_bytes, str(img_path))
+                decoded[im["id"]] = imageio.decode_image(data_bytes, str(person.image_file))
             pixels = decoded[im["id"]]
             shape = pixels.shape[:2]
-            kp = ann.get("keypoints") or []
-            if len(kp) not in (0, 3 * len(skel.joints)):
-                raise InputError(
-                    f"{len(kp) // 3} keypoints, but template {skel.name} has {len(skel.joints)}"
-                )
-            joints = []
-            for j, name in enumerate(skel.joints if kp else []):
-                x, y, v = kp[3 * j : 3 * j + 3]
-                if int(v) not in VIS_OF:
-                    raise InputError(f"keypoint {name}: visibility {v} is not 0, 1 or 2")
-                vis = VIS_OF[int(v)]
-                joints.append(
-                    JointLabel(
-                        name,
-                        vis,
-                        None if vis == "absent" else float(x),
-                        None if vis == "absent" else float(y),
-                    )
-                )
-            mask = _annotation_mask(ann, base, shape, mask_threshold)
-            bbox = ann.get("bbox")
-            if bbox is not None:
-                if not (isinstance(bbox, list) and len(bbox) == 4):
-                    raise InputError(f"bbox {bbox!r} is not [x, y, w, h]")
-                bbox = tuple(float(v) for v in bbox)
+            if person.mask_file is not None:
+                mask = imageio.load_mask(person.mask_file, shape, mask_threshold)
+            else:
+                mask = segmentation_mask(person.segmentation, shape, "segmentation")
             part_masks = {
-                p: rle.decode(r, shape) for p, r in (ann.get("gbdb_part_masks") or {}).items()
+                p: _decode_rle(r, shape, f"gbdb_part_masks[{p!r}]")
+                for p, r in person.part_masks.items()
             }
             extra = {
                 "image": {k2: v for k2, v in im.items() if k2 not in _IMAGE_FIELDS},
                 "annotation": {k2: v for k2, v in ann.items() if k2 not in _ANN_FIELDS},
                 "image_id": im["id"],
             }
-            if ann.get("mask_file"):
+            if person.mask_file is not None:
                 extra["mask_file"] = ann["mask_file"]
             info = add_exemplar(
                 library,
                 data_bytes,
                 decoded=pixels,
                 mask=mask,
-                bbox=bbox,
-                joints=joints,
+                bbox=person.bbox,
+                joints=person.joints,
                 part_masks=part_masks or None,
                 template=skel,
-                sequence=im.get("sequence"),
+                sequence=person.sequence,
                 source=f"{path.name}#{ann.get('id', k)}",
                 external_id=str(ann["id"]) if "id" in ann else None,
                 extra=extra,
@@ -531,7 +694,7 @@ class BatchQuery:
         hw = (int(shape[0]), int(shape[1]))
         if self.mask_file is not None:
             return imageio.load_mask(self.mask_file, hw)
-        return segmentation_mask(self.segmentation, hw, self.name)
+        return segmentation_mask(self.segmentation, hw, f"{self.name} segmentation")
 
 
 def image_queries(files, bbox: tuple[float, float, float, float] | None = None) -> list[BatchQuery]:
@@ -571,25 +734,37 @@ def coco_queries(path, images_dir=None) -> list[BatchQuery]:
         raise InputError(f"{path}: expected a COCO object with a list of images")
     base = Path(images_dir) if images_dir is not None else path.parent
     cats = [c for c in data.get("categories") or [] if isinstance(c, dict)]
-    person_ids = {c.get("id") for c in cats if c.get("keypoints")} or {c.get("id") for c in cats}
+    # lists, not sets: an id of the wrong type is unhashable, and only has to compare unequal
+    person_ids = [c.get("id") for c in cats if c.get("keypoints")] or [c.get("id") for c in cats]
     by_image: dict = {}
     for ann in data.get("annotations") or []:
         if not isinstance(ann, dict) or "image_id" not in ann:
             raise InputError(f"{path}: an annotation without image_id")
-        if person_ids and ann.get("category_id", next(iter(person_ids))) not in person_ids:
+        try:
+            _check_id(ann["image_id"], "image_id")
+        except InputError as exc:
+            raise InputError(f"{path}: annotation {_label(ann.get('id', '?'))} {exc}") from None
+        if person_ids and ann.get("category_id", person_ids[0]) not in person_ids:
             continue
         by_image.setdefault(ann["image_id"], []).append(ann)
     out = []
     for img in data["images"]:
         if not isinstance(img, dict) or "id" not in img or "file_name" not in img:
             raise InputError(f"{path}: an image without id or file_name")
+        try:
+            _check_id(img["id"], "id")
+        except InputError as exc:
+            raise InputError(f"{path}: an image's {exc}") from None
         file = resolve_under(base, img["file_name"], f"image {img['id']} file_name")
         anns = by_image.get(img["id"], [])
         if not anns:
             out.append(BatchQuery(name=str(img["file_name"]), image_file=file, image_id=img["id"]))
         for ann in anns:
-            box = ann.get("bbox")
-            box = tuple(float(v) for v in box) if isinstance(box, list) and len(box) == 4 else None
+            try:
+                box = _parse_bbox(ann.get("bbox"))
+                _check_segmentation(ann.get("segmentation"), "segmentation")
+            except InputError as exc:
+                raise InputError(f"{path}: annotation {_label(ann.get('id', '?'))} {exc}") from None
             out.append(
                 BatchQuery(
                     name=f"{img['file_name']} (annotation {ann.get('id', '?')})",
