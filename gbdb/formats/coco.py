@@ -46,6 +46,7 @@ _ANN_FIELDS = {
     "bbox",
     "mask_file",
     "gbdb_part_masks",
+    "gbdb_unlabelled",
 }
 
 
@@ -318,6 +319,23 @@ def _parse_joints(kp: object, skel: Skeleton) -> list[JointLabel]:
     return joints
 
 
+def _drop_unlabelled(joints: list[JointLabel], names: object, skel: Skeleton) -> list[JointLabel]:
+    """The joints without those ``gbdb_unlabelled`` names: COCO's v = 0 cannot tell a joint
+    never placed from one labelled absent, and gbdb keeps the difference (an unlabelled
+    joint is one missing from the list)."""
+    if names is None:
+        return joints
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise InputError(f"gbdb_unlabelled {_show(names)} is not a list of joint names")
+    by_name = {j.name: j for j in joints}
+    for name in names:
+        skel.joint_index(name)  # an unknown name is refused with it
+        j = by_name.get(name)
+        if j is not None and j.visibility != "absent":
+            raise InputError(f"gbdb_unlabelled names {name!r}, but its keypoint is {j.visibility}")
+    return [j for j in joints if j.name not in set(names)]
+
+
 def _parse_bbox(bbox: object) -> tuple[float, float, float, float] | None:
     if bbox is None:
         return None
@@ -398,6 +416,7 @@ def _check_person(ann: dict, images: dict, problems: dict, skel: Skeleton, base:
     if sequence is not None and not isinstance(sequence, str):
         raise InputError(f"image {im['id']} sequence {_show(sequence)} is not a string")
     joints = _parse_joints(ann.get("keypoints"), skel)
+    joints = _drop_unlabelled(joints, ann.get("gbdb_unlabelled"), skel)
     bbox = _parse_bbox(ann.get("bbox"))
     mask_file = None
     if ann.get("mask_file") is not None and ann.get("mask_file") != "":
@@ -616,6 +635,7 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
                 kp += [0, 0, 0]
             else:
                 kp += [j.x, j.y, V_OF[j.visibility]]
+        unlabelled = [name for name in skel.joints if name not in by_name]
         mask = library.load_mask(info)
         stored = extra.get("mask_file")
         mask_name = names.claim(
@@ -639,6 +659,8 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
                 "mask_file": mask_name,
             }
         )
+        if unlabelled:
+            ann["gbdb_unlabelled"] = unlabelled
         if info.edited_parts:
             masks = part_masks(library, info, mask)
             ann["gbdb_part_masks"] = {p: rle.encode(masks[p]) for p in info.edited_parts}
