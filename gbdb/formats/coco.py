@@ -644,17 +644,18 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
         mdest = base / mask_name
         mdest.parent.mkdir(parents=True, exist_ok=True)
         mdest.write_bytes(imageio.encode_png(mask))
-        ann = {
-            "id": ann_id,
-            "image_id": img_rec["id"],
-            "category_id": 1,
-        }
-        ann.update(extra.get("annotation") or {})
+        kept = extra.get("annotation") or {}
+        ann = {"id": ann_id, "image_id": img_rec["id"], "category_id": 1}
+        ann.update(kept)
+        # Every field COCO requires is written, whatever the source carried: readers such as
+        # datumaro refuse an annotation without iscrowd or area.
         ann.update(
             {
+                "iscrowd": 1 if kept.get("iscrowd") == 1 else 0,
                 "keypoints": kp,
                 "num_keypoints": sum(1 for j in info.joints if j.visibility != "absent"),
                 "segmentation": rle.encode(mask),
+                "area": int(mask.sum()),
                 "bbox": list(info.bbox),
                 "mask_file": mask_name,
             }
