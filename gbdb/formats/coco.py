@@ -483,10 +483,12 @@ def import_coco(
     decoded: dict[object, np.ndarray] = {}
     for k, ann in enumerate(cat_anns):
         what = f"annotation {_label(ann.get('id', k))}"
+        image_id = ann.get("image_id")
+        if isinstance(image_id, int | str) and image_id in images and image_id not in problems:
+            what = f"{_label(images[image_id]['file_name'])} ({what})"
         try:
             person = _check_person(ann, images, problems, skel, base)
             im = person.image
-            what = f"{_label(im['file_name'])} ({what})"
             data_bytes = imageio.read_bytes(person.image_file)
             if im["id"] not in decoded:
                 decoded.clear()  # annotations of one image usually follow each other

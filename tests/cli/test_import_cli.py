@@ -70,3 +70,38 @@ def test_skip_existing_adds_the_new_people_and_still_refuses_bad_ones(capsys, tm
         f"refused: nowhere.png (annotation 102): {coco_file.parent / 'nowhere.png'}: no such file"
     ]
     assert "imported 1 exemplar (" in out and "skipped 4 already" in out and "refused 1" in out
+
+
+def test_images_folder_apart_from_the_file(capsys, tmp_path, coco_file):
+    # COCO's own layout: the JSON in annotations/, its images in a folder beside it
+    db = tmp_path / "db"
+    run(capsys, "init", "--db", db)
+    moved = tmp_path / "annotations" / "people.json"
+    moved.parent.mkdir()
+    moved.write_text(coco_file.read_text())
+    code, out, err = run(capsys, "import", "coco", moved, "--db", db)
+    assert code == 1 and "imported 0 exemplars" in out
+    code, out, err = run(capsys, "import", "coco", moved, "--db", db, "--images", coco_file.parent)
+    assert code == 0, err
+    assert "imported 4 exemplars" in out
+
+
+def test_malformed_annotations_are_listed_and_the_rest_imported(capsys, tmp_path, coco_file):
+    db = tmp_path / "db"
+    run(capsys, "init", "--db", db)
+    doc = json.loads(coco_file.read_text())
+    first, second = doc["annotations"][:2]
+    first["bbox"] = [1, 2, "wide", 4]
+    second["keypoints"] = 12
+    doc["images"][2]["file_name"] = "../../outside.png"
+    f = coco_file.with_name("malformed.json")
+    f.write_text(json.dumps(doc))
+    code, out, err = run(capsys, "import", "coco", f, "--db", db)
+    assert code == 1
+    lines = err.splitlines()
+    assert len(lines) == 3, err
+    assert any(f"(annotation {first['id']}): bbox[2] 'wide' is not a number" in ln for ln in lines)
+    assert any(f"(annotation {second['id']}): keypoints 12 is not a list" in ln for ln in lines)
+    third = [a["id"] for a in doc["annotations"] if a["image_id"] == doc["images"][2]["id"]]
+    assert any(f"(annotation {third[0]}): image" in ln and "'..' component" in ln for ln in lines)
+    assert "imported 1 exemplar (" in out and "refused 3" in out
