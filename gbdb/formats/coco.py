@@ -1,11 +1,14 @@
 """COCO keypoint files: import into a library and export from it, losslessly.
 
-Import reads images relative to the file, keypoints ``[x, y, v]`` (v: 2 visible, 1 occluded,
-0 absent), the silhouette from ``mask_file`` (where present), else ``segmentation`` (polygons or
-RLE), else GrabCut from ``bbox``. Fields gbdb does not interpret are kept and given back by
-export. Export writes visibility as v (absent as 0, 0, 0), the silhouette as ``mask_file`` PNGs
-and uncompressed RLE, and edited part masks in the extra field ``gbdb_part_masks``
-(documented in ``docs/coco-export.md``).
+Import reads images and masks under one root folder (the file's, or one given) and refuses names
+that leave it; keypoints ``[x, y, v]`` (v: 2 visible, 1 occluded, 0 absent), the silhouette from
+``mask_file`` (where present), else ``segmentation`` (polygons or RLE), else GrabCut from
+``bbox``. A malformed field refuses its annotation alone. Fields gbdb does not interpret are kept
+and given back by export. Export writes inside its own folder, one name per file, every field
+COCO requires, visibility as v (absent and never-placed joints as 0, 0, 0, the latter also named
+in the extra field ``gbdb_unlabelled``), the silhouette as ``mask_file`` PNGs and uncompressed
+RLE, and edited part masks in the extra field ``gbdb_part_masks`` (documented in
+``docs/coco-export.md``).
 
 References
 ----------
