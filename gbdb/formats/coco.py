@@ -393,6 +393,8 @@ def _index_images(records: list, report: ImportReport, path: Path) -> tuple[dict
             # Which record an annotation means cannot be known: refuse all of them.
             problems[im["id"]] = f"image id {_show(im['id'])} appears more than once in images"
         images[im["id"]] = im
+    for image_id, why in problems.items():
+        report.refused.append((f"image {_label(image_id)}", f"{why}; its annotations are refused"))
     return images, problems
 
 

@@ -107,7 +107,11 @@ def test_each_malformed_field_is_refused_with_its_name(library, db_path, walkers
     assert [i.external_id for i in rep.added] == ["1"]
     assert not rep.existing
     refused = dict(rep.refused)
-    assert len(refused) == len(rep.refused) == len(cases)
+    # each bad annotation, and the image id given twice on its own
+    assert len(refused) == len(rep.refused) == len(cases) + 1
+    assert refused["image 4"] == (
+        "image id 4 appears more than once in images; its annotations are refused"
+    )
     for i, (_, reason) in cases.items():
         [(what, got)] = [
             (w, r) for w, r in rep.refused if w.rstrip(")").endswith(f"annotation {i}")
