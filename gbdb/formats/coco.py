@@ -98,14 +98,15 @@ def safe_relative_name(name: object) -> str | None:
     the name is meant to be read from or written to.
     """
     if not isinstance(name, str):
-        return f"is {type(name).__name__} {name!r}, not a file name"
-    if not name or "\x00" in name:
-        return f"{name!r} is not a file name"
+        return f"is {type(name).__name__} {_show(name, 100)}, not a file name"
+    # a folder's name ("", ".", "sub/") would be read or written as the folder itself
+    if PurePosixPath(name).name in ("", ".") or name.endswith(("/", "\\")) or "\x00" in name:
+        return f"{_show(name, 100)} is not a file name"
     win = PureWindowsPath(name)
     if PurePosixPath(name).is_absolute() or win.drive or win.root:
-        return f"{name!r} is an absolute path"
+        return f"{_show(name, 100)} is an absolute path"
     if ".." in win.parts:  # Windows parsing splits on both separators
-        return f"{name!r} has a '..' component"
+        return f"{_show(name, 100)} has a '..' component"
     return None
 
 
@@ -126,7 +127,7 @@ def resolve_under(root: Path, name: object, what: str) -> Path:
     """
     why = safe_relative_name(name)
     if why is None and not (root / name).resolve().is_relative_to(root.resolve()):
-        why = f"{name!r} resolves outside {root} (through a symlink)"
+        why = f"{_show(name, 100)} resolves outside {root} (through a symlink)"
     if why is not None:
         raise InputError(f"{what} {why}; names must stay inside {root}")
     return root / name
@@ -578,7 +579,8 @@ class _OutputNames:
         )
 
     def _inside(self, name: str) -> bool:
-        return (self.base / name).resolve().is_relative_to(self.root)
+        dest = self.base / name
+        return dest.resolve().is_relative_to(self.root) and not dest.is_dir()
 
 
 def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None = None) -> dict:

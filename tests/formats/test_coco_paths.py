@@ -12,7 +12,7 @@ import pytest
 from gbdb import pipeline
 from gbdb.demo import figure_labels
 from gbdb.errors import InputError
-from gbdb.formats.coco import coco_queries, export_coco, import_coco
+from gbdb.formats.coco import coco_queries, export_coco, import_coco, safe_relative_name
 from gbdb.imageio import encode_png
 from gbdb.skeleton import load_template
 
@@ -194,3 +194,20 @@ def test_an_image_shared_by_several_people_is_one_record(library, walkers, tmp_p
     assert [im["file_name"] for im in doc["images"]] == ["pair.png"]
     assert {ann["image_id"] for ann in doc["annotations"]} == {doc["images"][0]["id"]}
     assert len(doc["annotations"]) == 2
+
+
+@pytest.mark.parametrize("name", [".", "", "sub/", "sub\\"])
+def test_a_folder_is_not_a_file_name(name):
+    assert "is not a file name" in safe_relative_name(name)
+
+
+def test_export_does_not_write_over_a_folder(library, walkers, tmp_path):
+    out = tmp_path / "export" / "people.json"
+    (out.parent / "frame.png").mkdir(parents=True)  # left by something else
+    add(library, walkers[0], "frame.png")
+    add(library, walkers[1], ".")
+    doc = export_coco(library, out)
+    names = [im["file_name"] for im in doc["images"]]
+    assert names[0] != "frame.png" and names[0].startswith("frame-")
+    assert names[1].startswith("images/")
+    assert all((out.parent / n).is_file() for n in names)
