@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from gbdb.demo import figure_labels
@@ -147,6 +147,15 @@ def fresh(root: Path) -> Library:
 @pytest.mark.filterwarnings("ignore:Generating overly large repr")  # integers past 1e308
 @FIXED
 @given(st.lists(mutation(), min_size=1, max_size=3))
+# what broke the import before, tried on every run whatever the generator draws
+@example([("element", "bbox", 0, math.nan), ("none",)])
+@example([("element", "bbox", 2, math.inf)])
+@example([("element", "keypoints", 2, None), ("field", "keypoints", "12 40 2")])
+@example([("element", "keypoints", 0, 10**400)])
+@example([("image", "sequence", {"a": 1}), ("image", "file_name", 7)])
+@example([("field", "segmentation", {"size": [2, 2], "counts": {"a": 1}})])
+@example([("field", "segmentation", [[{"x": 1}]]), ("field", "keypoints", 5)])
+@example([("image", "file_name", "../img.png"), ("image", "id", [1])])
 def test_import_is_all_or_nothing_per_annotation(walkers, mutations):
     fig = walkers[0]
     with tempfile.TemporaryDirectory() as d:
@@ -182,23 +191,3 @@ def test_import_is_all_or_nothing_per_annotation(walkers, mutations):
         assert files_view(d / "db") == files_view(d / "ref")
         lib.db.dispose()
         ref.db.dispose()
-
-
-def test_the_generated_values_include_the_awkward_ones():
-    # the strategy reaches what broke the import before: NaN, infinity, huge integers, objects
-    found = set()
-
-    @settings(max_examples=300, derandomize=True, database=None)
-    @given(json_values)
-    def look(v):
-        if isinstance(v, float) and math.isnan(v):
-            found.add("nan")
-        elif isinstance(v, float) and math.isinf(v):
-            found.add("inf")
-        elif isinstance(v, int) and not isinstance(v, bool) and v > 10**308:
-            found.add("huge")
-        elif isinstance(v, dict):
-            found.add("object")
-
-    look()
-    assert found == {"nan", "inf", "huge", "object"}
