@@ -67,7 +67,7 @@ def import_coco_cmd(
 
     \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
-    Example: gbdb import coco annotations/person_keypoints_val2017.json --images val2017
+    Example: gbdb import coco annotations/keypoints.json --images val2017
     """
     from gbdb.formats.coco import import_coco
 
