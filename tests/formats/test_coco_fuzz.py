@@ -147,7 +147,8 @@ def fresh(root: Path) -> Library:
 @pytest.mark.filterwarnings("ignore:Generating overly large repr")  # integers past 1e308
 @FIXED
 @given(st.lists(mutation(), min_size=1, max_size=3))
-# what broke the import before, tried on every run whatever the generator draws
+# the awkward inputs (NaN, infinity, null, huge integers, objects, names that leave the folder)
+# tried on every run, whatever the generator draws
 @example([("element", "bbox", 0, math.nan), ("none",)])
 @example([("element", "bbox", 2, math.inf)])
 @example([("element", "keypoints", 2, None), ("field", "keypoints", "12 40 2")])
