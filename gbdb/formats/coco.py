@@ -1,11 +1,14 @@
 """COCO keypoint files: import into a library and export from it, losslessly.
 
-Import reads images relative to the file, keypoints ``[x, y, v]`` (v: 2 visible, 1 occluded,
-0 absent), the silhouette from ``mask_file`` (where present), else ``segmentation`` (polygons or
-RLE), else GrabCut from ``bbox``. Fields gbdb does not interpret are kept and given back by
-export. Export writes visibility as v (absent as 0, 0, 0), the silhouette as ``mask_file`` PNGs
-and uncompressed RLE, and edited part masks in the extra field ``gbdb_part_masks``
-(documented in ``docs/coco-export.md``).
+Import reads images and masks under one root folder (the file's, or one given) and refuses names
+that leave it; keypoints ``[x, y, v]`` (v: 2 visible, 1 occluded, 0 absent), the silhouette from
+``mask_file`` (where present), else ``segmentation`` (polygons or RLE), else GrabCut from
+``bbox``. A malformed field refuses its annotation alone. Fields gbdb does not interpret are kept
+and given back by export. Export writes inside its own folder, one name per file, every field
+COCO requires, visibility as v (absent and never-placed joints as 0, 0, 0, the latter also named
+in the extra field ``gbdb_unlabelled``), the silhouette as ``mask_file`` PNGs and uncompressed
+RLE, and edited part masks in the extra field ``gbdb_part_masks`` (documented in
+``docs/coco-export.md``).
 
 References
 ----------
@@ -15,10 +18,11 @@ T.-Y. Lin et al. Microsoft COCO: common objects in context. ECCV 2014.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
@@ -45,6 +49,7 @@ _ANN_FIELDS = {
     "bbox",
     "mask_file",
     "gbdb_part_masks",
+    "gbdb_unlabelled",
 }
 
 
@@ -85,6 +90,49 @@ def _load_json(path: Path) -> dict:
     return data
 
 
+def safe_relative_name(name: object) -> str | None:
+    """Why ``name`` is not a plain relative file name inside its folder, or None when it is.
+
+    Only the text is looked at (no file system): absolute paths (POSIX or Windows, drive letters
+    included) and ``..`` components are refused, since either can name a file outside the folder
+    the name is meant to be read from or written to.
+    """
+    if not isinstance(name, str):
+        return f"is {type(name).__name__} {_show(name, 100)}, not a file name"
+    # a folder's name ("", ".", "sub/") would be read or written as the folder itself
+    if PurePosixPath(name).name in ("", ".") or name.endswith(("/", "\\")) or "\x00" in name:
+        return f"{_show(name, 100)} is not a file name"
+    win = PureWindowsPath(name)
+    if PurePosixPath(name).is_absolute() or win.drive or win.root:
+        return f"{_show(name, 100)} is an absolute path"
+    if ".." in win.parts:  # Windows parsing splits on both separators
+        return f"{_show(name, 100)} has a '..' component"
+    return None
+
+
+def resolve_under(root: Path, name: object, what: str) -> Path:
+    """``root / name``, refused unless it stays inside ``root`` once symlinks are followed.
+
+    Parameters
+    ----------
+    root : the folder names are read from
+    name : a file name from the COCO file
+    what : the record and field, for the message (``"image 3 file_name"``)
+
+    Raises
+    ------
+    InputError
+        The name is not a string, is absolute, has a ``..`` component, or resolves (through a
+        symlink) outside ``root``.
+    """
+    why = safe_relative_name(name)
+    if why is None and not (root / name).resolve().is_relative_to(root.resolve()):
+        why = f"{_show(name, 100)} resolves outside {root} (through a symlink)"
+    if why is not None:
+        raise InputError(f"{what} {why}; names must stay inside {root}")
+    return root / name
+
+
 def choose_template(
     category: dict, template: str | None, annotations: list[dict] | None = None
 ) -> tuple[Skeleton, list[str]]:
@@ -93,6 +141,8 @@ def choose_template(
     names = category.get("keypoints")
     if not isinstance(names, list) or not names:
         raise InputError("the person category has no 'keypoints' list")
+    if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+        raise InputError("the person category's 'keypoints' are not distinct joint names")
     if template:
         skel = load_template(template)
         if list(skel.joints) != list(names):
@@ -110,14 +160,20 @@ def choose_template(
     for e in category.get("skeleton") or []:
         try:
             a, b = int(e[0]) - 1, int(e[1]) - 1
+            if a < 0 or b < 0:  # 1-based: a 0 would silently name the last joint
+                raise IndexError
             edges.append((names[a], names[b]))
-        except (TypeError, ValueError, IndexError):
-            raise InputError(f"malformed skeleton edge {e!r}") from None
+        except (TypeError, ValueError, IndexError, KeyError, OverflowError):
+            raise InputError(f"malformed skeleton edge {_show(e)}") from None
     lengths: dict[tuple[str, str], list[float]] = {}
     heights = []
     for ann in annotations or []:
-        kp = np.asarray(ann.get("keypoints") or [], float).reshape(-1, 3)
-        if len(kp) != len(names):
+        kp = ann.get("keypoints")
+        try:  # a malformed annotation is refused later, with its reason; here it only drops out
+            kp = np.asarray(kp if isinstance(kp, list) else [], float).reshape(-1, 3)
+        except (TypeError, ValueError, OverflowError):
+            continue
+        if len(kp) != len(names) or not np.isfinite(kp).all():
             continue
         ok = kp[:, 2] > 0
         if ok.sum() >= 2:
@@ -134,25 +190,19 @@ def choose_template(
     return skel, ["derived a template: " + "; ".join(notes)]
 
 
-def _annotation_mask(
-    ann: dict, base: Path, shape: tuple[int, int], threshold: int | None = None
-) -> np.ndarray | None:
-    if ann.get("mask_file"):
-        return imageio.load_mask(base / ann["mask_file"], shape, threshold)
-    return segmentation_mask(ann.get("segmentation"), shape, f"annotation {ann.get('id')}")
-
-
 def segmentation_mask(seg, shape: tuple[int, int], what: str) -> np.ndarray | None:
-    """A COCO ``segmentation`` (RLE or polygons) as an (H, W) bool mask; None when absent."""
+    """A COCO ``segmentation`` (RLE or polygons) as an (H, W) bool mask; None when absent.
+
+    ``what`` names the field in messages. A malformed one (wrong types, non-finite numbers, an
+    RLE of another size than ``shape``) is refused before anything is decoded.
+    """
+    _check_segmentation(seg, what)
     if isinstance(seg, dict):
-        return rle.decode(seg, shape)
+        return _decode_rle(seg, shape, what)
     if isinstance(seg, list) and seg:
         m = np.zeros(shape, bool)
         for poly in seg:
-            try:
-                pts = np.asarray(poly, float).reshape(-1, 2)
-            except ValueError:
-                raise InputError(f"malformed polygon in {what}") from None
+            pts = np.asarray(poly, float).reshape(-1, 2)
             if len(pts) >= 3:
                 m ^= polygon_mask(pts, shape)
         return m
@@ -191,11 +241,211 @@ def polygon_mask(xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
+def _show(value: object, limit: int = 40) -> str:
+    """A value for a one-line message, cut short: a malformed field can be megabytes long."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _label(value: object) -> str:
+    """An id or name as written in messages: as it is when short, else cut short."""
+    if isinstance(value, int | str) and not isinstance(value, bool) and len(str(value)) <= 40:
+        return str(value)
+    return _show(value)
+
+
+def _number(value: object, label: str) -> float:
+    """A JSON number as a finite float, else InputError naming the field."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{label} {_show(value)} is not a number")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer past float's range
+        out = math.inf
+    if not math.isfinite(out):
+        raise InputError(f"{label} {_show(value)} is not finite")
+    return out
+
+
+def _check_id(value: object, label: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise InputError(f"{label} {_show(value)} is not an integer or string")
+
+
+def _check_rle(seg: object, label: str) -> None:
+    """Refuse an RLE whose fields have the wrong types, before anything is decoded."""
+    if not isinstance(seg, dict):
+        raise InputError(f"{label} {_show(seg)} is not an RLE object")
+    size = seg.get("size")
+    if not (
+        isinstance(size, list)
+        and len(size) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in size)
+    ):
+        raise InputError(f"{label} size {_show(size)} is not [height, width]")
+    counts = seg.get("counts")
+    if isinstance(counts, str):
+        return
+    if not isinstance(counts, list) or not all(
+        isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts
+    ):
+        raise InputError(f"{label} counts {_show(counts)} is neither a string nor a list of counts")
+
+
+def _decode_rle(seg: object, shape: tuple[int, int], label: str) -> np.ndarray:
+    _check_rle(seg, label)
+    try:
+        return rle.decode(seg, shape)  # compares the size with the image before decoding
+    except InputError as exc:
+        raise InputError(f"{label}: {exc}") from None
+
+
+def _parse_joints(kp: object, skel: Skeleton) -> list[JointLabel]:
+    """An annotation's ``keypoints`` as joint labels; [] when it has none."""
+    if kp is None or kp == []:
+        return []
+    if not isinstance(kp, list):
+        raise InputError(f"keypoints {_show(kp)} is not a list [x, y, v, ...]")
+    if len(kp) != 3 * len(skel.joints):
+        raise InputError(
+            f"keypoints has {len(kp)} numbers, but template {skel.name} needs "
+            f"{3 * len(skel.joints)} (x, y, v for {len(skel.joints)} joints)"
+        )
+    joints = []
+    for j, name in enumerate(skel.joints):
+        x = _number(kp[3 * j], f"keypoints[{3 * j}] ({name} x)")
+        y = _number(kp[3 * j + 1], f"keypoints[{3 * j + 1}] ({name} y)")
+        v = kp[3 * j + 2]
+        if isinstance(v, bool) or not isinstance(v, int | float) or v not in VIS_OF:
+            raise InputError(f"keypoints[{3 * j + 2}] ({name} v) {_show(v)} is not 0, 1 or 2")
+        vis = VIS_OF[int(v)]
+        joints.append(JointLabel(name, vis, *((None, None) if vis == "absent" else (x, y))))
+    return joints
+
+
+def _drop_unlabelled(joints: list[JointLabel], names: object, skel: Skeleton) -> list[JointLabel]:
+    """The joints without those ``gbdb_unlabelled`` names: COCO's v = 0 cannot tell a joint
+    never placed from one labelled absent, and gbdb keeps the difference (an unlabelled
+    joint is one missing from the list)."""
+    if names is None:
+        return joints
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise InputError(f"gbdb_unlabelled {_show(names)} is not a list of joint names")
+    by_name = {j.name: j for j in joints}
+    for name in names:
+        skel.joint_index(name)  # an unknown name is refused with it
+        j = by_name.get(name)
+        if j is not None and j.visibility != "absent":
+            raise InputError(f"gbdb_unlabelled names {name!r}, but its keypoint is {j.visibility}")
+    return [j for j in joints if j.name not in set(names)]
+
+
+def _parse_bbox(bbox: object) -> tuple[float, float, float, float] | None:
+    if bbox is None:
+        return None
+    if not isinstance(bbox, list) or len(bbox) != 4:
+        raise InputError(f"bbox {_show(bbox)} is not [x, y, w, h]")
+    return tuple(_number(v, f"bbox[{i}]") for i, v in enumerate(bbox))
+
+
+def _check_segmentation(seg: object, label: str) -> None:
+    """Refuse a ``segmentation`` that is neither polygons nor RLE, before anything is decoded."""
+    if seg is None or seg == []:
+        return
+    if isinstance(seg, dict):
+        _check_rle(seg, label)
+        return
+    if not isinstance(seg, list):
+        raise InputError(f"{label} {_show(seg)} is neither polygons nor RLE")
+    for i, poly in enumerate(seg):
+        if not isinstance(poly, list) or len(poly) % 2:
+            raise InputError(f"{label}[{i}] {_show(poly)} is not a polygon [x, y, x, y, ...]")
+        for k, v in enumerate(poly):
+            _number(v, f"{label}[{i}][{k}]")
+
+
+@dataclass
+class _Person:
+    """One annotation's fields, checked: everything :func:`add_exemplar` needs but the pixels."""
+
+    image: dict
+    image_file: Path
+    joints: list[JointLabel]
+    bbox: tuple[float, float, float, float] | None
+    mask_file: Path | None
+    segmentation: object
+    part_masks: dict
+    sequence: str | None
+
+
+def _index_images(records: list, report: ImportReport, path: Path) -> tuple[dict, dict]:
+    """The image records by id, and why some ids cannot be used (an id given twice)."""
+    images: dict = {}
+    problems: dict = {}
+    for k, im in enumerate(records):
+        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
+            raise InputError(f"{path}: an image record lacks 'id' or 'file_name'")
+        try:
+            _check_id(im["id"], "id")
+        except InputError as exc:
+            report.refused.append((f"images[{k}]", str(exc)))
+            continue
+        if im["id"] in images:
+            # Which record an annotation means cannot be known: refuse all of them.
+            problems[im["id"]] = f"image id {_show(im['id'])} appears more than once in images"
+        images[im["id"]] = im
+    for image_id, why in problems.items():
+        report.refused.append((f"image {_label(image_id)}", f"{why}; its annotations are refused"))
+    return images, problems
+
+
+def _check_person(ann: dict, images: dict, problems: dict, skel: Skeleton, base: Path) -> _Person:
+    """Every field of an annotation and its image checked, nothing read or written yet.
+
+    Raises
+    ------
+    InputError
+        One line naming the field (``bbox[2]``, ``image 3 file_name``, ...) and what is wrong.
+    """
+    if "id" in ann:
+        _check_id(ann["id"], "id")
+    if "image_id" not in ann:
+        raise InputError("no image_id")
+    _check_id(ann["image_id"], "image_id")
+    if ann["image_id"] in problems:
+        raise InputError(f"image_id: {problems[ann['image_id']]}")
+    im = images.get(ann["image_id"])
+    if im is None:
+        raise InputError(f"image_id: image {_show(ann['image_id'])} is not in the file")
+    image_file = resolve_under(base, im["file_name"], f"image {im['id']} file_name")
+    sequence = im.get("sequence")
+    if sequence is not None and not isinstance(sequence, str):
+        raise InputError(f"image {im['id']} sequence {_show(sequence)} is not a string")
+    joints = _parse_joints(ann.get("keypoints"), skel)
+    joints = _drop_unlabelled(joints, ann.get("gbdb_unlabelled"), skel)
+    bbox = _parse_bbox(ann.get("bbox"))
+    mask_file = None
+    if ann.get("mask_file") is not None and ann.get("mask_file") != "":
+        mask_file = resolve_under(base, ann["mask_file"], "mask_file")
+    seg = ann.get("segmentation")
+    _check_segmentation(seg, "segmentation")
+    parts = ann.get("gbdb_part_masks")
+    if parts is None:
+        parts = {}
+    if not isinstance(parts, dict):
+        raise InputError(f"gbdb_part_masks {_show(parts)} is not an object of part masks")
+    for name, r in parts.items():
+        skel.part(name)  # an unknown part is refused with its name
+        _check_rle(r, f"gbdb_part_masks[{name!r}]")
+    return _Person(im, image_file, joints, bbox, mask_file, seg, parts, sequence)
+
+
 def import_coco(
     library: Library,
     path: str | os.PathLike,
     *,
     template: str | None = None,
+    images_dir: str | os.PathLike | None = None,
     progress: Callable[[int, int], None] | None = None,
     mask_threshold: int | None = None,
 ) -> ImportReport:
@@ -205,11 +455,28 @@ def import_coco(
     rest are added. People already in the database are not added again and are reported
     apart (``ImportReport.existing``). ``mask_threshold`` reads the ``mask_file`` images by
     their brightness (:func:`gbdb.imageio.decode_mask`), for masks that are not strictly
-    binary. Raises InputError only when the file itself cannot be used.
+    binary.
+
+    Image (``file_name``) and mask (``mask_file``) names are read under one root folder:
+    ``images_dir`` when given (COCO's own layout keeps ``val2017/`` beside ``annotations/``),
+    else the COCO file's folder. A name that leaves it (absolute, ``..``, a symlink out) refuses
+    its annotation.
+
+    A malformed field (a wrong type, a non-finite number, an image id given twice) refuses its
+    annotation with one line naming the field; every field is checked and every mask decoded
+    before the exemplar is stored, so a refused annotation leaves nothing behind.
+
+    Raises
+    ------
+    InputError
+        Only when the file itself cannot be used (not JSON, no category with keypoints, an
+        image record without ``id`` or ``file_name``).
     """
     path = Path(path)
     data = _load_json(path)
-    base = path.parent
+    base = Path(images_dir) if images_dir is not None else path.parent
+    if not base.is_dir():
+        raise InputError(f"{base}: no such folder (the images' root)")
     cats = [c for c in data["categories"] if isinstance(c, dict) and c.get("keypoints")]
     if not cats:
         raise InputError(f"{path}: no category with keypoints")
@@ -218,73 +485,47 @@ def import_coco(
     cat_anns = [a for a in anns if a.get("category_id", cat.get("id")) == cat.get("id")]
     skel, notes = choose_template(cat, template, cat_anns)
     report = ImportReport(notes=notes, template=skel.name)
-    images = {}
-    for im in data["images"]:
-        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
-            raise InputError(f"{path}: an image record lacks 'id' or 'file_name'")
-        images[im["id"]] = im
+    images, problems = _index_images(data["images"], report, path)
     decoded: dict[object, np.ndarray] = {}
     for k, ann in enumerate(cat_anns):
-        what = f"annotation {ann.get('id', k)}"
+        what = f"annotation {_label(ann.get('id', k))}"
+        image_id = ann.get("image_id")
+        if isinstance(image_id, int | str) and image_id in images and image_id not in problems:
+            what = f"{_label(images[image_id]['file_name'])} ({what})"
         try:
-            if "image_id" not in ann:
-                raise InputError("no image_id")
-            im = images.get(ann["image_id"])
-            if im is None:
-                raise InputError(f"image {ann['image_id']} is not in the file")
-            what = f"{im['file_name']} ({what})"
-            img_path = base / im["file_name"]
-            data_bytes = imageio.read_bytes(img_path)
+            person = _check_person(ann, images, problems, skel, base)
+            im = person.image
+            data_bytes = imageio.read_bytes(person.image_file)
             if im["id"] not in decoded:
                 decoded.clear()  # annotations of one image usually follow each other
-                decoded[im["id"]] = imageio.decode_image(data_bytes, str(img_path))
+                decoded[im["id"]] = imageio.decode_image(data_bytes, str(person.image_file))
             pixels = decoded[im["id"]]
             shape = pixels.shape[:2]
-            kp = ann.get("keypoints") or []
-            if len(kp) not in (0, 3 * len(skel.joints)):
-                raise InputError(
-                    f"{len(kp) // 3} keypoints, but template {skel.name} has {len(skel.joints)}"
-                )
-            joints = []
-            for j, name in enumerate(skel.joints if kp else []):
-                x, y, v = kp[3 * j : 3 * j + 3]
-                if int(v) not in VIS_OF:
-                    raise InputError(f"keypoint {name}: visibility {v} is not 0, 1 or 2")
-                vis = VIS_OF[int(v)]
-                joints.append(
-                    JointLabel(
-                        name,
-                        vis,
-                        None if vis == "absent" else float(x),
-                        None if vis == "absent" else float(y),
-                    )
-                )
-            mask = _annotation_mask(ann, base, shape, mask_threshold)
-            bbox = ann.get("bbox")
-            if bbox is not None:
-                if not (isinstance(bbox, list) and len(bbox) == 4):
-                    raise InputError(f"bbox {bbox!r} is not [x, y, w, h]")
-                bbox = tuple(float(v) for v in bbox)
+            if person.mask_file is not None:
+                mask = imageio.load_mask(person.mask_file, shape, mask_threshold)
+            else:
+                mask = segmentation_mask(person.segmentation, shape, "segmentation")
             part_masks = {
-                p: rle.decode(r, shape) for p, r in (ann.get("gbdb_part_masks") or {}).items()
+                p: _decode_rle(r, shape, f"gbdb_part_masks[{p!r}]")
+                for p, r in person.part_masks.items()
             }
             extra = {
                 "image": {k2: v for k2, v in im.items() if k2 not in _IMAGE_FIELDS},
                 "annotation": {k2: v for k2, v in ann.items() if k2 not in _ANN_FIELDS},
                 "image_id": im["id"],
             }
-            if ann.get("mask_file"):
+            if person.mask_file is not None:
                 extra["mask_file"] = ann["mask_file"]
             info = add_exemplar(
                 library,
                 data_bytes,
                 decoded=pixels,
                 mask=mask,
-                bbox=bbox,
-                joints=joints,
+                bbox=person.bbox,
+                joints=person.joints,
                 part_masks=part_masks or None,
                 template=skel,
-                sequence=im.get("sequence"),
+                sequence=person.sequence,
                 source=f"{path.name}#{ann.get('id', k)}",
                 external_id=str(ann["id"]) if "id" in ann else None,
                 extra=extra,
@@ -300,14 +541,62 @@ def import_coco(
     return report
 
 
+class _OutputNames:
+    """File names in an export's folder: each used once, none leaving the folder.
+
+    A stored name (an image's original name, an imported ``mask_file``) is kept, folders
+    included, when it is a safe relative name not yet taken; on a clash the content hash (or
+    uid) goes before the suffix; a name that is not safe, or that a symlink in the output folder
+    would carry out of it, gives way to the fallback name.
+    """
+
+    def __init__(self, base: Path, reserved: str) -> None:
+        self.base = base
+        self.root = base.resolve()
+        # case-folded: two names that differ only in case are one file on macOS and Windows
+        self.taken = {reserved.casefold()}
+
+    def claim(self, wanted: str | None, tag: str, fallback: str) -> str:
+        """A free name for a file: ``wanted`` if possible, else it with ``tag``, else
+        ``fallback``.
+
+        Raises
+        ------
+        InputError
+            Even the fallback would be written outside the output folder.
+        """
+        candidates = []
+        if wanted and safe_relative_name(wanted) is None:
+            p = PurePosixPath(wanted)
+            candidates += [wanted, str(p.with_name(f"{p.stem}-{tag}{p.suffix}"))]
+        candidates.append(fallback)
+        for name in candidates:
+            if name.casefold() not in self.taken and self._inside(name):
+                self.taken.add(name.casefold())
+                return name
+        raise InputError(
+            f"cannot write {fallback} inside {self.base}: the name is taken or leaves it"
+        )
+
+    def _inside(self, name: str) -> bool:
+        dest = self.base / name
+        return dest.resolve().is_relative_to(self.root) and not dest.is_dir()
+
+
 def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None = None) -> dict:
     """Write the library (or some exemplars) as a COCO keypoint file beside its images and masks.
 
-    Images are written to ``<out's folder>/<their original file name>``, silhouettes to
-    ``mask_file`` (the imported name, else ``masks/<uid>.png``). Returns the written document.
+    Every file is written inside ``out``'s folder, each under its own name: images under their
+    original relative name (folders kept), silhouettes under ``mask_file`` (the imported name,
+    else ``masks/<uid>.png``); on a clash of names the first 8 hex digits of the image's content
+    hash (for masks, the uid) are added, and a stored name that would leave the folder
+    (absolute, ``..``) is replaced. Images several exemplars share are one image record.
+    Returns the written document.
     """
     out = Path(out)
     base = out.parent
+    base.mkdir(parents=True, exist_ok=True)
+    names = _OutputNames(base, out.name)
     infos = library.list(ids=ids)
     if not infos:
         raise InputError("nothing to export: the database has no exemplars")
@@ -324,7 +613,11 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
     for info in infos:
         extra = info.extra or {}
         if info.image_sha256 not in images:
-            name = info.original_name or f"images/{info.image_sha256[:16]}{info.image_file.suffix}"
+            name = names.claim(
+                info.original_name,
+                info.image_sha256[:8],
+                f"images/{info.image_sha256[:16]}{info.image_file.suffix}",
+            )
             image_id = extra.get("image_id")
             if image_id is None or image_id in used_image_ids:
                 image_id = max([0, *[i for i in used_image_ids if isinstance(i, int)]]) + 1
@@ -351,26 +644,33 @@ def export_coco(library: Library, out: str | os.PathLike, ids: list[int] | None 
                 kp += [0, 0, 0]
             else:
                 kp += [j.x, j.y, V_OF[j.visibility]]
+        unlabelled = [name for name in skel.joints if name not in by_name]
         mask = library.load_mask(info)
-        mask_name = extra.get("mask_file") or f"masks/{info.uid}.png"
+        stored = extra.get("mask_file")
+        mask_name = names.claim(
+            stored if isinstance(stored, str) else None, info.uid[:8], f"masks/{info.uid}.png"
+        )
         mdest = base / mask_name
         mdest.parent.mkdir(parents=True, exist_ok=True)
         mdest.write_bytes(imageio.encode_png(mask))
-        ann = {
-            "id": ann_id,
-            "image_id": img_rec["id"],
-            "category_id": 1,
-        }
-        ann.update(extra.get("annotation") or {})
+        kept = extra.get("annotation") or {}
+        ann = {"id": ann_id, "image_id": img_rec["id"], "category_id": 1}
+        ann.update(kept)
+        # Every field COCO requires is written, whatever the source carried: readers such as
+        # datumaro refuse an annotation without iscrowd or area.
         ann.update(
             {
+                "iscrowd": 1 if kept.get("iscrowd") == 1 else 0,
                 "keypoints": kp,
                 "num_keypoints": sum(1 for j in info.joints if j.visibility != "absent"),
                 "segmentation": rle.encode(mask),
+                "area": int(mask.sum()),
                 "bbox": list(info.bbox),
                 "mask_file": mask_name,
             }
         )
+        if unlabelled:
+            ann["gbdb_unlabelled"] = unlabelled
         if info.edited_parts:
             masks = part_masks(library, info, mask)
             ann["gbdb_part_masks"] = {p: rle.encode(masks[p]) for p in info.edited_parts}
@@ -426,7 +726,7 @@ class BatchQuery:
         hw = (int(shape[0]), int(shape[1]))
         if self.mask_file is not None:
             return imageio.load_mask(self.mask_file, hw)
-        return segmentation_mask(self.segmentation, hw, self.name)
+        return segmentation_mask(self.segmentation, hw, f"{self.name} segmentation")
 
 
 def image_queries(files, bbox: tuple[float, float, float, float] | None = None) -> list[BatchQuery]:
@@ -443,17 +743,17 @@ def image_queries(files, bbox: tuple[float, float, float, float] | None = None) 
     return out
 
 
-def coco_queries(path) -> list[BatchQuery]:
+def coco_queries(path, images_dir=None) -> list[BatchQuery]:
     """One batch query per person annotation of a COCO file (images without one: the image).
 
     The silhouette is the annotation's ``mask_file``, else its ``segmentation``, else GrabCut
-    from its ``bbox``; an image without annotations is searched whole. Image files are read
-    relative to the COCO file.
+    from its ``bbox``; an image without annotations is searched whole. Image and mask files are
+    read under ``images_dir``, else the COCO file's folder, as in :func:`import_coco`.
 
     Raises
     ------
     InputError
-        The file is missing, not JSON, or lacks ``images``.
+        The file is missing, not JSON, or lacks ``images``; a name leaves the root folder.
     """
     path = Path(path)
     if not path.is_file():
@@ -464,34 +764,50 @@ def coco_queries(path) -> list[BatchQuery]:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise InputError(f"{path}: expected a COCO object with a list of images")
-    base = path.parent
+    base = Path(images_dir) if images_dir is not None else path.parent
     cats = [c for c in data.get("categories") or [] if isinstance(c, dict)]
-    person_ids = {c.get("id") for c in cats if c.get("keypoints")} or {c.get("id") for c in cats}
+    # lists, not sets: an id of the wrong type is unhashable, and only has to compare unequal
+    person_ids = [c.get("id") for c in cats if c.get("keypoints")] or [c.get("id") for c in cats]
     by_image: dict = {}
     for ann in data.get("annotations") or []:
         if not isinstance(ann, dict) or "image_id" not in ann:
             raise InputError(f"{path}: an annotation without image_id")
-        if person_ids and ann.get("category_id", next(iter(person_ids))) not in person_ids:
+        try:
+            _check_id(ann["image_id"], "image_id")
+        except InputError as exc:
+            raise InputError(f"{path}: annotation {_label(ann.get('id', '?'))} {exc}") from None
+        if person_ids and ann.get("category_id", person_ids[0]) not in person_ids:
             continue
         by_image.setdefault(ann["image_id"], []).append(ann)
     out = []
     for img in data["images"]:
         if not isinstance(img, dict) or "id" not in img or "file_name" not in img:
             raise InputError(f"{path}: an image without id or file_name")
-        file = base / img["file_name"]
+        try:
+            _check_id(img["id"], "id")
+        except InputError as exc:
+            raise InputError(f"{path}: an image's {exc}") from None
+        file = resolve_under(base, img["file_name"], f"image {img['id']} file_name")
         anns = by_image.get(img["id"], [])
         if not anns:
             out.append(BatchQuery(name=str(img["file_name"]), image_file=file, image_id=img["id"]))
         for ann in anns:
-            box = ann.get("bbox")
-            box = tuple(float(v) for v in box) if isinstance(box, list) and len(box) == 4 else None
+            try:
+                box = _parse_bbox(ann.get("bbox"))
+                _check_segmentation(ann.get("segmentation"), "segmentation")
+            except InputError as exc:
+                raise InputError(f"{path}: annotation {_label(ann.get('id', '?'))} {exc}") from None
             out.append(
                 BatchQuery(
                     name=f"{img['file_name']} (annotation {ann.get('id', '?')})",
                     image_file=file,
                     image_id=img["id"],
                     bbox=box,
-                    mask_file=base / ann["mask_file"] if ann.get("mask_file") else None,
+                    mask_file=resolve_under(
+                        base, ann["mask_file"], f"annotation {ann.get('id', '?')} mask_file"
+                    )
+                    if ann.get("mask_file")
+                    else None,
                     segmentation=ann.get("segmentation") or None,
                     uses_plate=False,
                 )
