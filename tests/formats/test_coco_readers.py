@@ -115,7 +115,10 @@ def test_pycocotools_reads_the_export(exported):
 
 def test_datumaro_reads_the_export(exported):
     # Not a test extra: installing it replaces the OpenCV build gbdb is tested with.
-    pytest.importorskip("datumaro")
+    pytest.importorskip(
+        "datumaro",
+        reason="datumaro is not installed: it is not a test extra, as it replaces OpenCV",
+    )
     from datumaro.components.annotation import AnnotationType
     from datumaro.components.dataset import Dataset
 
