@@ -119,6 +119,15 @@ def match(
             metavar="FILE", help="Queries from a COCO file: its images, ids, boxes and masks."
         ),
     ] = None,
+    images_root: Annotated[
+        Path | None,
+        typer.Option(
+            "--images",
+            metavar="DIR",
+            help="Folder the --coco file's image and mask names are read under (default: the "
+            "COCO file's folder); names that lead out of it are refused.",
+        ),
+    ] = None,
     refine: RefineOption = None,
     seed: Annotated[int, typer.Option(metavar="N", help="Seed of the sampling and RANSAC.")] = 0,
 ) -> None:
@@ -154,6 +163,8 @@ def match(
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
         raise typer.BadParameter("--mask belongs to one query image", param_hint="--mask")
+    if images_root is not None and coco is None:
+        raise typer.BadParameter("reads the --coco file's names", param_hint="--images")
     if mask_threshold is not None and mask is None and coco is None:
         raise typer.BadParameter(
             "reads --mask or --coco's mask files", param_hint="--mask-threshold"
@@ -175,7 +186,11 @@ def match(
     with Matcher(library, params, workers=workers) as matcher:
         job = _Job(matcher, ids, skeleton, seed, mask_threshold)
         if batch:
-            queries = coco_queries(coco) if coco is not None else image_queries(images, bbox=box)
+            queries = (
+                coco_queries(coco, images_dir=images_root)
+                if coco is not None
+                else image_queries(images, bbox=box)
+            )
             note_self_matches(infos, [q.image_file for q in queries])
             _batch(job, queries, results, background, as_json)
         else:

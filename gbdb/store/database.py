@@ -27,6 +27,8 @@ import gbdb
 from gbdb.errors import DatabaseError, SchemaError
 from gbdb.store.models import Meta
 
+#: The files lock of SQLite catalogs (gbdb.store.locks).
+LOCK_FILE = "gbdb.lock"
 #: Folders of the database holding image and mask files, and descriptor files. The catalog
 #: stores file paths relative to the database folder, beginning with these names.
 IMAGES_DIR = "images"
@@ -262,6 +264,9 @@ def init_database(root: str | os.PathLike, url: str | None = None) -> Database:
     root.mkdir(parents=True, exist_ok=True)
     for sub in (IMAGES_DIR, DESCRIPTORS_DIR):
         (root / sub).mkdir(exist_ok=True)
+    # The files lock's file exists from the start, so that a database's files do not change
+    # the first time a writer takes the lock.
+    (root / LOCK_FILE).touch(exist_ok=True)
     if not marker.exists():
         tmp = root / (MARKER + ".tmp")
         tmp.write_text(json.dumps({"format": MARKER_FORMAT, "created_by": gbdb.__version__}))

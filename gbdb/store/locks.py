@@ -29,9 +29,8 @@ from sqlalchemy import text
 from sqlalchemy.engine import Engine
 
 from gbdb.errors import DatabaseError
+from gbdb.store.database import LOCK_FILE
 
-#: The lock file in the database folder (SQLite catalogs).
-LOCK_FILE = "gbdb.lock"
 #: How long an operation waits for the lock before it gives up with a message.
 DEFAULT_TIMEOUT = 600.0
 #: Polling interval while waiting, seconds.

@@ -197,9 +197,9 @@ def test_batch_from_a_coco_file_keeps_its_image_ids(capsys, demo_db, tmp_path):
 
 
 def _tud_subset(shared_data, sequences, per_sequence, out):
-    """A COCO file of some tud-arms.json people, with absolute image and mask paths."""
+    """A COCO file of some tud-arms.json people, names relative to the data's tud/ folder (give
+    it as --images)."""
     src = json.loads((shared_data / "tud" / "tud-arms.json").read_text())
-    base = shared_data / "tud"
     images = {im["id"]: im for im in src["images"]}
     taken: dict[str, int] = {}
     keep_images, keep_anns = [], []
@@ -209,8 +209,8 @@ def _tud_subset(shared_data, sequences, per_sequence, out):
         if seq not in sequences or taken.get(seq, 0) >= per_sequence:
             continue
         taken[seq] = taken.get(seq, 0) + 1
-        keep_images.append({**im, "file_name": str(base / im["file_name"])})
-        keep_anns.append({**ann, "mask_file": str(base / ann["mask_file"])})
+        keep_images.append(im)
+        keep_anns.append(ann)
     out.write_text(
         json.dumps(
             {"images": keep_images, "annotations": keep_anns, "categories": src["categories"]}
@@ -225,13 +225,15 @@ def test_real_tud_people_match_and_batch(capsys, shared_data, tmp_path):
     _tud_subset(shared_data, {"IFWN-sequence-037", "IFWN-sequence-047", "IFWN-sequence-049"}, 4,
                 tmp_path / "ex.json")  # fmt: skip
     assert run(capsys, "init", "--db", db)[0] == 0
-    code, _, err = run(capsys, "import", "coco", tmp_path / "ex.json", "--db", db)
+    tud = shared_data / "tud"
+    code, _, err = run(capsys, "import", "coco", tmp_path / "ex.json", "--images", tud, "--db", db)
     assert code == 0, err
     images, anns = _tud_subset(shared_data, {"IFWN-sequence-051"}, 2, tmp_path / "q.json")
     results = tmp_path / "results.json"
     code, out, err = run(
-        capsys, "match", "--coco", tmp_path / "q.json", "--results", results, "--db", db, *FAST
-    )
+        capsys, "match", "--coco", tmp_path / "q.json", "--images", tud, "--results", results,
+        "--db", db, *FAST,
+    )  # fmt: skip
     assert code == 0, err
     got = json.loads(results.read_text())
     assert [r["image_id"] for r in got] == [im["id"] for im in images]
@@ -248,7 +250,8 @@ def test_real_tud_people_match_and_batch(capsys, shared_data, tmp_path):
         assert err_px < 0.2 * ann["bbox"][3], f"image {r['image_id']}: {err_px:.1f} px"
     # One of them alone, as a user would: the mask is named and used.
     code, out, err = run(
-        capsys, "match", images[0]["file_name"], "--mask", anns[0]["mask_file"], "--db", db,
+        capsys, "match", tud / images[0]["file_name"], "--mask", tud / anns[0]["mask_file"],
+        "--db", db,
         "--json", *FAST,
     )  # fmt: skip
     assert code == 0, err

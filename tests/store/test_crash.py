@@ -179,13 +179,20 @@ def test_every_other_operation_killed_at_its_crash_point(tmp_path, walker_files,
         expected = set()
     else:
         coco = {
-            "images": [{"id": 7, "file_name": str(walker_files[1][0]), "width": 0, "height": 0}],
+            "images": [
+                {
+                    "id": 7,
+                    "file_name": walker_files[1][0].relative_to(tmp_path).as_posix(),
+                    "width": 0,
+                    "height": 0,
+                }
+            ],
             "annotations": [
                 {
                     "id": 1,
                     "image_id": 7,
                     "category_id": 1,
-                    "mask_file": str(walker_files[1][1]),
+                    "mask_file": walker_files[1][1].relative_to(tmp_path).as_posix(),
                     "keypoints": [],
                 }
             ],
