@@ -105,3 +105,40 @@ def joints_array(joints: list[JointLabel], skeleton: Skeleton) -> tuple[np.ndarr
         if j.visibility != "absent":
             xy[i] = (j.x, j.y)
     return xy, vis
+
+
+def validate_part_masks(
+    part_masks: dict[str, object] | None, skeleton: Skeleton, size: tuple[int, int]
+) -> dict[str, np.ndarray | None]:
+    """Check edited part masks against the template and the image.
+
+    Parameters
+    ----------
+    part_masks : part name -> (H, W) mask, or None (to reset that part to its default)
+    skeleton : the template whose parts they are
+    size : (H, W) of the image
+
+    Returns
+    -------
+    dict of part name -> (H, W) bool, or None where given as None
+
+    Raises
+    ------
+    InputError
+        An unknown part, or a mask of another size than the image.
+    """
+    h, w = size
+    out: dict[str, np.ndarray | None] = {}
+    for part, m in (part_masks or {}).items():
+        skeleton.part(part)  # an unknown part raises
+        if m is None:
+            out[part] = None
+            continue
+        m = np.asarray(m)
+        if m.shape != (h, w):
+            raise InputError(
+                f"part mask {part!r} of size {m.shape[1] if m.ndim > 1 else '?'} x "
+                f"{m.shape[0] if m.ndim else '?'} does not match the image's {w} x {h}"
+            )
+        out[part] = m.astype(bool)
+    return out

@@ -21,7 +21,7 @@ from gbdb.errors import DuplicateError, GbdbError, InputError, NotFoundError
 from gbdb.features import extract_features, label_points
 from gbdb.featureset import Features
 from gbdb.fileio import sha256_hex
-from gbdb.joints import JointLabel, joints_array, validate_joints
+from gbdb.joints import JointLabel, joints_array, validate_joints, validate_part_masks
 from gbdb.segmentation.foreground import exemplar_silhouette
 from gbdb.segmentation.partmasks import default_part_masks
 from gbdb.segmentation.prior import ShapePrior
@@ -175,16 +175,11 @@ def prepare_exemplar(
     box = tuple(float(v) for v in box)
     if box[2] <= 0 or box[3] <= 0:
         raise InputError(f"{what}: box {box} has no area")
-    edited = {}
-    for part, m in (part_masks or {}).items():
-        skel.part(part)  # unknown part -> error
-        m = np.asarray(m)
-        if m.shape != (h, w):
-            raise InputError(
-                f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
-                f"image's {w} x {h}"
-            )
-        edited[part] = m.astype(bool)
+    edited = {
+        part: m
+        for part, m in validate_part_masks(part_masks, skel, (h, w)).items()
+        if m is not None
+    }
     image_sha = sha256_hex(data)
     dup = library.find_duplicate(image_sha, skel.name, box)
     if dup is not None:

@@ -35,7 +35,7 @@ from gbdb.errors import (
 )
 from gbdb.featureset import Features
 from gbdb.fileio import sha256_hex, write_atomic
-from gbdb.joints import JointLabel, validate_joints
+from gbdb.joints import JointLabel, validate_joints, validate_part_masks
 from gbdb.params import DEFAULT, Params, descriptor_hash
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
@@ -440,16 +440,11 @@ class Library:
         bbox = tuple(float(v) for v in bbox)
         if bbox[2] <= 0 or bbox[3] <= 0:
             raise InputError(f"{what}: box {bbox} has no area")
-        edited = {}
-        for part, m in (part_masks or {}).items():
-            skel.part(part)  # unknown part -> error
-            m = np.asarray(m)
-            if m.shape != (h, w):
-                raise InputError(
-                    f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
-                    f"image's {w} x {h}"
-                )
-            edited[part] = m.astype(bool)
+        edited = {
+            part: m
+            for part, m in validate_part_masks(part_masks, skel, (h, w)).items()
+            if m is not None
+        }
         estimated = bool(mask_estimated)
         image_sha = sha256_hex(data)
         box_key = _box_key(bbox)
