@@ -44,7 +44,8 @@ def demo(
     """
     from gbdb.cli.common import match_settings
 
-    from gbdb.demo import format_demo, run_demo
+    from gbdb.demo import run_demo
+    from gbdb.formats.match_document import match_document
 
     if exemplars < 2:
         raise typer.BadParameter("the demo needs at least 2 exemplars", param_hint="--exemplars")
@@ -60,10 +61,11 @@ def demo(
             workers=workers,
             params=match_settings("demo", refine=refine),
         )
+    doc = match_document(result.run, top_n=3)
     if as_json:
-        typer.echo(json.dumps(result.document, indent=2))
+        typer.echo(json.dumps(doc, indent=2))
         return
-    typer.echo(format_demo(result))
+    typer.echo(format_demo(result, doc))
     typer.echo("")
     where = f"{path}" if db is not None else "a temporary folder (removed; keep one with --db)"
     typer.echo(f"Database: {where}")
@@ -75,3 +77,49 @@ def demo(
     for p in result.pictures:
         typer.echo(f"Wrote {p}: {captions.get(p.name, '')}")
     typer.echo("Next: gbdb match YOUR-IMAGE.png --mask YOUR-MASK.png --db YOUR-DATABASE")
+
+
+def format_demo(result, doc: dict) -> str:
+    """The demo's report for a new user: what was built, what matched, how far off each joint
+    is. ``result`` is :class:`gbdb.demo.DemoResult`, ``doc`` its match document."""
+    import numpy as np
+
+    skel = result.skeleton
+    lines = [
+        f"Built a database of {len(result.exemplars)} synthetic walkers (exact joints, "
+        f"silhouettes) in {result.seconds['build']:.1f} s.",
+        "Matched a held-out walker (another person, another phase of the walk) against them "
+        f"in {result.seconds['match']:.1f} s;",
+        f"  {doc['fully_matched']} of {2 * len(result.exemplars)} candidates (each exemplar "
+        "as is and mirrored) passed the prefilter and were fully matched.",
+    ]
+    best = doc["best"]
+    if best is None:
+        lines.append("No exemplar could be matched.")
+        return "\n".join(lines)
+    side = " (mirrored)" if best["mirrored"] else ""
+    lines.append(
+        f"Best exemplar: {best['exemplar']}{side}, ranking score {best['score']:.3f} "
+        f"(lower is better; matching cost {best['cost']:.3f})."
+    )
+    lines.append("")
+    height = result.held_out.bbox[3]
+    lines.append(f"{'joint':<16} {'error px':>8}  confidence")
+    for k, name in enumerate(skel.joints):
+        conf = best["joints"][name]["confidence"]
+        err = result.errors[k]
+        err_txt = f"{err:8.1f}" if np.isfinite(err) else f"{'-':>8}"
+        conf_txt = f"{conf:.2f}" if conf is not None else "-"
+        lines.append(f"{name:<16} {err_txt}  {conf_txt}")
+    mean = float(np.nanmean(result.errors))
+    lines.append(
+        f"{'mean':<16} {mean:8.1f}  ({100 * mean / height:.1f} % of the walker's "
+        f"{height:.0f} px height)"
+    )
+    alt = float(np.nanmean(result.swapped_errors))
+    if alt < mean:
+        lines.append(
+            f"With left and right exchanged the mean error would be {alt:.1f} px: a side view "
+            "hides which leg is in front, so the sides can swap."
+        )
+    return "\n".join(lines)

@@ -24,8 +24,8 @@ from gbdb.cli.common import (
 )
 
 from gbdb.errors import GbdbError, InputError, NotFoundError
-from gbdb.formats.labels_json import read_labels
 from gbdb.joints import joints_array
+from gbdb.labels_json import read_labels
 from gbdb.skeleton import DEFAULT_TEMPLATE
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}

@@ -22,8 +22,8 @@ from gbdb.cli.common import (
 )
 
 from gbdb.errors import InputError, NotFoundError
-from gbdb.formats.labels_json import Labels, read_labels
 from gbdb.joints import VISIBILITIES, JointLabel
+from gbdb.labels_json import Labels, read_labels
 
 
 def register(app: typer.Typer) -> None:

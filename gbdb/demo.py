@@ -16,7 +16,6 @@ import numpy as np
 
 from gbdb import draw, synth
 from gbdb.errors import InputError
-from gbdb.formats.match_document import match_document
 from gbdb.joints import JointLabel, joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, MatchRun, add_exemplar, estimate_pose, part_masks, settings_for
@@ -41,7 +40,6 @@ class DemoResult:
     exemplars : list of ExemplarInfo
     held_out : synth.Figure, the query with its true joints
     run : MatchRun
-    document : dict, the match document (``docs/match-json.md``)
     errors : (J,) float, pixel distance of each estimated joint to the truth
     swapped_errors : (J,) float, the same with the estimate's left and right exchanged
     pictures : list of Path written
@@ -52,7 +50,6 @@ class DemoResult:
     exemplars: list[ExemplarInfo]
     held_out: synth.Figure
     run: MatchRun
-    document: dict
     errors: np.ndarray
     swapped_errors: np.ndarray
     pictures: list[Path] = field(default_factory=list)
@@ -190,7 +187,6 @@ def run_demo(
         exemplars=infos,
         held_out=held,
         run=run,
-        document=match_document(run, top_n=3),
         errors=errors,
         swapped_errors=swapped,
         pictures=pictures,
@@ -213,47 +209,3 @@ def exemplar_sheet(lib: Library, infos: list[ExemplarInfo], skel: Skeleton) -> n
         xy, _ = joints_array(info.joints, skel)
         tiles.append(draw.draw_skeleton(pic, xy, skel, sides=True, scale=1))
     return np.concatenate(tiles, axis=1)
-
-
-def format_demo(result: DemoResult) -> str:
-    """The demo's report for a new user: what was built, what matched, how far off each joint is."""
-    doc = result.document
-    skel = result.skeleton
-    lines = [
-        f"Built a database of {len(result.exemplars)} synthetic walkers (exact joints, "
-        f"silhouettes) in {result.seconds['build']:.1f} s.",
-        "Matched a held-out walker (another person, another phase of the walk) against them "
-        f"in {result.seconds['match']:.1f} s;",
-        f"  {doc['fully_matched']} of {2 * len(result.exemplars)} candidates (each exemplar "
-        "as is and mirrored) passed the prefilter and were fully matched.",
-    ]
-    best = doc["best"]
-    if best is None:
-        lines.append("No exemplar could be matched.")
-        return "\n".join(lines)
-    side = " (mirrored)" if best["mirrored"] else ""
-    lines.append(
-        f"Best exemplar: {best['exemplar']}{side}, ranking score {best['score']:.3f} "
-        f"(lower is better; matching cost {best['cost']:.3f})."
-    )
-    lines.append("")
-    height = result.held_out.bbox[3]
-    lines.append(f"{'joint':<16} {'error px':>8}  confidence")
-    for k, name in enumerate(skel.joints):
-        conf = best["joints"][name]["confidence"]
-        err = result.errors[k]
-        err_txt = f"{err:8.1f}" if np.isfinite(err) else f"{'-':>8}"
-        conf_txt = f"{conf:.2f}" if conf is not None else "-"
-        lines.append(f"{name:<16} {err_txt}  {conf_txt}")
-    mean = float(np.nanmean(result.errors))
-    lines.append(
-        f"{'mean':<16} {mean:8.1f}  ({100 * mean / height:.1f} % of the walker's "
-        f"{height:.0f} px height)"
-    )
-    alt = float(np.nanmean(result.swapped_errors))
-    if alt < mean:
-        lines.append(
-            f"With left and right exchanged the mean error would be {alt:.1f} px: a side view "
-            "hides which leg is in front, so the sides can swap."
-        )
-    return "\n".join(lines)

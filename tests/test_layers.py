@@ -23,6 +23,8 @@ CORE = {
     "gbdb.featureset",
     "gbdb.silhouette",
     "gbdb.synth",
+    "gbdb.rle",
+    "gbdb.labels_json",
 }
 
 #: Layer -> the layers it may import (itself and the core always).
@@ -43,9 +45,9 @@ ALLOWED = {
     },
     "pipeline": {"matching", "segmentation", "features", "store", "draw"},
     "evaluate": {"pipeline", "matching", "segmentation", "features", "store", "draw"},
-    "label": {"pipeline", "matching", "segmentation", "features", "store", "draw", "formats"},
+    "label": {"pipeline", "matching", "segmentation", "features", "store", "draw"},
     "formats": {"pipeline", "matching", "segmentation", "features", "store", "draw"},
-    "demo": {"pipeline", "matching", "segmentation", "features", "store", "draw", "formats"},
+    "demo": {"pipeline", "matching", "segmentation", "features", "store", "draw"},
     "matching": {"features"},
     "segmentation": {"features"},
     "features": set(),

@@ -26,9 +26,8 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
-from gbdb import imageio
+from gbdb import imageio, rle
 from gbdb.errors import DuplicateError, GbdbError, InputError
-from gbdb.formats import rle
 from gbdb.joints import JointLabel
 from gbdb.pipeline import add_exemplar, part_masks
 from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template

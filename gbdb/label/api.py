@@ -5,7 +5,7 @@ page's questions: the list, one exemplar with its template and part masks, the d
 unsaved joints imply, a save, and a suggestion from the matcher. The HTTP layer
 (:mod:`gbdb.label.server`) only routes requests here and turns exceptions into status codes.
 
-Masks travel as COCO uncompressed RLE (:mod:`gbdb.formats.rle`), as in the labels JSON format; a
+Masks travel as COCO uncompressed RLE (:mod:`gbdb.rle`), as in the labels JSON format; a
 save body *is* a labels JSON document plus ``expected_version``, so what the page saves and what
 ``gbdb label ID --labels FILE`` reads are the same thing.
 """
@@ -16,11 +16,10 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 
-from gbdb import imageio, pipeline
+from gbdb import imageio, pipeline, rle
 from gbdb.errors import InputError, NotFoundError
-from gbdb.formats import rle
-from gbdb.formats.labels_json import Labels, parse_labels
 from gbdb.joints import joints_array, parse_joint, validate_joints
+from gbdb.labels_json import Labels, parse_labels
 from gbdb.segmentation.partmasks import default_part_masks
 from gbdb.skeleton import load_template
 from gbdb.store.library import ExemplarInfo, Library

@@ -7,9 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from gbdb import pipeline
+from gbdb import pipeline, rle
 from gbdb.demo import figure_labels
-from gbdb.formats import rle
 from gbdb.formats.coco import export_coco, import_coco
 from gbdb.imageio import encode_png, load_mask
 from gbdb.joints import JointLabel

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from gbdb import rle
 from gbdb.demo import figure_labels
 from gbdb.errors import GbdbError
-from gbdb.formats import rle
 from gbdb.formats.coco import V_OF, import_coco
 from gbdb.imageio import encode_png
 from gbdb.skeleton import load_template

@@ -8,9 +8,9 @@ import math
 
 import pytest
 
+from gbdb import rle
 from gbdb.demo import figure_labels
 from gbdb.errors import InputError
-from gbdb.formats import rle
 from gbdb.formats.coco import V_OF, coco_queries, import_coco
 from gbdb.imageio import encode_png
 from gbdb.skeleton import load_template

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gbdb import rle
 from gbdb.errors import InputError
-from gbdb.formats import rle
-from gbdb.formats.labels_json import Labels, parse_labels, read_labels
+from gbdb.labels_json import Labels, parse_labels, read_labels
 
 HOSTILE = settings(max_examples=200, derandomize=True, deadline=None, database=None)
 

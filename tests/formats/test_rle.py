@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from gbdb import rle
 from gbdb.errors import InputError
-from gbdb.formats import rle
 from gbdb.imageio import MAX_PIXELS
 from gbdb.silhouette import mask_bbox
 

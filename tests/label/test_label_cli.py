@@ -17,8 +17,7 @@ from conftest import snapshot
 from gbdb.cli.app import main
 from label_support import build_template, copy_library
 
-from gbdb import pipeline
-from gbdb.formats import rle
+from gbdb import pipeline, rle
 from gbdb.store.database import open_database
 from gbdb.store.library import Library
 

@@ -20,8 +20,7 @@ from label_support import (
     running,
 )
 
-from gbdb import pipeline
-from gbdb.formats import rle
+from gbdb import pipeline, rle
 from gbdb.joints import JointLabel, joints_array
 from gbdb.segmentation.partmasks import default_part_masks
 

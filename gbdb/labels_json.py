@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gbdb import rle
 from gbdb.errors import InputError
-from gbdb.formats import rle
 from gbdb.joints import JointLabel, parse_joint
 
 FORMAT = "gbdb-labels"
@@ -53,7 +53,7 @@ def parse_labels(
     what : what to call the document in messages (its path)
     shape : (H, W) of the exemplar's image, when known: each part mask's declared size is
         checked against it before the mask is decoded. Without it only the pixel limit of
-        :func:`gbdb.formats.rle.decode` applies, and the store checks the sizes later.
+        :func:`gbdb.rle.decode` applies, and the store checks the sizes later.
 
     Raises
     ------
