@@ -144,7 +144,7 @@ def add_exemplar(
     box = parse_bbox(bbox)
     held = templates_held(lib.list())
     if template is None:
-        template = next(iter(held)) if len(held) == 1 else DEFAULT_TEMPLATE
+        template = pipeline.default_template(lib)
     warned: set[str] = set()
     refused: list[tuple[Path, str]] = []
     added = 0

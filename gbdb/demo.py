@@ -20,7 +20,6 @@ from gbdb.joints import JointLabel, joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, MatchRun, add_exemplar, estimate_pose, part_masks, settings_for
 from gbdb.pipeline.pictures import explain_picture, result_picture
-from gbdb.pipeline.uses import WORKERS
 from gbdb.skeleton import Skeleton, load_template
 from gbdb.store.database import init_database
 from gbdb.store.library import ExemplarInfo, Library
@@ -133,7 +132,7 @@ def run_demo(
     n: int = DEFAULT_EXEMPLARS,
     *,
     rng: int = 0,
-    workers: int = WORKERS["demo"],
+    workers: int = 1,
     params: Params | None = None,
 ) -> DemoResult:
     """Build the demo database, match the held-out walker, score it and draw the pictures.

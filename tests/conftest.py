@@ -109,6 +109,15 @@ def library(db_path, catalog):
     db.dispose()
 
 
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    """``gbdb ARGS...`` in this process: its exit code, stdout and stderr."""
+    from gbdb.cli.app import main
+
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def write_png(path: Path, array: np.ndarray) -> Path:
     from gbdb.imageio import encode_png
 

@@ -65,20 +65,7 @@ def layer_of(module: str) -> str:
     parts = module.split(".")
     assert parts[0] == "gbdb", module
     name = parts[1]
-    if name in (
-        "cli",
-        "pipeline",
-        "evaluate",
-        "label",
-        "formats",
-        "demo",
-        "matching",
-        "segmentation",
-        "features",
-        "draw",
-        "store",
-        "migrations",
-    ):
+    if name in ALLOWED:
         return name
     raise AssertionError(f"{module}: not in the layer table; add it to CORE or a layer")
 

@@ -163,8 +163,10 @@ def match_items(
     items: list[tuple[int, bool]],
     params: Params,
     seed: int,
+    progress: Callable[[int], None] | None = None,
 ) -> list[MatchResult]:
-    """The full match of each (exemplar id, mirrored), in order, each with its own seed."""
+    """The full match of each (exemplar id, mirrored), in order, each with its own seed;
+    ``progress(n)`` after the n-th."""
     refine = refinement(params)
     out = []
     with one_blas_thread():
@@ -172,6 +174,8 @@ def match_items(
             ex = source.get(exemplar_id, mirrored)
             rng = pair_seed(seed, exemplar_id, mirrored)
             out.append(match_exemplar(query, ex, params, rng=rng, refine=refine))
+            if progress is not None:
+                progress(len(out))
     return out
 
 

@@ -26,10 +26,9 @@ from gbdb.pipeline.library import (
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.pipeline.query import prepare_query
 from gbdb.pipeline.suggest import suggest_joints
-from gbdb.pipeline.uses import WORKERS, settings_for
+from gbdb.pipeline.uses import settings_for
 
 __all__ = [
-    "WORKERS",
     "CurrentSource",
     "ExemplarSource",
     "MatchRun",

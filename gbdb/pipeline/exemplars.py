@@ -39,6 +39,7 @@ class ExemplarSource:
     def __init__(self, library) -> None:
         self.library = library
         self._cache: dict[tuple[int, bool], Exemplar] = {}
+        self._infos: dict[int, object] = {}
         self._skeletons: dict = {}
         self._stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
 
@@ -64,6 +65,7 @@ class ExemplarSource:
             ex = self._load(exemplar_id)
         if len(self._cache) > EXEMPLAR_CACHE_SIZE:
             self._cache.clear()
+            self._infos.clear()
         self._cache[key] = ex
         return ex
 
@@ -71,11 +73,12 @@ class ExemplarSource:
         """Drop an exemplar (both sides) from the cache, so the next ``get`` reads it afresh."""
         for mirrored in (False, True):
             self._cache.pop((exemplar_id, mirrored), None)
+        self._infos.pop(exemplar_id, None)
         for key in [k for k in self._stacks if k[0] == exemplar_id]:
             del self._stacks[key]
 
     def _load(self, exemplar_id: int) -> Exemplar:
-        info = self.library.get(exemplar_id)
+        info = self._infos[exemplar_id] = self.library.get(exemplar_id)
         skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
         self._skeletons[info.template] = skel
         feats, parts = self.library.load_features(info)
@@ -109,7 +112,8 @@ class ExemplarSource:
             if stack is not None:
                 self._stacks.move_to_end(key)
                 return stack
-            info = self.library.get(exemplar_id)
+            # The entry the exemplar was loaded from, so its image is the one its points are on.
+            info = self._infos.get(exemplar_id) or self.library.get(exemplar_id)
             image = self.library.load_image(info)
             mask = self.library.load_mask(info)
             if mirrored:

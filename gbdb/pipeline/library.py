@@ -307,12 +307,11 @@ def set_labels(
     size = (info.height, info.width)
     new_joints = validate_joints(list(joints if joints is not None else info.joints), skel, size)
     edited = library.edited_masks(info)
-    for part, m in (part_masks or {}).items():
-        skel.part(part)
+    for part, m in validate_part_masks(part_masks, skel, size).items():
         if m is None:
             edited.pop(part, None)
-        elif np.shape(m) == size:
-            edited[part] = np.asarray(m).astype(bool)
+        else:
+            edited[part] = m
     parts = None
     if info.descriptor_file is not None:
         xy = library.load_features(info)[0].xy

@@ -22,6 +22,7 @@ from gbdb.matching.match import MatchResult, Query
 from gbdb.matching.retrieve import Ranking, match_items, prefilter, rank_results
 from gbdb.params import Params
 from gbdb.pipeline.exemplars import ExemplarSource
+from gbdb.pipeline.library import shape_prior
 from gbdb.pipeline.query import prepare_query
 from gbdb.skeleton import Skeleton
 
@@ -134,13 +135,8 @@ class Matcher:
         if progress is not None:
             progress(n_ids, total)
         if self.workers == 1 or len(items) < POOL_MIN_ITEMS:
-            if progress is None:
-                results = match_items(self.source, query, items, self.params, seed)
-            else:
-                results = []
-                for k, item in enumerate(items):
-                    results += match_items(self.source, query, [item], self.params, seed)
-                    progress(n_ids + k + 1, total)
+            step = None if progress is None else (lambda k: progress(n_ids + k, total))
+            results = match_items(self.source, query, items, self.params, seed, step)
         else:
             pool = self._get_pool()
             n_chunks = min(len(items), self.workers * 3)
@@ -226,8 +222,6 @@ def estimate_pose(
     InputError
         The foreground is empty or the image has no edges.
     """
-    from gbdb.pipeline.library import shape_prior
-
     t0 = time.perf_counter()
     if prior is None and bbox is not None and mask is None and background is None:
         prior = shape_prior(matcher.library)

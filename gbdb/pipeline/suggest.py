@@ -23,7 +23,7 @@ from gbdb.params import Params
 from gbdb.pipeline.exemplars import CurrentSource
 from gbdb.pipeline.matcher import Matcher
 from gbdb.pipeline.query import prepare_query
-from gbdb.pipeline.uses import WORKERS, settings_for
+from gbdb.pipeline.uses import settings_for
 
 _SOURCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # The label server answers requests on threads; one suggestion at a time per process keeps the
@@ -97,5 +97,7 @@ def _ranking(library, exemplar_id, params, seed):
     if source is None:
         source = _SOURCES[library] = CurrentSource(library)
     source.sync(infos)
-    with Matcher(library, params, workers=WORKERS["suggest"], source=source) as matcher:
+    # One process: the label page asks for one suggestion at a time, and a pool's start-up
+    # would cost more than the matches themselves.
+    with Matcher(library, params, workers=1, source=source) as matcher:
         return matcher.rank(query, others, skel, seed=seed), skel

@@ -32,10 +32,6 @@ _REFINEMENT: dict[str, str] = {
     "suggest": "none",
 }
 
-#: Worker processes for the full matches, per use: the label page answers one request at a
-#: time in its own process, where a pool's start-up would cost more than the matches.
-WORKERS: dict[str, int] = {"match": 2, "batch": 2, "eval": 2, "demo": 2, "suggest": 1}
-
 
 def settings_for(use: Use, base: Params = DEFAULT) -> Params:
     """The settings a use starts from: ``base`` with that use's refinement.

@@ -564,24 +564,13 @@ class Library:
             if joints is not None
             else validate_joints(info.joints, skel, size)
         )
+        masks = validate_part_masks(part_masks, skel, size)
         # The part-mask files and the rows that refer to them under the shared files lock.
         with self.db.files_lock.shared():
-            new_files = {}
-            edited = self.edited_masks(info)
-            for part, m in (part_masks or {}).items():
-                skel.part(part)
-                if m is None:
-                    new_files[part] = None
-                    edited.pop(part, None)
-                    continue
-                m = np.asarray(m)
-                if m.shape != size:
-                    raise InputError(
-                        f"part mask {part!r} of size {m.shape[1]} x {m.shape[0]} does not match the "
-                        f"image's {size[1]} x {size[0]}"
-                    )
-                edited[part] = m.astype(bool)
-                new_files[part] = self._content_file(imageio.encode_png(edited[part]), ".png")
+            new_files = {
+                part: None if m is None else self._content_file(imageio.encode_png(m), ".png")
+                for part, m in masks.items()
+            }
             parts = None
             if point_parts is not None:
                 if info.n_points is not None and len(point_parts) != info.n_points:

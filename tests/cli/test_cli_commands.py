@@ -8,7 +8,8 @@ import sys
 
 import pytest
 import typer
-from gbdb.cli.app import app, main
+from conftest import run_cli as run
+from gbdb.cli.app import app
 
 EXPECTED_COMMANDS = [
     ["init"],
@@ -50,12 +51,6 @@ def test_the_expected_commands_are_registered():
     registered = registered_commands()
     missing = [c for c in EXPECTED_COMMANDS if c not in registered]
     assert not missing, f"not registered: {missing}"
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.mark.parametrize("command", registered_commands(), ids=" ".join)

@@ -5,17 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
-from gbdb.cli.app import main
+from conftest import run_cli as run
 
 from gbdb.demo import build_demo_database
 
 FAST = ["--workers", "1", "--refine", "none", "--top-k", "3", "--max-queries", "2"]
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -5,15 +5,10 @@ from __future__ import annotations
 import json
 
 import pytest
+from conftest import run_cli as run
 from gbdb.cli.app import main
 
 from gbdb.demo import build_demo_database
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

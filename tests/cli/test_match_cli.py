@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from gbdb.cli.app import main
+from conftest import run_cli as run
 from PIL import Image
 
 from gbdb.demo import build_demo_database
@@ -18,12 +18,6 @@ COMMANDS = [["match"], ["eval"]]
 
 #: Quick settings: in this process, no refinement, few full matches.
 FAST = ["--workers", "1", "--refine", "none", "--top-k", "4"]
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

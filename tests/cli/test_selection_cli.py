@@ -7,8 +7,8 @@ import json
 import shutil
 
 import pytest
+from conftest import run_cli as run
 from conftest import write_png
-from gbdb.cli.app import main
 
 from gbdb import pipeline
 from gbdb.demo import build_demo_database
@@ -16,12 +16,6 @@ from gbdb.errors import NotFoundError
 from gbdb.joints import JointLabel
 
 FAST = ["--workers", "1", "--refine", "none", "--top-k", "3"]
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -13,19 +13,13 @@ import time
 
 import numpy as np
 import pytest
+from conftest import run_cli as run
 from conftest import snapshot
-from gbdb.cli.app import main
 from label_support import build_template, copy_library
 
 from gbdb import pipeline, rle
 from gbdb.store.database import open_database
 from gbdb.store.library import Library
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
