@@ -50,3 +50,21 @@ def empty_features(scale: float, param_hash: str, *, dim: int = 192) -> Features
         float(scale),
         param_hash,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class SilhouetteShape:
+    """What the matcher needs of an exemplar's silhouette, computed once when it is stored, so
+    that matching decodes no mask.
+
+    Attributes
+    ----------
+    box : (x, y, w, h) float, the silhouette's box
+    code : (96, 48) bool, the box-normalised silhouette (``gbdb.silhouette.shape_code``)
+    centres : (H,) float64, the silhouette's mean column on each image row
+        (``gbdb.matching.centres.row_centres`` at the default band), NaN where none
+    """
+
+    box: tuple[float, float, float, float]
+    code: np.ndarray
+    centres: np.ndarray

@@ -311,6 +311,10 @@ class RankingParams(_Checked):
 
     #: Exemplar sides fully matched after the prefilter; None for all of them.
     prefilter_top_k: int | None = 20
+    #: Exemplar sides the retrieval index (``gbdb.store.index``) hands the prefilter, which
+    #: then reads only their descriptors; None reads every exemplar's. A library with no more
+    #: sides than this is prefiltered in full, exactly as without an index.
+    index_top_k: int | None = 200
     #: Also match each exemplar mirrored left-right.
     mirror: bool = True
     dist_weight: float = 0.25
@@ -318,7 +322,7 @@ class RankingParams(_Checked):
     shape_weight: float = 0.25
     estimated_shape_weight: float = 0.1
 
-    _RANGES = {"prefilter_top_k": (1, None, True)}
+    _RANGES = {"prefilter_top_k": (1, None, True), "index_top_k": (1, None, True)}
 
 
 @dataclass(frozen=True)

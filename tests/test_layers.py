@@ -25,6 +25,7 @@ CORE = {
     "gbdb.synth",
     "gbdb.rle",
     "gbdb.labels_json",
+    "gbdb.codebook",
 }
 
 #: Layer -> the layers it may import (itself and the core always).

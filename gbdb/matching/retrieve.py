@@ -111,14 +111,27 @@ def prefilter(
     params: Params,
     progress: Callable[[int], None] | None = None,
 ) -> list[tuple[int, bool, float]]:
-    """Exemplar sides by a coarse descriptor distance, closest first, the best ``prefilter_top_k``.
+    """Every side of every exemplar by a coarse descriptor distance, closest first, the best
+    ``prefilter_top_k`` (:func:`prefilter_items` over all sides)."""
+    items = [(eid, mirrored) for eid in exemplar_ids for mirrored in sides(params)]
+    return prefilter_items(query, source, items, params, progress)
+
+
+def prefilter_items(
+    query: Query,
+    source: ExemplarProvider,
+    items: list[tuple[int, bool]],
+    params: Params,
+    progress: Callable[[int], None] | None = None,
+) -> list[tuple[int, bool, float]]:
+    """Exemplar sides by a coarse descriptor distance, closest first, the best
+    ``prefilter_top_k``.
 
     The distance is the mean, over the exemplar's points, of the cost of its best query point:
-    one matrix product per exemplar, about a fiftieth of a full match. (A histogram of point
+    one matrix product per side, about a fiftieth of a full match. (A histogram of point
     positions ranks far worse: it cannot tell which way a person faces.)
 
-    ``progress(n)``, when given, is called before the n-th exemplar (0-based) is scored:
-    reading the exemplars is most of the prefilter's time the first time round.
+    ``progress(n)``, when given, is called before the n-th side (0-based) is scored.
 
     Returns
     -------
@@ -126,18 +139,75 @@ def prefilter(
     """
     q_unit = unit_rows(query.features.descriptors)
     scored = []
-    for n, eid in enumerate(exemplar_ids):
+    for n, (eid, mirrored) in enumerate(items):
         if progress is not None:
             progress(n)
-        for mirrored in sides(params):
-            ex = source.get(eid, mirrored)
-            if ex.features.empty:
-                continue
-            best = unit_costs((unit_rows(ex.features.descriptors) @ q_unit.T).max(axis=1))
-            scored.append((eid, mirrored, float(best.mean())))
+        ex = source.get(eid, mirrored)
+        if ex.features.empty:
+            continue
+        best = unit_costs((unit_rows(ex.features.descriptors) @ q_unit.T).max(axis=1))
+        scored.append((eid, mirrored, float(best.mean())))
     scored.sort(key=lambda s: (s[2], s[0], s[1]))
     top_k = params.match.ranking.prefilter_top_k
     return scored if top_k is None else scored[:top_k]
+
+
+def word_costs(query: Query, vocabulary: np.ndarray) -> np.ndarray:
+    """Each vocabulary word's cost to its best query point, for the exemplars as stored and
+    mirrored (``gbdb.codebook``): an exemplar side's index score is its word histogram times
+    the column of its side.
+
+    A mirrored exemplar against the query costs what the exemplar costs against the mirrored
+    query, since mirroring permutes descriptor values and is its own inverse.
+
+    Parameters
+    ----------
+    query : Query
+    vocabulary : (W, D) float32 unit rows
+
+    Returns
+    -------
+    (W, 2) float32: column 0 as stored, column 1 mirrored
+    """
+    q = unit_rows(query.features.descriptors)
+    qm = unit_rows(mirror_descriptors(query.features.descriptors))
+    words = np.asarray(vocabulary, np.float32)
+    return np.stack(
+        [unit_costs((words @ q.T).max(axis=1)), unit_costs((words @ qm.T).max(axis=1))], axis=1
+    ).astype(np.float32)
+
+
+def index_shortlist(
+    exemplar_ids: np.ndarray,
+    vectors: np.ndarray,
+    costs: np.ndarray,
+    params: Params,
+) -> list[tuple[int, bool]]:
+    """The ``index_top_k`` exemplar sides of lowest index score, best first.
+
+    Parameters
+    ----------
+    exemplar_ids : (M,) int, the exemplars whose vectors are given
+    vectors : (M, W) float32, their word histograms
+    costs : (W, 2) float32, :func:`word_costs` of the query
+    params : Params (``ranking.index_top_k`` and ``ranking.mirror``)
+
+    Returns
+    -------
+    list of (exemplar id, mirrored), ties broken by id then side
+    """
+    n_sides = 2 if params.match.ranking.mirror else 1
+    scores = vectors @ costs[:, :n_sides]  # (M, sides)
+    flat = scores.ravel()
+    k = params.match.ranking.index_top_k
+    if k is not None and k < len(flat):
+        keep = np.argpartition(flat, k - 1)[:k]
+    else:
+        keep = np.arange(len(flat))
+    rows, side = np.divmod(keep, n_sides)
+    ids = np.asarray(exemplar_ids)[rows]
+    order = np.lexsort((side, ids, flat[keep]))
+    return [(int(ids[o]), bool(side[o])) for o in order]
 
 
 def refinement(params: Params):

@@ -1,9 +1,11 @@
 """The one loader of exemplars for matching: from the library's catalog and files into the plain
 :class:`~gbdb.matching.match.Exemplar` the matcher works on, with a cache.
 
-Everything the matcher needs of an exemplar is read here, once: its features and parts, its
-silhouette's box, shape code and row middles, and (on the refinement's first request) the channel
-stack of its image for rotated descriptors. The matcher itself never opens a file.
+Everything the matcher needs of an exemplar is read here, once: its catalog entry (in bulk,
+:meth:`ExemplarSource.preload`), its features, parts and silhouette's shape (box, shape code,
+row middles) from its one descriptor file, and (on the refinement's first request) the channel
+stack of its image for rotated descriptors. No mask is decoded for a descriptor file that holds
+the shape (every file written since format 2). The matcher itself never opens a file.
 """
 
 from __future__ import annotations
@@ -14,11 +16,10 @@ import numpy as np
 
 from gbdb.features import ChannelStack, prepare_rotations
 from gbdb.joints import joints_array
-from gbdb.matching.centres import row_centres
 from gbdb.matching.match import Exemplar
 from gbdb.matching.retrieve import mirror_exemplar
 from gbdb.params import Params, descriptor_hash
-from gbdb.silhouette import mask_bbox, shape_code
+from gbdb.pipeline.library import silhouette_shape
 
 #: Exemplars kept (as stored and mirrored count apart); past it the cache starts afresh.
 EXEMPLAR_CACHE_SIZE = 4096
@@ -69,6 +70,14 @@ class ExemplarSource:
         self._cache[key] = ex
         return ex
 
+    def preload(self, exemplar_ids) -> None:
+        """Read the catalog entries of the exemplars not cached yet in one query, so that
+        loading each of them needs none."""
+        todo = [i for i in dict.fromkeys(exemplar_ids) if i not in self._infos]
+        if todo:
+            for info in self.library.list(ids=todo):
+                self._infos[info.id] = info
+
     def forget(self, exemplar_id: int) -> None:
         """Drop an exemplar (both sides) from the cache, so the next ``get`` reads it afresh."""
         for mirrored in (False, True):
@@ -78,12 +87,14 @@ class ExemplarSource:
             del self._stacks[key]
 
     def _load(self, exemplar_id: int) -> Exemplar:
-        info = self._infos[exemplar_id] = self.library.get(exemplar_id)
+        info = self._infos.get(exemplar_id)
+        if info is None:
+            info = self._infos[exemplar_id] = self.library.get(exemplar_id)
         skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
         self._skeletons[info.template] = skel
-        feats, parts = self.library.load_features(info)
-        mask = self.library.load_mask(info)
-        box = mask_bbox(mask)
+        feats, parts, shape = self.library.load_ready(info)
+        if shape is None:  # a descriptor file from before shapes were stored
+            shape = silhouette_shape(self.library.load_mask(info))
         jxy, _ = joints_array(info.joints, skel)
         return Exemplar(
             id=info.id,
@@ -94,9 +105,9 @@ class ExemplarSource:
             height=info.bbox[3],
             sequence=info.sequence,
             image_size=(info.height, info.width),
-            box=box,
-            shape_code=shape_code(mask),
-            centres=None if box is None else row_centres(mask, box[3]),
+            box=None if shape is None else shape.box,
+            shape_code=None if shape is None else shape.code,
+            centres=None if shape is None else shape.centres,
             rotations=self._rotations(exemplar_id, False),
         )
 

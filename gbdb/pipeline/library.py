@@ -19,13 +19,14 @@ import numpy as np
 from gbdb import imageio
 from gbdb.errors import DuplicateError, GbdbError, InputError, NotFoundError
 from gbdb.features import extract_features, label_points
-from gbdb.featureset import Features
+from gbdb.featureset import Features, SilhouetteShape
 from gbdb.fileio import sha256_hex
 from gbdb.joints import JointLabel, joints_array, validate_joints, validate_part_masks
+from gbdb.matching.centres import row_centres
 from gbdb.segmentation.foreground import exemplar_silhouette
 from gbdb.segmentation.partmasks import default_part_masks
 from gbdb.segmentation.prior import ShapePrior
-from gbdb.silhouette import mask_bbox
+from gbdb.silhouette import mask_bbox, shape_code
 from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template
 from gbdb.store.library import CheckReport, ExemplarInfo, Library
 
@@ -46,6 +47,7 @@ class PreparedExemplar:
     features : Features for the library's parameters
     point_parts : (N,) int8, each point's part index (-1 none)
     skeleton : the template
+    shape : the silhouette's shape as matching uses it (:func:`silhouette_shape`)
     """
 
     data: bytes
@@ -58,6 +60,23 @@ class PreparedExemplar:
     features: Features
     point_parts: np.ndarray
     skeleton: Skeleton
+    shape: SilhouetteShape | None = None
+
+
+def silhouette_shape(silhouette: np.ndarray) -> SilhouetteShape | None:
+    """What matching needs of an exemplar's silhouette (box, shape code, row middles), computed
+    once when the exemplar is stored; None for an empty silhouette.
+
+    Parameters
+    ----------
+    silhouette : (H, W) bool
+    """
+    box = mask_bbox(silhouette)
+    if box is None:
+        return None
+    box = tuple(float(v) for v in box)
+    centres = row_centres(silhouette, box[3])
+    return SilhouetteShape(box, shape_code(silhouette), centres)
 
 
 def exemplar_features(pixels: np.ndarray, silhouette: np.ndarray, image_sha256: str, params):
@@ -197,6 +216,7 @@ def prepare_exemplar(
         features=features,
         point_parts=parts,
         skeleton=skel,
+        shape=silhouette_shape(silhouette),
     )
 
 
@@ -256,6 +276,7 @@ def add_exemplar(
         features=prepared.features,
         point_parts=prepared.point_parts,
         template=prepared.skeleton,
+        shape=prepared.shape,
         joints=prepared.joints,
         part_masks=prepared.part_masks,
         bbox=prepared.bbox,
@@ -334,7 +355,7 @@ def reindex_one(library: Library, info: ExemplarInfo) -> None:
     skel = library.skeleton(info.template)
     edited = library.edited_masks(info)
     parts = point_parts(features.xy, skel, info.joints, silhouette, info.bbox[3], edited)
-    library.replace_descriptors(info, features, parts)
+    library.replace_descriptors(info, features, parts, silhouette_shape(silhouette))
 
 
 def reindex(

@@ -19,7 +19,15 @@ import numpy as np
 from gbdb.errors import InputError
 from gbdb.matching.consensus import PoseEstimate
 from gbdb.matching.match import MatchResult, Query
-from gbdb.matching.retrieve import Ranking, match_items, prefilter, rank_results
+from gbdb.matching.retrieve import (
+    Ranking,
+    index_shortlist,
+    match_items,
+    prefilter_items,
+    rank_results,
+    sides,
+    word_costs,
+)
 from gbdb.params import Params
 from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import shape_prior
@@ -33,23 +41,38 @@ POOL_MIN_ITEMS = 4
 _WORKER: dict = {}
 
 
-def _pin_threads() -> None:
+def _pin_threads(opencv: bool = True) -> None:
     # One thread per worker: two workers on two cores, no oversubscription.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    import cv2
     from threadpoolctl import threadpool_limits
 
-    cv2.setNumThreads(1)
+    if opencv:
+        import cv2
+
+        cv2.setNumThreads(1)
     threadpool_limits(1)
 
 
 def _init_worker(db_root: str, url: str | None, params: Params) -> None:
+    """A spawned worker: its own imports, catalog connection and exemplar cache."""
     _pin_threads()
     from gbdb.store.database import Database
     from gbdb.store.library import Library
 
     _WORKER["source"] = ExemplarSource(Library(Database(Path(db_root), url), params))
+    _WORKER["params"] = params
+
+
+def _init_forked(params: Params) -> None:
+    """A forked worker: it starts with the parent's modules and exemplar cache (what the
+    prefilter just read), so the first full matches read nothing again. The catalog's pooled
+    connections belong to the parent; the worker opens its own when it needs one."""
+    # OpenCV is already on one thread: the parent forked with its thread pool stopped (a pool's
+    # threads do not survive a fork, and asking a forked copy to resize it waits forever).
+    _pin_threads(opencv=False)
+    _WORKER["source"] = _WORKER.pop("fork_source")
+    _WORKER["source"].library.db.engine.dispose(close=False)
     _WORKER["params"] = params
 
 
@@ -94,13 +117,25 @@ class Matcher:
         if self._pool is None:
             import multiprocessing as mp
 
-            db = self.library.db
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=mp.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(str(db.root), db.url, self.params),
-            )
+            if "fork" in mp.get_all_start_methods():
+                # Forking skips a second second of imports per worker and hands each worker
+                # the exemplars already loaded. The pool forks all its workers at the first
+                # submit, from this single-threaded moment of the matching.
+                _WORKER["fork_source"] = self.source
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers,
+                    mp_context=mp.get_context("fork"),
+                    initializer=_init_forked,
+                    initargs=(self.params,),
+                )
+            else:
+                db = self.library.db
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers,
+                    mp_context=mp.get_context("spawn"),
+                    initializer=_init_worker,
+                    initargs=(str(db.root), db.url, self.params),
+                )
         return self._pool
 
     def rank(
@@ -120,18 +155,21 @@ class Matcher:
         exemplar_ids : the candidates (labelled exemplars of ``skeleton``'s template)
         skeleton : their template
         seed : base seed of the per-(exemplar, side) seeds
-        progress : called as ``progress(done, total)`` while the prefilter reads the exemplars
-            (a step each) and as the full matches finish (a step each); ``total`` is their sum,
-            first as expected and then, once the prefilter is done, as it turned out
+        progress : called as ``progress(done, total)`` while the prefilter scores the
+            shortlisted sides (a step each) and as the full matches finish (a step each);
+            ``total`` is their sum, first as expected and then, once the prefilter is done, as
+            it turned out
         """
+        items = self.shortlist(query, exemplar_ids)
+        self.source.preload(eid for eid, _ in items)
         top_k = self.params.match.ranking.prefilter_top_k
-        n_ids = len(exemplar_ids)
-        n_sides = n_ids * (2 if self.params.match.ranking.mirror else 1)
-        expected = n_ids + (n_sides if top_k is None else min(top_k, n_sides))
+        n_pre = len(items)
+        expected = n_pre + (n_pre if top_k is None else min(top_k, n_pre))
         step = None if progress is None else (lambda n: progress(n, expected))
-        pre = prefilter(query, self.source, exemplar_ids, self.params, step)
+        pre = prefilter_items(query, self.source, items, self.params, step)
         items = [(eid, mir) for eid, mir, _ in pre]
-        total = n_ids + len(items)
+        total = n_pre + len(items)
+        n_ids = n_pre
         if progress is not None:
             progress(n_ids, total)
         if self.workers == 1 or len(items) < POOL_MIN_ITEMS:
@@ -141,7 +179,7 @@ class Matcher:
             pool = self._get_pool()
             n_chunks = min(len(items), self.workers * 3)
             chunks = [items[k::n_chunks] for k in range(n_chunks)]
-            futures = [pool.submit(_match_chunk, query, c, seed) for c in chunks]
+            futures = self._submit(pool, [(query, c, seed) for c in chunks])
             got = {}
             for chunk, fut in zip(chunks, futures, strict=True):
                 for item, r in zip(chunk, fut.result(), strict=True):
@@ -152,6 +190,47 @@ class Matcher:
         return rank_results(
             query, results, skeleton, self.params, considered=len(exemplar_ids), prefiltered=pre
         )
+
+    def _submit(self, pool: ProcessPoolExecutor, args: list[tuple]) -> list:
+        """Submit the chunks; a fork pool forks its workers at the first submit, with OpenCV's
+        thread pool stopped for the moment (its threads would not exist in the children)."""
+        if pool._mp_context.get_start_method() != "fork":
+            return [pool.submit(_match_chunk, *a) for a in args]
+        import cv2
+
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            return [pool.submit(_match_chunk, *a) for a in args]
+        finally:
+            cv2.setNumThreads(threads)
+
+    def shortlist(self, query: Query, exemplar_ids: list[int]) -> list[tuple[int, bool]]:
+        """The exemplar sides the prefilter scores: every side when there are no more than
+        ``index_top_k``, else the index's best ``index_top_k`` plus every side of the
+        candidates the index does not hold yet (so an index behind the catalog costs time,
+        never an answer).
+
+        Returns
+        -------
+        list of (exemplar id, mirrored)
+        """
+        ranking = self.params.match.ranking
+        mirrored = sides(self.params)
+        every = [(eid, m) for eid in exemplar_ids for m in mirrored]
+        k = ranking.index_top_k
+        if k is None or len(every) <= k:
+            return every
+        vocab = self.library.index.vocabulary()
+        if vocab is None:
+            return every
+        rows_of = self.library.descriptor_rows()
+        ids = np.asarray(exemplar_ids, np.int64)
+        rows = np.array([rows_of.get(int(e), -1) for e in ids], np.int64)
+        found, vectors = self.library.index.vectors(rows)
+        short = index_shortlist(ids[found], vectors, word_costs(query, vocab.words), self.params)
+        missing = [(int(e), m) for e in ids[~found] for m in mirrored]
+        return short + missing
 
 
 @dataclass

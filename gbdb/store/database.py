@@ -35,12 +35,15 @@ IMAGES_DIR = "images"
 DESCRIPTORS_DIR = "descriptors"
 MARKER = "gbdb.json"
 MARKER_FORMAT = 1
+#: How a new database stores descriptors (``gbdb.json``'s ``descriptor_dtype``); a database
+#: whose marker does not say keeps float32, as it was made.
+NEW_DESCRIPTOR_DTYPE = "float32"
 CATALOG = "catalog.sqlite"
 DEFAULT_DB = "gbdb-data"
 BUSY_TIMEOUT_MS = 60_000
 #: The newest migration; opening a catalog compares with this without loading Alembic (a test
 #: keeps it equal to the migrations' head).
-SCHEMA_HEAD = "0002"
+SCHEMA_HEAD = "0003"
 
 
 def resolve_db_path(path: str | os.PathLike | None) -> Path:
@@ -145,6 +148,11 @@ class Database:
             raise SchemaError(
                 f"{self.root}: folder format {fmt} is newer than this gbdb {gbdb.__version__} "
                 f"understands ({MARKER_FORMAT}); upgrade gbdb"
+            )
+        self.descriptor_dtype = str(info.get("descriptor_dtype", "float32"))
+        if self.descriptor_dtype not in ("float32", "float16"):
+            raise DatabaseError(
+                f"{marker}: unknown descriptor_dtype {self.descriptor_dtype!r} (float32 or float16)"
             )
         self.url = _catalog_url(self.root, url)
         self.engine = make_engine(self.url)
@@ -269,7 +277,15 @@ def init_database(root: str | os.PathLike, url: str | None = None) -> Database:
     (root / LOCK_FILE).touch(exist_ok=True)
     if not marker.exists():
         tmp = root / (MARKER + ".tmp")
-        tmp.write_text(json.dumps({"format": MARKER_FORMAT, "created_by": gbdb.__version__}))
+        tmp.write_text(
+            json.dumps(
+                {
+                    "format": MARKER_FORMAT,
+                    "created_by": gbdb.__version__,
+                    "descriptor_dtype": NEW_DESCRIPTOR_DTYPE,
+                }
+            )
+        )
         os.replace(tmp, marker)
     db = Database(root, url, check_schema=False)
     db.upgrade()

@@ -1,9 +1,11 @@
 """Descriptor files: one HDF5 file per exemplar, written once (the only module that imports h5py).
 
 A file holds what :func:`gbdb.features.extract_features` computed for one exemplar: the sample
-points, their unrotated descriptors and the initialiser subset, with the parameter hash that names
-the settings and a format version (the layout is documented field by field in
-``docs/descriptors.md``). Labels (each point's body part) change when a user edits joints or part
+points, their unrotated descriptors (float32, or float16 to halve the disk) and the initialiser
+subset, with the parameter hash that names the settings and a format version (the layout is
+documented field by field in ``docs/descriptors.md``). Format 2 adds the silhouette's shape
+(:class:`~gbdb.featureset.SilhouetteShape`: box, shape code, row middles), so that matching an
+exemplar reads this one file and decodes no mask. Labels (each point's body part) change when a user edits joints or part
 masks, so they are not in this file.
 
 Writes are atomic: the file is written under a temporary name in the same folder, flushed to disk and
@@ -24,11 +26,16 @@ import numpy as np
 
 from gbdb import __version__
 from gbdb.errors import DatabaseError, InputError, NotFoundError, ParameterMismatchError
-from gbdb.featureset import Features
+from gbdb.featureset import Features, SilhouetteShape
 from gbdb.fileio import fsync_dir
+from gbdb.silhouette import SHAPE_SIZE
 
-#: Version of the file layout; readers refuse other versions.
-FORMAT_VERSION = 1
+#: Version of the file layout written; readers take every version in READABLE_VERSIONS.
+FORMAT_VERSION = 2
+#: Format 1 has no shape group; its exemplars' shapes come from their masks.
+READABLE_VERSIONS = (1, 2)
+#: How descriptors may be stored on disk (they are always float32 in memory).
+DESCRIPTOR_DTYPES = ("float32", "float16")
 
 _REINDEX = "run `gbdb reindex` to recompute them"
 
@@ -50,6 +57,8 @@ def write_features(
     path: str | Path,
     features: Features,
     *,
+    shape: SilhouetteShape | None = None,
+    dtype: str = "float32",
     rotated: np.ndarray | None = None,
     thetas: np.ndarray | None = None,
 ) -> Path:
@@ -60,6 +69,8 @@ def write_features(
     path : str or Path
         Destination; its folder is created if needed, an existing file is replaced.
     features : gbdb.features.Features
+    shape : the silhouette's shape, stored so that matching decodes no mask
+    dtype : "float32" or "float16", how the descriptors are stored
     rotated, thetas : (T, N, D) float32 and (T,) float ndarray, optional
         Precomputed rotated descriptors and their angles (radians). gbdb does not store them by
         default (``docs/decisions.md``: computing them at match time is cheaper than reading
@@ -76,6 +87,8 @@ def write_features(
         If the features' arrays are inconsistent.
     """
     _check_features(features)
+    if dtype not in DESCRIPTOR_DTYPES:
+        raise InputError(f"descriptor dtype {dtype!r}: expected one of {DESCRIPTOR_DTYPES}")
     path = Path(path)
     n, d = features.descriptors.shape
     if rotated is not None:
@@ -92,8 +105,14 @@ def write_features(
             f.attrs["scale"] = np.float64(features.scale)
             f.attrs["gbdb_version"] = __version__
             f.create_dataset("points", data=np.asarray(features.xy, np.float32))
-            f.create_dataset("descriptors", data=np.asarray(features.descriptors, np.float32))
+            f.create_dataset("descriptors", data=np.asarray(features.descriptors, dtype))
             f.create_dataset("initial", data=np.asarray(features.initial, np.int32))
+            if shape is not None:
+                g = f.create_group("shape")
+                g.create_dataset("box", data=np.asarray(shape.box, np.float64))
+                # 96 x 48 bits packed: 576 bytes instead of a PNG to decode.
+                g.create_dataset("code", data=np.packbits(np.asarray(shape.code, bool)))
+                g.create_dataset("centres", data=np.asarray(shape.centres, np.float64))
             if rotated is not None:
                 ds = f.create_dataset("rotated", data=rotated)
                 ds.attrs["thetas"] = thetas
@@ -125,10 +144,10 @@ def _check_attrs(f: h5py.File, path: Path, expected_hash: str | None) -> str:
     version = f.attrs.get("format_version")
     if version is None:
         raise DatabaseError(f"{path}: not a gbdb descriptor file (no format_version)")
-    if int(version) != FORMAT_VERSION:
+    if int(version) not in READABLE_VERSIONS:
         raise ParameterMismatchError(
-            f"{path}: descriptor file format {int(version)}, this gbdb reads format "
-            f"{FORMAT_VERSION}; {_REINDEX}"
+            f"{path}: descriptor file format {int(version)}, this gbdb reads formats "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; {_REINDEX}"
         )
     phash = f.attrs.get("param_hash")
     if isinstance(phash, bytes):
@@ -144,7 +163,14 @@ def _check_attrs(f: h5py.File, path: Path, expected_hash: str | None) -> str:
 
 
 def read_features(path: str | Path, *, expected_hash: str | None = None) -> Features:
-    """Read one exemplar's features.
+    """Read one exemplar's features (:func:`read_exemplar` without the shape)."""
+    return read_exemplar(path, expected_hash=expected_hash)[0]
+
+
+def read_exemplar(
+    path: str | Path, *, expected_hash: str | None = None
+) -> tuple[Features, SilhouetteShape | None]:
+    """Read one exemplar's features and, where stored, its silhouette's shape.
 
     Parameters
     ----------
@@ -154,7 +180,8 @@ def read_features(path: str | Path, *, expected_hash: str | None = None) -> Feat
 
     Returns
     -------
-    gbdb.features.Features
+    features : gbdb.features.Features (descriptors as float32 whatever their storage)
+    shape : SilhouetteShape, or None for a file of format 1
 
     Raises
     ------
@@ -167,6 +194,7 @@ def read_features(path: str | Path, *, expected_hash: str | None = None) -> Feat
         If the file is damaged or not a descriptor file.
     """
     path = Path(path)
+    shape = None
     with _open(path) as f:
         try:
             phash = _check_attrs(f, path, expected_hash)
@@ -174,6 +202,16 @@ def read_features(path: str | Path, *, expected_hash: str | None = None) -> Feat
             xy = np.asarray(f["points"][()], np.float32)
             desc = np.asarray(f["descriptors"][()], np.float32)
             init = np.asarray(f["initial"][()], np.int64)
+            if "shape" in f:
+                g = f["shape"]
+                box = tuple(float(v) for v in np.asarray(g["box"][()], np.float64))
+                bits = np.asarray(g["code"][()], np.uint8)
+                centres = np.asarray(g["centres"][()], np.float64)
+                rows, cols = SHAPE_SIZE[1], SHAPE_SIZE[0]
+                if len(box) != 4 or bits.shape != (rows * cols // 8,) or centres.ndim != 1:
+                    raise ValueError("inconsistent shape group")
+                code = np.unpackbits(bits)[: rows * cols].reshape(rows, cols).astype(bool)
+                shape = SilhouetteShape(box, code, centres)
         except (KeyError, OSError, ValueError, TypeError) as exc:
             raise DatabaseError(f"{path}: damaged descriptor file ({exc})") from None
     n = len(xy)
@@ -181,7 +219,7 @@ def read_features(path: str | Path, *, expected_hash: str | None = None) -> Feat
         raise DatabaseError(f"{path}: damaged descriptor file (inconsistent shapes)")
     if len(init) and (init.min() < 0 or init.max() >= n):
         raise DatabaseError(f"{path}: damaged descriptor file (initial indices out of range)")
-    return Features(xy, desc, init, scale, phash)
+    return Features(xy, desc, init, scale, phash), shape
 
 
 def read_rotated(

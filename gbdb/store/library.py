@@ -33,7 +33,7 @@ from gbdb.errors import (
     NotFoundError,
     ParameterMismatchError,
 )
-from gbdb.featureset import Features
+from gbdb.featureset import Features, SilhouetteShape
 from gbdb.fileio import sha256_hex, write_atomic
 from gbdb.joints import JointLabel, validate_joints, validate_part_masks
 from gbdb.params import DEFAULT, Params, descriptor_hash
@@ -41,6 +41,7 @@ from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import DESCRIPTORS_DIR, IMAGES_DIR, Database
+from gbdb.store.index import RetrievalIndex
 from gbdb.store.models import (
     DescriptorSet,
     ExemplarRow,
@@ -113,6 +114,10 @@ class ExemplarInfo:
     n_points: int | None = None
     #: The descriptor file for the library's current parameters, if there is one.
     descriptor_file: Path | None = None
+    #: That descriptor set's catalog row (the retrieval index's key) and its points' parts
+    #: (int8 bytes), so that loading the exemplar needs no further query.
+    descriptor_row: int | None = None
+    point_parts: bytes | None = None
 
     @property
     def labelled(self) -> bool:
@@ -142,6 +147,21 @@ class ExemplarInfo:
         }
 
 
+@dataclass(frozen=True, slots=True)
+class ExemplarSummary:
+    """The catalog facts that choose exemplars for a match, read for a whole library at once
+    without loading any exemplar (:meth:`Library.summaries`)."""
+
+    id: int
+    template: str
+    sequence: str | None
+    labelled: bool
+    image_sha256: str
+    mask_estimated: bool
+    #: The current descriptor set's row (the retrieval index's key), None without one.
+    descriptor_row: int | None
+
+
 @dataclass
 class CheckReport:
     """What ``check`` found. ``ok`` when nothing is damaged and nothing is orphaned."""
@@ -150,11 +170,13 @@ class CheckReport:
     damaged: list[str] = field(default_factory=list)
     orphans: list[Path] = field(default_factory=list)
     missing_descriptors: list[int] = field(default_factory=list)
+    #: What is wrong with the retrieval index (``RetrievalIndex.check``); a repair rebuilds it.
+    index: list[str] = field(default_factory=list)
     repaired: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return not (self.damaged or self.orphans or self.missing_descriptors)
+        return not (self.damaged or self.orphans or self.missing_descriptors or self.index)
 
 
 def _box_key(bbox: tuple[float, float, float, float]) -> str:
@@ -192,6 +214,7 @@ class Library:
         self.db = db
         self.params = params
         self.param_hash = descriptor_hash(params.descriptor, params.sampling)
+        self.index = RetrievalIndex(db, self.param_hash)
 
     # -- paths -------------------------------------------------------------------------------
     def _abs(self, rel: str) -> Path:
@@ -264,6 +287,8 @@ class Library:
             descriptor_hashes=[d.param_hash for d in sets],
             n_points=current.n_points if current else None,
             descriptor_file=self._abs(current.file) if current else None,
+            descriptor_row=current.id if current else None,
+            point_parts=current.point_parts if current else None,
         )
 
     @staticmethod
@@ -312,6 +337,48 @@ class Library:
         if unlabeled:
             out = [e for e in out if not e.labelled]
         return out
+
+    def summaries(self) -> list[ExemplarSummary]:
+        """Every exemplar's :class:`ExemplarSummary`, in id order: three plain queries, so that
+        choosing among 100,000 exemplars costs a fraction of a second."""
+        with self.db.session() as s:
+            labelled = set(s.execute(select(Joint.exemplar_id).distinct()).scalars())
+            rows_of = dict(
+                s.execute(
+                    select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
+                        DescriptorSet.param_hash == self.param_hash
+                    )
+                ).all()
+            )
+            rows = s.execute(
+                select(
+                    ExemplarRow.id,
+                    Template.name,
+                    ExemplarRow.sequence,
+                    Image.sha256,
+                    ExemplarRow.mask_estimated,
+                )
+                .join(Template, ExemplarRow.template_id == Template.id)
+                .join(Image, ExemplarRow.image_id == Image.id)
+                .order_by(ExemplarRow.id)
+            ).all()
+        return [
+            ExemplarSummary(eid, tpl, seq, eid in labelled, sha, bool(est), rows_of.get(eid))
+            for eid, tpl, seq, sha, est in rows
+        ]
+
+    def descriptor_rows(self) -> dict[int, int]:
+        """Exemplar id -> its current descriptor set's row id (the retrieval index's key), for
+        every exemplar that has one: a single plain query."""
+        with self.db.session() as s:
+            return {
+                int(e): int(r)
+                for e, r in s.execute(
+                    select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
+                        DescriptorSet.param_hash == self.param_hash
+                    )
+                ).all()
+            }
 
     def templates(self) -> list[str]:
         """Names of the templates the database's exemplars use, sorted."""
@@ -379,6 +446,7 @@ class Library:
         features: Features,
         point_parts: np.ndarray,
         template: Skeleton,
+        shape: SilhouetteShape | None = None,
         joints: list[JointLabel] | None = None,
         part_masks: dict[str, np.ndarray] | None = None,
         bbox: tuple[float, float, float, float] | None = None,
@@ -400,6 +468,8 @@ class Library:
         features : the exemplar's features for this library's parameters
         point_parts : (N,) int8, each feature point's part index (-1 none)
         template : Skeleton
+        shape : the silhouette's box, shape code and row middles, stored with the descriptors
+            so that matching decodes no mask (``gbdb.pipeline.silhouette_shape``)
         joints : labelled joints (checked against the template and the image)
         part_masks : edited part masks, part name -> (H, W) bool
         bbox : (x, y, w, h) of the person; default the silhouette's box
@@ -467,8 +537,13 @@ class Library:
                 part_rows.append(PartMask(part=part, mask_sha256=psha, mask_file=prel))
             _crash_point("part_masks_written")
             desc_rel = f"{DESCRIPTORS_DIR}/{uid}-{self.param_hash}.h5"
-            descriptor_store.write_features(self._abs(desc_rel), features)
+            descriptor_store.write_features(
+                self._abs(desc_rel), features, shape=shape, dtype=self.db.descriptor_dtype
+            )
             _crash_point("descriptors_written")
+            # Encoded under the lock, so a vocabulary retrained meanwhile (which takes it alone)
+            # is either the one used here or retrains this row too.
+            code, code_vocab = self.index.encode(features.descriptors)
 
             # 3. The catalog rows: the point of no return.
             try:
@@ -518,6 +593,8 @@ class Library:
                             file=desc_rel,
                             n_points=int(len(features.xy)),
                             point_parts=point_parts.tobytes(),
+                            code=code,
+                            code_vocab=code_vocab,
                         )
                     ]
                     s.add(ex)
@@ -530,7 +607,19 @@ class Library:
                     f"{what}: this person was just added by another process"
                 ) from None
         _crash_point("after_commit")
+        self._refresh_index()
         return self.get(new_id)
+
+    def _refresh_index(self) -> None:
+        """The index's vocabulary or snapshot brought up to date where due, after a commit.
+
+        The exemplar is stored whatever happens here: a vector the snapshot lacks is read from
+        its row, so an index left behind costs speed, never an answer (``check`` reports it).
+        """
+        try:
+            self.index.refresh()
+        except (GbdbError, OSError):
+            pass
 
     # -- labelling ---------------------------------------------------------------------------
     def set_labels(
@@ -652,33 +741,50 @@ class Library:
         ParameterMismatchError
             If the exemplar has no descriptors for the current parameters.
         """
-        with self.db.session() as s:
-            row = s.execute(
-                select(DescriptorSet).where(
-                    DescriptorSet.exemplar_id == info.id,
-                    DescriptorSet.param_hash == self.param_hash,
-                )
-            ).scalar_one_or_none()
-        if row is None:
+        feats, parts, _ = self.load_ready(info)
+        return feats, parts
+
+    def load_ready(self, info: ExemplarInfo):
+        """Everything matching needs from an exemplar's files: one descriptor file read.
+
+        Returns
+        -------
+        features : gbdb.features.Features
+        point_parts : (N,) int8, index into the template's parts, -1 for none
+        shape : SilhouetteShape, or None for a descriptor file written before shapes were
+            stored (the caller computes it from the mask)
+
+        Raises
+        ------
+        ParameterMismatchError
+            If the exemplar has no descriptors for the current parameters.
+        """
+        if info.descriptor_file is None:
             raise ParameterMismatchError(
                 f"exemplar {info.id} has descriptors for other parameters "
                 f"({', '.join(info.descriptor_hashes) or 'none'}, current {self.param_hash}); "
                 "run `gbdb reindex`"
             )
-        feats = descriptor_store.read_features(self._abs(row.file), expected_hash=self.param_hash)
+        feats, shape = descriptor_store.read_exemplar(
+            info.descriptor_file, expected_hash=self.param_hash
+        )
         parts = (
-            np.frombuffer(row.point_parts, np.int8).copy()
-            if row.point_parts is not None
+            np.frombuffer(info.point_parts, np.int8).copy()
+            if info.point_parts is not None
             else np.full(len(feats.xy), -1, np.int8)
         )
-        return feats, parts
+        return feats, parts, shape
 
     def needs_descriptors(self, force: bool = False) -> list[ExemplarInfo]:
         """Exemplars without descriptors for the library's parameters (all with ``force``)."""
         return [e for e in self.list() if force or self.param_hash not in e.descriptor_hashes]
 
     def replace_descriptors(
-        self, info: ExemplarInfo, features: Features, point_parts: np.ndarray
+        self,
+        info: ExemplarInfo,
+        features: Features,
+        point_parts: np.ndarray,
+        shape: SilhouetteShape | None = None,
     ) -> None:
         """Store new features of an exemplar in place of all its descriptor sets.
 
@@ -690,6 +796,7 @@ class Library:
         info : the exemplar
         features : its features for the library's parameters
         point_parts : (N,) int8, each point's part index
+        shape : the silhouette's shape, stored with the descriptors
         """
         if features.param_hash != self.param_hash:
             raise ParameterMismatchError(
@@ -698,8 +805,11 @@ class Library:
             )
         with self.db.files_lock.shared():
             rel = f"{DESCRIPTORS_DIR}/{info.uid}-{self.param_hash}-{uuid.uuid4().hex[:6]}.h5"
-            descriptor_store.write_features(self._abs(rel), features)
+            descriptor_store.write_features(
+                self._abs(rel), features, shape=shape, dtype=self.db.descriptor_dtype
+            )
             _crash_point("descriptors_replaced")
+            code, code_vocab = self.index.encode(features.descriptors)
             old_files = []
             with self.db.write() as s:
                 ex = s.get(ExemplarRow, info.id)
@@ -716,10 +826,13 @@ class Library:
                         file=rel,
                         n_points=int(len(features.xy)),
                         point_parts=np.asarray(point_parts, np.int8).tobytes(),
+                        code=code,
+                        code_vocab=code_vocab,
                     )
                 )
         for f in old_files:
             self._abs(f).unlink(missing_ok=True)
+        self._refresh_index()
 
     # -- checking ----------------------------------------------------------------------------
     def _referenced_files(self) -> set[str]:
@@ -774,7 +887,13 @@ class Library:
         neither reported as orphans nor moved.
         """
         with self.db.files_lock.exclusive():
-            return self._check(repair)
+            report = self._check(repair)
+        if repair and report.index:
+            # After the lock is let go: the rebuild takes it alone itself.
+            n = self.index.rebuild()
+            report.repaired.append(f"rebuilt the retrieval index ({n} exemplars)")
+            report.index = self.index.check()
+        return report
 
     def _check(self, repair: bool) -> CheckReport:
         """Verify that every row has its files and every file its row.
@@ -820,6 +939,7 @@ class Library:
                     rel = path.relative_to(self.db.root).as_posix()
                     if rel not in refs:
                         report.orphans.append(path)
+        report.index = self.index.check()
         if repair:
             # Read again: an add or a save that committed since the first read owns its files.
             refs = self._referenced_files()

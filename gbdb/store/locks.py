@@ -63,25 +63,32 @@ class FilesLock:
         return self.engine.dialect.name == "postgresql"
 
     @contextmanager
-    def shared(self) -> Iterator[None]:
+    def shared(self) -> Iterator[bool]:
         """Held by a writer from its first file to its commit; many writers at once."""
-        with self._held(exclusive=False):
-            yield
+        with self._held(False, self.timeout) as held:
+            yield held
 
     @contextmanager
-    def exclusive(self) -> Iterator[None]:
-        """Held by whoever deletes or moves unreferenced files; nobody else meanwhile."""
-        with self._held(exclusive=True):
-            yield
+    def exclusive(self, timeout: float | None = None) -> Iterator[bool]:
+        """Held by whoever deletes or moves unreferenced files, or writes the retrieval index's
+        snapshot; nobody else meanwhile.
+
+        Parameters
+        ----------
+        timeout : seconds to wait (default the lock's); 0 tries once and yields False instead
+            of raising when the lock is taken (for work the next caller may do as well)
+        """
+        with self._held(True, self.timeout if timeout is None else timeout) as held:
+            yield held
 
     @contextmanager
-    def _held(self, exclusive: bool) -> Iterator[None]:
+    def _held(self, exclusive: bool, timeout: float) -> Iterator[bool]:
         if self.uses_postgres:
-            with self._advisory(exclusive):
-                yield
+            with self._advisory(exclusive, timeout) as held:
+                yield held
         else:
-            with self._flock(exclusive):
-                yield
+            with self._flock(exclusive, timeout) as held:
+                yield held
 
     def _give_up(self, exclusive: bool) -> DatabaseError:
         what = "alone" if exclusive else "shared"
@@ -91,29 +98,32 @@ class FilesLock:
         )
 
     @contextmanager
-    def _flock(self, exclusive: bool) -> Iterator[None]:
+    def _flock(self, exclusive: bool, timeout: float) -> Iterator[bool]:
         path = self.root / LOCK_FILE
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             mode = (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB
-            deadline = time.monotonic() + self.timeout
+            deadline = time.monotonic() + timeout
             while True:
                 try:
                     fcntl.flock(fd, mode)
                     break
                 except BlockingIOError:
+                    if timeout <= 0:
+                        yield False
+                        return
                     if time.monotonic() > deadline:
                         raise self._give_up(exclusive) from None
                     time.sleep(POLL)
             try:
-                yield
+                yield True
             finally:
                 fcntl.flock(fd, fcntl.LOCK_UN)
         finally:
             os.close(fd)
 
     @contextmanager
-    def _advisory(self, exclusive: bool) -> Iterator[None]:
+    def _advisory(self, exclusive: bool, timeout: float) -> Iterator[bool]:
         key = advisory_key("files")
         take = "pg_try_advisory_lock" if exclusive else "pg_try_advisory_lock_shared"
         give = "pg_advisory_unlock" if exclusive else "pg_advisory_unlock_shared"
@@ -121,12 +131,15 @@ class FilesLock:
         # belong to the connection that took them, not to any transaction.
         with self.engine.connect() as conn:
             conn = conn.execution_options(isolation_level="AUTOCOMMIT")
-            deadline = time.monotonic() + self.timeout
+            deadline = time.monotonic() + timeout
             while not conn.execute(text(f"SELECT {take}(:k)"), {"k": key}).scalar():
+                if timeout <= 0:
+                    yield False
+                    return
                 if time.monotonic() > deadline:
                     raise self._give_up(exclusive)
                 time.sleep(POLL)
             try:
-                yield
+                yield True
             finally:
                 conn.execute(text(f"SELECT {give}(:k)"), {"k": key})

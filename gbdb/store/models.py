@@ -176,11 +176,14 @@ class DescriptorSet(Base):
     param_hash: Mapped[str] = mapped_column(String(32))
     file: Mapped[str255]
     n_points: Mapped[int]
-    #: Unused: a row exists only once its file is complete. Kept so that catalogs need no
-    #: migration for it; the next schema change drops it.
-    status: Mapped[str] = mapped_column(String(16), default="complete")
     #: Part index of each point (int8, -1 for none), kept here because it changes with labels
     #: while the descriptor file is written once.
     point_parts: Mapped[bytes | None] = mapped_column(LargeBinary)
+    #: The retrieval index's vector of these descriptors (``gbdb.store.index``): the word
+    #: histogram as float16 bytes, committed with the row so that index and catalog agree.
+    #: None until the library has a vocabulary.
+    code: Mapped[bytes | None] = mapped_column(LargeBinary)
+    #: The vocabulary ``code`` was made with (``gbdb.codebook.vocabulary_hash``).
+    code_vocab: Mapped[str | None] = mapped_column(String(16))
     created_at: Mapped[timestamp]
     exemplar: Mapped[ExemplarRow] = relationship(back_populates="descriptor_sets")

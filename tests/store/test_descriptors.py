@@ -78,7 +78,7 @@ def test_other_parameters_are_refused_with_reindex_advice(tmp_path):
 def test_other_format_version_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(store, "FORMAT_VERSION", 99)
     path = store.write_features(tmp_path / "a.h5", _features())
-    monkeypatch.setattr(store, "FORMAT_VERSION", 1)
+    monkeypatch.setattr(store, "FORMAT_VERSION", 2)
     with pytest.raises(ParameterMismatchError, match="format 99.*gbdb reindex"):
         store.read_features(path)
 

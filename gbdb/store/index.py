@@ -1,0 +1,476 @@
+"""The retrieval index: every exemplar's word histogram (``gbdb.codebook``), ready for one matrix
+product per query.
+
+Where the vectors live, and why that keeps them consistent:
+
+- **The catalog holds the truth.** Each descriptor set row carries its vector (``code``, float16
+  bytes) and the vocabulary it was made with (``code_vocab``). Adding an exemplar or replacing
+  its descriptors writes the vector in the same transaction as the row, so index and catalog
+  never disagree, and removing an exemplar removes its vector with it: the row's deletion is
+  the tombstone. Relabelling changes no vector (the histogram depends on the descriptors alone).
+- **A snapshot makes it fast.** ``index/snapshot-<vocabulary>-<max row id>/`` holds the vectors
+  of every row up to that id as one (N, W) float32 array, memory-mapped by readers. A reader
+  takes the snapshot's rows that are still current and reads from the catalog only the rows
+  added since. The snapshot is written under the exclusive files lock (so no writer is between
+  its first file and its commit, and every row up to the max id is committed), complete under a
+  temporary name, renamed into place, and only then named in the catalog (``gbdb_meta``): files
+  first, catalog last. A missing or damaged snapshot costs speed, never an answer, and
+  ``rebuild`` makes everything again from the descriptor files.
+- **The vocabulary** (``index/vocabulary-<hash>.npy``, named in ``gbdb_meta``) is trained on the
+  library itself once it has ``MIN_TRAIN_EXEMPLARS`` exemplars, and trained again as it doubles
+  until it has seen ``VOCAB_EXEMPLARS``; each retraining re-encodes every row. After that it
+  stays, and an add only encodes its own descriptors.
+
+A snapshot is rewritten when the rows added since exceed an eighth of it, so an import writes
+each vector a bounded number of times (never a rewrite per add).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import func, select, update
+
+from gbdb.codebook import DEFAULT_WORDS, encode, train_vocabulary, vocabulary_hash
+from gbdb.errors import GbdbError
+from gbdb.fileio import fsync_dir
+from gbdb.store import descriptors as descriptor_store
+from gbdb.store.models import DescriptorSet, Meta
+
+INDEX_DIR = "index"
+#: The library size from which a vocabulary is trained: with fewer exemplars, their sides are
+#: no more than the default ``index_top_k`` and every query reads them all anyway.
+MIN_TRAIN_EXEMPLARS = 100
+#: Exemplars a vocabulary is trained on at most, evenly spaced by row id.
+VOCAB_EXEMPLARS = 400
+#: Rows added since the snapshot that make a new one worth writing: at least this many ...
+SNAPSHOT_MIN_NEW = 256
+#: ... and at least this share of the snapshot's rows.
+SNAPSHOT_GROWTH = 0.125
+
+
+@dataclass(frozen=True)
+class Vocabulary:
+    """The index's vocabulary: (W, D) float32 unit rows, its hash, how many exemplars it saw."""
+
+    words: np.ndarray
+    hash: str
+    trained_on: int
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Vectors of every row up to ``max_id``: ``row_ids`` (N,) int64 ascending, ``vectors``
+    (N, W) float32 (memory-mapped)."""
+
+    vocab: str
+    max_id: int
+    row_ids: np.ndarray
+    vectors: np.ndarray
+
+
+def _code_bytes(hist: np.ndarray) -> bytes:
+    return np.asarray(hist, np.float16).tobytes()
+
+
+def _code_array(code: bytes, words: int) -> np.ndarray | None:
+    v = np.frombuffer(code, np.float16)
+    return v.astype(np.float32) if len(v) == words else None
+
+
+class RetrievalIndex:
+    """The retrieval index of one library's descriptor parameters.
+
+    Parameters
+    ----------
+    db : gbdb.store.database.Database
+    param_hash : the descriptor parameters whose rows it indexes
+    """
+
+    def __init__(self, db, param_hash: str):
+        self.db = db
+        self.param_hash = param_hash
+        self._vocab: Vocabulary | None = None
+        self._snapshot: Snapshot | None = None
+
+    @property
+    def folder(self) -> Path:
+        return self.db.root / INDEX_DIR
+
+    def _meta_key(self, what: str) -> str:
+        return f"index.{what}.{self.param_hash}"
+
+    def _meta(self, what: str) -> dict | None:
+        with self.db.session() as s:
+            row = s.get(Meta, self._meta_key(what))
+        if row is None:
+            return None
+        try:
+            return json.loads(row.value)
+        except ValueError:
+            return None
+
+    # -- the vocabulary ------------------------------------------------------------------------
+    def vocabulary(self) -> Vocabulary | None:
+        """The current vocabulary, or None before the library has one (or if its file is
+        unreadable: the rows then wait for ``rebuild``)."""
+        meta = self._meta("vocabulary")
+        if meta is None:
+            return None
+        if self._vocab is not None and self._vocab.hash == meta.get("hash"):
+            return self._vocab
+        path = self.folder / f"vocabulary-{meta.get('hash')}.npy"
+        try:
+            words = np.load(path, allow_pickle=False)
+        except (OSError, ValueError):
+            return None
+        if words.ndim != 2 or vocabulary_hash(words) != meta.get("hash"):
+            return None
+        self._vocab = Vocabulary(words.astype(np.float32), meta["hash"], int(meta["trained_on"]))
+        return self._vocab
+
+    def encode(self, descriptors: np.ndarray) -> tuple[bytes | None, str | None]:
+        """An exemplar's ``(code, code_vocab)`` for its catalog row; (None, None) before the
+        library has a vocabulary."""
+        vocab = self.vocabulary()
+        if vocab is None:
+            return None, None
+        return _code_bytes(encode(descriptors, vocab.words)), vocab.hash
+
+    # -- reading -------------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot | None:
+        """The snapshot the catalog names, memory-mapped; None if there is none or it is
+        unreadable."""
+        meta = self._meta("snapshot")
+        if meta is None:
+            return None
+        name = meta.get("name", "")
+        snap = self._snapshot
+        if snap is not None and f"snapshot-{snap.vocab}-{snap.max_id}" == name:
+            return snap
+        folder = self.folder / name
+        try:
+            row_ids = np.load(folder / "row_ids.npy", allow_pickle=False)
+            vectors = np.load(folder / "vectors.npy", mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError):
+            return None
+        if row_ids.ndim != 1 or vectors.ndim != 2 or len(vectors) != len(row_ids):
+            return None
+        self._snapshot = Snapshot(meta["vocab"], int(meta["max_id"]), row_ids, vectors)
+        return self._snapshot
+
+    def vectors(self, row_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The vectors of the given descriptor set rows, where the index has them.
+
+        Parameters
+        ----------
+        row_ids : (M,) int, descriptor set row ids (each exemplar's current set)
+
+        Returns
+        -------
+        found : (M,) bool, which rows have a vector under the current vocabulary
+        vectors : (found.sum(), W) float32, in the order of ``row_ids[found]``
+        """
+        row_ids = np.asarray(row_ids, np.int64)
+        vocab = self.vocabulary()
+        if vocab is None or len(row_ids) == 0:
+            return np.zeros(len(row_ids), bool), np.zeros((0, DEFAULT_WORDS), np.float32)
+        width = len(vocab.words)
+        out = np.zeros((len(row_ids), width), np.float32)
+        found = np.zeros(len(row_ids), bool)
+        snap = self.snapshot()
+        max_id = 0
+        if snap is not None and snap.vocab == vocab.hash and snap.vectors.shape[1] == width:
+            max_id = snap.max_id
+            if len(snap.row_ids):
+                pos = np.searchsorted(snap.row_ids, row_ids).clip(0, len(snap.row_ids) - 1)
+                hit = snap.row_ids[pos] == row_ids
+                k = np.flatnonzero(hit)
+                order = np.argsort(pos[k], kind="stable")
+                # Ascending positions read the memory map in one sweep.
+                out[k[order]] = snap.vectors[pos[k][order]]
+                found |= hit
+        later = row_ids > max_id
+        if later.any():
+            where = {int(r): k for k, r in enumerate(row_ids) if r > max_id}
+            with self.db.session() as s:
+                rows = s.execute(
+                    select(DescriptorSet.id, DescriptorSet.code).where(
+                        DescriptorSet.id > max_id,
+                        DescriptorSet.param_hash == self.param_hash,
+                        DescriptorSet.code_vocab == vocab.hash,
+                    )
+                ).all()
+            for rid, code in rows:
+                k = where.get(int(rid))
+                if k is None or code is None:
+                    continue
+                vec = _code_array(code, width)
+                if vec is not None:
+                    out[k] = vec
+                    found[k] = True
+        return found, out[found]
+
+    # -- keeping it up to date -------------------------------------------------------------------
+    def _current_rows(self, session) -> list[tuple[int, str]]:
+        return [
+            (int(r), f)
+            for r, f in session.execute(
+                select(DescriptorSet.id, DescriptorSet.file)
+                .where(DescriptorSet.param_hash == self.param_hash)
+                .order_by(DescriptorSet.id)
+            ).all()
+        ]
+
+    def needs_refresh(self) -> bool:
+        """Whether :meth:`refresh` has work: a vocabulary to train, or a snapshot to write."""
+        with self.db.session() as s:
+            n = s.execute(
+                select(func.count(DescriptorSet.id)).where(
+                    DescriptorSet.param_hash == self.param_hash
+                )
+            ).scalar_one()
+            vocab = self.vocabulary()
+            if vocab is None or vocab.trained_on < min(n, VOCAB_EXEMPLARS) / 2:
+                return n >= MIN_TRAIN_EXEMPLARS
+            snap = self.snapshot()
+            max_id = snap.max_id if snap is not None and snap.vocab == vocab.hash else 0
+            held = len(snap.row_ids) if snap is not None and max_id else 0
+            new = s.execute(
+                select(func.count(DescriptorSet.id)).where(
+                    DescriptorSet.param_hash == self.param_hash, DescriptorSet.id > max_id
+                )
+            ).scalar_one()
+        return new >= max(SNAPSHOT_MIN_NEW, SNAPSHOT_GROWTH * held) or (new and held == 0)
+
+    def refresh(self, *, wait: bool = False) -> bool:
+        """Train the vocabulary or write a snapshot where due (:meth:`needs_refresh`).
+
+        Runs under the exclusive files lock; with ``wait=False`` (after an add) it gives up at
+        once if another process holds the lock, since the next add will try again.
+
+        Returns
+        -------
+        bool, whether anything was written
+        """
+        if not self.needs_refresh():
+            return False
+        with self.db.files_lock.exclusive(timeout=None if wait else 0.0) as held:
+            if not held or not self.needs_refresh():
+                return False
+            vocab = self.vocabulary()
+            with self.db.session() as s:
+                n = len(self._current_rows(s))
+            if vocab is None or vocab.trained_on < min(n, VOCAB_EXEMPLARS) / 2:
+                self._train_and_encode()
+            self._write_snapshot()
+            return True
+
+    def rebuild(self) -> int:
+        """Train the vocabulary afresh, re-encode every row from its descriptor file and write
+        the snapshot (``gbdb reindex --index``). Returns the rows encoded."""
+        with self.db.files_lock.exclusive():
+            n = self._train_and_encode(force=True)
+            self._write_snapshot()
+            return n
+
+    def _train_and_encode(self, force: bool = False) -> int:
+        """Under the exclusive lock: a vocabulary from up to VOCAB_EXEMPLARS rows, then every row
+        re-encoded with it."""
+        with self.db.session() as s:
+            rows = self._current_rows(s)
+        if len(rows) < MIN_TRAIN_EXEMPLARS and not force:
+            return 0
+        if not rows:
+            return 0
+        step = max(1, -(-len(rows) // VOCAB_EXEMPLARS))
+        sample = rows[::step]
+        descs = []
+        for _, rel in sample:
+            try:
+                descs.append(descriptor_store.read_features(self.db.root / rel).descriptors)
+            except GbdbError:
+                continue  # a damaged file is `check`'s to report; train on the others
+        stacked = np.concatenate(descs) if descs else np.zeros((0, 1), np.float32)
+        words = min(DEFAULT_WORDS, len(stacked))
+        if words < 2:
+            return 0
+        centres = train_vocabulary(stacked, words)
+        vh = vocabulary_hash(centres)
+        self.folder.mkdir(exist_ok=True)
+        path = self.folder / f"vocabulary-{vh}.npy"
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+        with open(tmp, "wb") as f:
+            np.save(f, centres)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        fsync_dir(self.folder)
+        vocab = Vocabulary(centres, vh, len(sample))
+        encoded = 0
+        batch: list[dict] = []
+        for rid, rel in rows:
+            try:
+                desc = descriptor_store.read_features(self.db.root / rel).descriptors
+            except GbdbError:
+                continue
+            batch.append({"id": rid, "code": _code_bytes(encode(desc, centres)), "vocab": vh})
+            encoded += 1
+            if len(batch) >= 500:
+                self._store_codes(batch)
+                batch = []
+        self._store_codes(batch)
+        with self.db.write() as s:
+            s.merge(
+                Meta(
+                    key=self._meta_key("vocabulary"),
+                    value=json.dumps({"hash": vh, "trained_on": vocab.trained_on}),
+                )
+            )
+        self._vocab = vocab
+        self._remove_unnamed()
+        return encoded
+
+    def _store_codes(self, batch: list[dict]) -> None:
+        if not batch:
+            return
+        with self.db.write() as s:
+            for b in batch:
+                s.execute(
+                    update(DescriptorSet)
+                    .where(DescriptorSet.id == b["id"])
+                    .values(code=b["code"], code_vocab=b["vocab"])
+                )
+
+    def _write_snapshot(self) -> None:
+        """Under the exclusive lock: every current row's vector up to the newest id, as one
+        array, then named in the catalog."""
+        vocab = self.vocabulary()
+        if vocab is None:
+            return
+        width = len(vocab.words)
+        with self.db.session() as s:
+            rows = s.execute(
+                select(DescriptorSet.id, DescriptorSet.code)
+                .where(
+                    DescriptorSet.param_hash == self.param_hash,
+                    DescriptorSet.code_vocab == vocab.hash,
+                )
+                .order_by(DescriptorSet.id)
+            ).all()
+            max_id = s.execute(select(func.max(DescriptorSet.id))).scalar_one() or 0
+        ids, vecs = [], []
+        for rid, code in rows:
+            v = None if code is None else _code_array(code, width)
+            if v is not None:
+                ids.append(int(rid))
+                vecs.append(v)
+        name = f"snapshot-{vocab.hash}-{max_id}"
+        final = self.folder / name
+        self.folder.mkdir(exist_ok=True)
+        if not final.is_dir():
+            tmp = self.folder / f".{name}.{uuid.uuid4().hex[:8]}.tmp"
+            tmp.mkdir()
+            for fname, arr in (
+                ("row_ids.npy", np.asarray(ids, np.int64)),
+                ("vectors.npy", np.asarray(vecs, np.float32).reshape(len(ids), width)),
+            ):
+                with open(tmp / fname, "wb") as f:
+                    np.save(f, arr)
+                    f.flush()
+                    os.fsync(f.fileno())
+            fsync_dir(tmp)
+            os.replace(tmp, final)
+            fsync_dir(self.folder)
+        with self.db.write() as s:
+            s.merge(
+                Meta(
+                    key=self._meta_key("snapshot"),
+                    value=json.dumps({"name": name, "vocab": vocab.hash, "max_id": max_id}),
+                )
+            )
+        self._snapshot = None
+        self._remove_unnamed()
+
+    def _remove_unnamed(self) -> None:
+        """Delete vocabularies and snapshots the catalog no longer names (under the exclusive
+        lock; a reader that mapped an old snapshot keeps reading it until it closes)."""
+        keep = set()
+        for what in ("vocabulary", "snapshot"):
+            meta = self._meta(what)
+            if meta is not None:
+                keep.add(meta.get("name") or f"vocabulary-{meta.get('hash')}.npy")
+        others = _other_parameter_files(self.db, self.param_hash)
+        for path in self.folder.iterdir() if self.folder.is_dir() else ():
+            if path.name in keep or path.name in others:
+                continue
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+
+    # -- checking --------------------------------------------------------------------------------
+    def check(self) -> list[str]:
+        """What is wrong with the index, one line each (nothing raises).
+
+        Every current row must have a vector under the current vocabulary (once there is one),
+        and the snapshot must hold each of its rows' vectors as the catalog has them.
+        """
+        problems = []
+        with self.db.session() as s:
+            rows = s.execute(
+                select(DescriptorSet.id, DescriptorSet.code, DescriptorSet.code_vocab).where(
+                    DescriptorSet.param_hash == self.param_hash
+                )
+            ).all()
+        meta = self._meta("vocabulary")
+        vocab = self.vocabulary()
+        if meta is None:
+            if len(rows) >= MIN_TRAIN_EXEMPLARS:
+                problems.append(f"the index has no vocabulary for {len(rows)} exemplars")
+            return problems
+        if vocab is None:
+            return [f"index vocabulary {meta.get('hash')} is missing or damaged"]
+        stale = [r for r, code, vh in rows if code is None or vh != vocab.hash]
+        if stale:
+            problems.append(f"{len(stale)} exemplars are not in the index")
+        snap_meta = self._meta("snapshot")
+        if snap_meta is not None:
+            snap = self.snapshot()
+            if snap is None:
+                problems.append(f"index snapshot {snap_meta.get('name')} is missing or damaged")
+            elif snap.vocab == vocab.hash:
+                codes = {int(r): code for r, code, vh in rows if vh == vocab.hash}
+                wrong = 0
+                for k, rid in enumerate(snap.row_ids):
+                    code = codes.get(int(rid))
+                    if code is None:
+                        continue  # removed since: its deletion is the tombstone
+                    v = _code_array(code, snap.vectors.shape[1])
+                    if v is None or not np.array_equal(v, snap.vectors[k]):
+                        wrong += 1
+                if wrong:
+                    problems.append(f"the index snapshot disagrees with {wrong} catalog rows")
+        return problems
+
+
+def _other_parameter_files(db, param_hash: str) -> set[str]:
+    """Index files other parameter sets' indexes name (kept until a reindex replaces them)."""
+    names = set()
+    with db.session() as s:
+        rows = s.execute(select(Meta.key, Meta.value).where(Meta.key.like("index.%"))).all()
+    for key, value in rows:
+        if key.endswith(f".{param_hash}"):
+            continue
+        try:
+            meta = json.loads(value)
+        except ValueError:
+            continue
+        names.add(meta.get("name") or f"vocabulary-{meta.get('hash')}.npy")
+    return names
