@@ -273,7 +273,8 @@ def chosen_exemplars(
     unlabeled: bool = False,
     labelled: bool = False,
     strict: bool = True,
-) -> list[ExemplarInfo]:
+    summaries: bool = False,
+) -> list:
     """The exemplars a command works on, in id order.
 
     Parameters
@@ -286,6 +287,9 @@ def chosen_exemplars(
     strict : refuse a template or sequence that no exemplar (among ``ids``) has, so a misspelt
         name is not taken for an empty selection; a name that is there may still select none
         (all of its exemplars labelled, say)
+    summaries : return :class:`~gbdb.store.library.ExemplarSummary` entries (read for the whole
+        library in three plain queries) instead of full ExemplarInfo: what choosing the
+        candidates of a match among 100,000 exemplars needs
 
     Raises
     ------
@@ -293,7 +297,16 @@ def chosen_exemplars(
         A given id does not exist; or, when ``strict``, no exemplar has the template or a
         sequence named (the message lists the ones there are).
     """
-    infos = lib.list(ids=ids or None)
+    if summaries:
+        infos = lib.summaries()
+        if ids:
+            wanted = set(ids)
+            missing = sorted(wanted - {i.id for i in infos})
+            if missing:
+                raise NotFoundError(f"no exemplar {', '.join(map(str, missing))}")
+            infos = [i for i in infos if i.id in wanted]
+    else:
+        infos = lib.list(ids=ids or None)
     if template is not None:
         held = sorted({i.template for i in infos})
         if strict and template not in held:

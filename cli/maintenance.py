@@ -55,23 +55,36 @@ def check(
         typer.echo(f"orphan: {path}")
     for ex in report.missing_descriptors:
         typer.echo(f"missing descriptors: exemplar {ex}")
+    for line in report.index:
+        typer.echo(f"index: {line}")
     for line in report.repaired:
         typer.echo(f"repaired: {line}")
     if report.ok:
         typer.echo(f"ok: {report.exemplars} exemplars, consistent")
     else:
-        typer.echo("problems found" + ("" if repair else "; `gbdb check --repair` fixes orphans"))
+        typer.echo(
+            "problems found"
+            + ("" if repair else "; `gbdb check --repair` fixes orphans and the index")
+        )
         raise typer.Exit(1)
 
 
 def reindex(
     db: DbOption = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute even up-to-date ones.")] = False,
+    index: Annotated[
+        bool,
+        typer.Option(
+            "--index",
+            help="Also rebuild the retrieval index from the descriptor files (a new "
+            "vocabulary, every exemplar's vector, the snapshot).",
+        ),
+    ] = False,
 ) -> None:
     """Recompute descriptors of exemplars whose descriptors use other parameters (resumable).
 
     \b
-    Example: gbdb reindex
+    Example: gbdb reindex --index
     """
     from gbdb import pipeline
 
@@ -83,6 +96,9 @@ def reindex(
     finally:
         bar.close()
     typer.echo(f"reindexed {n} exemplars (descriptor parameters {lib.param_hash})")
+    if index:
+        n = lib.index.rebuild()
+        typer.echo(f"rebuilt the retrieval index: {n} exemplars")
 
 
 def upgrade(db: DbOption = None) -> None:
@@ -91,9 +107,21 @@ def upgrade(db: DbOption = None) -> None:
     \b
     Example: gbdb db upgrade --db my-exemplars
     """
+    from gbdb import pipeline
+
     database = Database(db_path(db), check_schema=False)
     before, after = database.upgrade()
     if before == after:
         typer.echo(f"already at the current schema ({after})")
     else:
         typer.echo(f"upgraded the catalog from {before or 'empty'} to {after}")
+    lib = open_library(db)
+    bar = Progress("storing shapes", lib.count())
+    try:
+        n = pipeline.store_shapes(lib, progress=bar)
+    finally:
+        bar.close()
+    if n:
+        typer.echo(f"stored the silhouette shapes of {n} exemplars with their descriptors")
+    if lib.index.refresh(wait=True):
+        typer.echo("built the retrieval index")

@@ -211,7 +211,7 @@ def candidates(
     Returns
     -------
     template : str
-    infos : list of ExemplarInfo, in id order
+    infos : list of ExemplarSummary, in id order
 
     Raises
     ------
@@ -220,11 +220,13 @@ def candidates(
     InputError
         No labelled exemplar is left, or they are of several templates and none is named.
     """
-    infos = chosen_exemplars(library, template=template, sequences=sequences, labelled=True)
+    infos = chosen_exemplars(
+        library, template=template, sequences=sequences, labelled=True, summaries=True
+    )
     if exclude:
-        library.list(ids=exclude)
+        chosen_exemplars(library, ids=exclude, summaries=True)
     if exclude_sequences:
-        chosen_exemplars(library, sequences=exclude_sequences)
+        chosen_exemplars(library, sequences=exclude_sequences, summaries=True)
     dropped, dropped_seqs = set(exclude or ()), set(exclude_sequences or ())
     kept = [i for i in infos if i.id not in dropped and i.sequence not in dropped_seqs]
     if not kept:

@@ -128,25 +128,36 @@ def prefilter_items(
     ``prefilter_top_k``.
 
     The distance is the mean, over the exemplar's points, of the cost of its best query point:
-    one matrix product per side, about a fiftieth of a full match. (A histogram of point
-    positions ranks far worse: it cannot tell which way a person faces.)
+    one matrix product per exemplar, about a fiftieth of a full match. (A histogram of point
+    positions ranks far worse: it cannot tell which way a person faces.) Both sides of an
+    exemplar come from one product with the query and the mirrored query: a mirrored exemplar
+    costs against the query what the exemplar costs against the mirrored query, so no mirrored
+    exemplar is built for a side that is not matched in full.
 
-    ``progress(n)``, when given, is called before the n-th side (0-based) is scored.
+    ``progress(n)``, when given, is called before the n-th exemplar (0-based) is scored.
 
     Returns
     -------
     list of (exemplar id, mirrored, distance), ties broken by id then side
     """
-    q_unit = unit_rows(query.features.descriptors)
+    q = unit_rows(query.features.descriptors)
+    both = np.concatenate([q, unit_rows(mirror_descriptors(query.features.descriptors))])
+    n_q = len(q)
+    wanted: dict[int, list[bool]] = {}
+    for eid, mirrored in items:
+        wanted.setdefault(eid, []).append(bool(mirrored))
     scored = []
-    for n, (eid, mirrored) in enumerate(items):
-        if progress is not None:
-            progress(n)
-        ex = source.get(eid, mirrored)
-        if ex.features.empty:
-            continue
-        best = unit_costs((unit_rows(ex.features.descriptors) @ q_unit.T).max(axis=1))
-        scored.append((eid, mirrored, float(best.mean())))
+    with one_blas_thread():
+        for n, (eid, mirrored_sides) in enumerate(wanted.items()):
+            if progress is not None:
+                progress(n)
+            ex = source.get(eid, False)
+            if ex.features.empty:
+                continue
+            sims = unit_rows(ex.features.descriptors) @ both.T
+            for mirrored in mirrored_sides:
+                part = sims[:, n_q:] if mirrored else sims[:, :n_q]
+                scored.append((eid, mirrored, float(unit_costs(part.max(axis=1)).mean())))
     scored.sort(key=lambda s: (s[2], s[0], s[1]))
     top_k = params.match.ranking.prefilter_top_k
     return scored if top_k is None else scored[:top_k]

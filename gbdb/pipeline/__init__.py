@@ -22,6 +22,7 @@ from gbdb.pipeline.library import (
     set_labels,
     set_part_masks,
     shape_prior,
+    store_shapes,
 )
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.pipeline.query import prepare_query
@@ -48,5 +49,6 @@ __all__ = [
     "set_part_masks",
     "settings_for",
     "shape_prior",
+    "store_shapes",
     "suggest_joints",
 ]

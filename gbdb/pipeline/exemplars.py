@@ -155,10 +155,10 @@ class CurrentSource(ExemplarSource):
 
         Parameters
         ----------
-        infos : iterable of ExemplarInfo, fresh from the catalog
+        infos : iterable of ExemplarInfo or ExemplarSummary, fresh from the catalog
         """
         for info in infos:
-            stamp = (info.version, info.updated_at, tuple(info.descriptor_hashes))
+            stamp = (info.version, info.updated_at, info.descriptor_row)
             if self._stamps.get(info.id) != stamp:
                 self.forget(info.id)
                 self._stamps[info.id] = stamp

@@ -379,6 +379,37 @@ def reindex(
     return len(todo)
 
 
+def store_shapes(library: Library, progress: Callable[[int, int], None] | None = None) -> int:
+    """Store the silhouette's shape with the descriptors of every exemplar whose descriptor file
+    predates it (format 1), so that matching them decodes no mask (``gbdb db upgrade``).
+
+    Each exemplar's file is replaced as a reindex replaces it (new file first, rows swapped in
+    one transaction), its features and parts kept as they are, so an interrupted run resumes.
+
+    Returns
+    -------
+    int, the exemplars given a shape
+    """
+    todo = []
+    for info in library.list():
+        if info.descriptor_file is None:
+            continue
+        try:
+            _, _, shape = library.load_ready(info)
+        except GbdbError:
+            continue  # damaged or of other parameters: `check` and `reindex` deal with it
+        if shape is None:
+            todo.append(info)
+    for k, info in enumerate(todo):
+        features, parts, _ = library.load_ready(info)
+        library.replace_descriptors(
+            info, features, parts, silhouette_shape(library.load_mask(info))
+        )
+        if progress:
+            progress(k + 1, len(todo))
+    return len(todo)
+
+
 def check(library: Library, repair: bool = False) -> CheckReport:
     """:meth:`Library.check`, and with ``repair`` the missing descriptor files recomputed.
 
@@ -433,7 +464,7 @@ def shape_prior(library: Library) -> ShapePrior | None:
     ShapePrior, or None when no exemplar has a given silhouette
     """
     max_masks = library.params.segmentation.prior_masks
-    infos = [i for i in library.list() if not i.mask_estimated]
+    infos = [i for i in library.summaries() if not i.mask_estimated]
     if not infos:
         return None
     step = max(1, -(-len(infos) // max_masks))
@@ -441,6 +472,7 @@ def shape_prior(library: Library) -> ShapePrior | None:
     key = (max_masks, tuple(i.id for i in chosen))
     cached = _PRIORS.get(library)
     if cached is None or cached[0] != key:
-        cached = (key, ShapePrior.from_masks(library.load_mask(i) for i in chosen))
+        full = library.list(ids=[i.id for i in chosen])
+        cached = (key, ShapePrior.from_masks(library.load_mask(i) for i in full))
         _PRIORS[library] = cached
     return cached[1]

@@ -163,8 +163,8 @@ class Matcher:
         items = self.shortlist(query, exemplar_ids)
         self.source.preload(eid for eid, _ in items)
         top_k = self.params.match.ranking.prefilter_top_k
-        n_pre = len(items)
-        expected = n_pre + (n_pre if top_k is None else min(top_k, n_pre))
+        n_pre = len({eid for eid, _ in items})
+        expected = n_pre + (len(items) if top_k is None else min(top_k, len(items)))
         step = None if progress is None else (lambda n: progress(n, expected))
         pre = prefilter_items(query, self.source, items, self.params, step)
         items = [(eid, mir) for eid, mir, _ in pre]

@@ -85,7 +85,7 @@ def suggest_joints(
 
 def _ranking(library, exemplar_id, params, seed):
     info = library.get(exemplar_id)
-    infos = library.list()
+    infos = library.summaries()
     others = [i.id for i in infos if i.labelled and i.template == info.template and i.id != info.id]
     if not others:
         return None, None

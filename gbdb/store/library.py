@@ -160,6 +160,9 @@ class ExemplarSummary:
     mask_estimated: bool
     #: The current descriptor set's row (the retrieval index's key), None without one.
     descriptor_row: int | None
+    #: Bumped by every save of labels: with ``updated_at``, tells a cache its copy is stale.
+    version: int
+    updated_at: dt.datetime
 
 
 @dataclass
@@ -357,14 +360,18 @@ class Library:
                     ExemplarRow.sequence,
                     Image.sha256,
                     ExemplarRow.mask_estimated,
+                    ExemplarRow.version,
+                    ExemplarRow.updated_at,
                 )
                 .join(Template, ExemplarRow.template_id == Template.id)
                 .join(Image, ExemplarRow.image_id == Image.id)
                 .order_by(ExemplarRow.id)
             ).all()
         return [
-            ExemplarSummary(eid, tpl, seq, eid in labelled, sha, bool(est), rows_of.get(eid))
-            for eid, tpl, seq, sha, est in rows
+            ExemplarSummary(
+                eid, tpl, seq, eid in labelled, sha, bool(est), rows_of.get(eid), ver, upd
+            )
+            for eid, tpl, seq, sha, est, ver, upd in rows
         ]
 
     def descriptor_rows(self) -> dict[int, int]:

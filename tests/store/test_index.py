@@ -1,0 +1,267 @@
+"""The retrieval index: vectors that agree with the descriptors, a shortlist that is the index's
+own ranking, a snapshot kept up to date by appends (never a rewrite per add), removals that
+never come back, and check / repair / upgrade that find and mend what is wrong."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from sqlalchemy import update
+
+from gbdb import pipeline
+from gbdb.codebook import encode, train_vocabulary
+from gbdb.imageio import encode_png
+from gbdb.matching.retrieve import index_shortlist, word_costs
+from gbdb.params import override
+from gbdb.pipeline.matcher import Matcher
+from gbdb.store import index as index_module
+from gbdb.store.models import DescriptorSet
+
+
+@pytest.fixture
+def small_index(monkeypatch):
+    """Index thresholds scaled down so a dozen synthetic exemplars get a vocabulary and
+    snapshots."""
+    monkeypatch.setattr(index_module, "MIN_TRAIN_EXEMPLARS", 6)
+    monkeypatch.setattr(index_module, "VOCAB_EXEMPLARS", 8)
+    monkeypatch.setattr(index_module, "DEFAULT_WORDS", 24)
+    monkeypatch.setattr(index_module, "SNAPSHOT_MIN_NEW", 3)
+
+
+@pytest.fixture(scope="module")
+def figures():
+    from gbdb import synth
+
+    return synth.make_walkers(12, rng=11)
+
+
+def _add_all(lib, figs):
+    from gbdb.demo import figure_labels
+
+    return [
+        pipeline.add_exemplar(
+            lib,
+            encode_png(f.image),
+            mask=f.mask,
+            joints=figure_labels(f),
+            template=f.skeleton,
+            original_name=f"w{k}.png",
+        )
+        for k, f in enumerate(figs)
+    ]
+
+
+def _query(lib, fig):
+    return pipeline.prepare_query(fig.image, mask=fig.mask, params=lib.params)
+
+
+def test_vectors_are_the_word_histograms_of_the_stored_descriptors(library, small_index, figures):
+    infos = _add_all(library, figures)
+    vocab = library.index.vocabulary()
+    assert vocab is not None and vocab.words.shape[0] == 24
+    assert library.index.snapshot() is not None
+    rows = library.descriptor_rows()
+    found, vectors = library.index.vectors(np.array([rows[i.id] for i in infos]))
+    assert found.all()
+    for info, vec in zip(infos, vectors, strict=True):
+        desc = library.load_features(library.get(info.id))[0].descriptors
+        # float16 in the catalog: equal to a few parts in a thousand
+        np.testing.assert_allclose(vec, encode(desc, vocab.words), atol=2e-3)
+        assert vec.sum() == pytest.approx(1.0, abs=1e-2)
+
+
+def test_shortlist_is_the_index_ranking_and_keeps_unindexed_exemplars(
+    library, small_index, figures
+):
+    infos = _add_all(library, figures)
+    params = override(library.params, match__ranking__index_top_k=6)
+    query = _query(library, figures[0])
+    ids = [i.id for i in infos]
+    matcher = Matcher(library, params)
+    short = matcher.shortlist(query, ids)
+    assert len(short) == 6
+    # The same ranking computed by hand from fresh encodings.
+    vocab = library.index.vocabulary()
+    hists = np.stack(
+        [encode(library.load_features(library.get(i))[0].descriptors, vocab.words) for i in ids]
+    )
+    scores = hists @ word_costs(query, vocab.words)
+    flat = sorted((scores[r, m], ids[r], bool(m)) for r in range(len(ids)) for m in (0, 1))
+    assert [(e, m) for _, e, m in flat[:6]] == short
+    # An exemplar the index does not hold yet is prefiltered in full (both sides), never lost.
+    with library.db.write() as s:
+        s.execute(
+            update(DescriptorSet).where(DescriptorSet.exemplar_id == ids[-1]).values(code=None)
+        )
+    library.index._snapshot = None
+    shutil.rmtree(library.db.root / "index" / library.index._meta("snapshot")["name"])
+    short = matcher.shortlist(query, ids)
+    assert short[-2:] == [(ids[-1], False), (ids[-1], True)]
+    assert len(short) == 8
+
+
+def test_small_library_is_prefiltered_in_full(library, figures):
+    infos = _add_all(library, figures[:4])
+    query = _query(library, figures[0])
+    short = Matcher(library, library.params).shortlist(query, [i.id for i in infos])
+    assert short == [(i.id, m) for i in infos for m in (False, True)]
+
+
+def test_removed_exemplar_never_comes_back(library, small_index, figures):
+    infos = _add_all(library, figures)
+    gone = infos[0].id
+    library.remove_exemplar(gone)
+    ids = [i.id for i in infos[1:]]
+    params = override(library.params, match__ranking__index_top_k=4)
+    short = Matcher(library, params).shortlist(_query(library, figures[0]), ids)
+    assert gone not in {e for e, _ in short}
+    assert library.index.check() == []
+
+
+def test_import_rewrites_the_snapshot_a_bounded_number_of_times(
+    library, small_index, figures, monkeypatch
+):
+    writes = []
+    real = index_module.RetrievalIndex._write_snapshot
+
+    def counting(self):
+        writes.append(1)
+        return real(self)
+
+    monkeypatch.setattr(index_module.RetrievalIndex, "_write_snapshot", counting)
+    _add_all(library, figures)
+    # 12 adds: a vocabulary at 6 (snapshot), then a snapshot per 3 new rows at most.
+    assert 1 <= len(writes) <= 4
+    assert not library.index.needs_refresh() or len(figures) % 3
+
+
+def test_check_finds_a_damaged_index_and_repair_rebuilds_it(library, small_index, figures):
+    _add_all(library, figures)
+    assert pipeline.check(library).ok
+    snap = library.index._meta("snapshot")["name"]
+    shutil.rmtree(library.db.root / "index" / snap)
+    library.index._snapshot = None
+    report = pipeline.check(library)
+    assert any("snapshot" in line for line in report.index)
+    assert not report.ok
+    with library.db.write() as s:
+        s.execute(update(DescriptorSet).values(code=None))
+    report = pipeline.check(library)
+    assert any("not in the index" in line for line in report.index)
+    report = pipeline.check(library, repair=True)
+    assert any("rebuilt the retrieval index" in line for line in report.repaired)
+    assert report.index == [] and pipeline.check(library).ok
+
+
+def test_refresh_gives_way_to_a_writer_and_the_next_one_catches_up(library, small_index, figures):
+    _add_all(library, figures[:5])
+    assert library.index.vocabulary() is None and library.index.needs_refresh() is False
+    _add_all(library, figures[5:6])  # the sixth: a vocabulary is due
+    # Trained at once (no other writer held the lock).
+    assert library.index.vocabulary() is not None
+    with library.db.write() as s:
+        s.execute(update(DescriptorSet).values(code=None, code_vocab=None))
+    from gbdb.store.models import Meta
+
+    with library.db.write() as s:
+        s.query(Meta).filter(Meta.key.like("index.%")).delete(synchronize_session=False)
+    library.index._vocab = None
+    assert library.index.needs_refresh()
+    with library.db.files_lock.shared():
+        assert library.index.refresh() is False  # a writer is in flight: not now
+    assert library.index.refresh() is True
+    assert library.index.check() == []
+
+
+def test_vocabulary_is_deterministic_and_unit_length():
+    rng = np.random.default_rng(0)
+    x = rng.random((600, 16)).astype(np.float32)
+    a, b = train_vocabulary(x, 20, seed=3), train_vocabulary(x, 20, seed=3)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-5)
+    hist = encode(x[:50], a)
+    assert hist.shape == (20,) and hist.sum() == pytest.approx(1.0)
+
+
+def test_matching_decodes_no_exemplar_mask(library, small_index, figures, monkeypatch):
+    infos = _add_all(library, figures[:8])
+    params = override(library.params, match__refine__mode="none")
+
+    def refuse(*a, **k):
+        raise AssertionError("an exemplar mask was decoded")
+
+    monkeypatch.setattr(type(library), "load_mask", refuse)
+    query = _query(library, figures[0])
+    with Matcher(library, params) as m:
+        ranking = m.rank(query, [i.id for i in infos], library.skeleton(infos[0].template))
+    assert ranking.best is not None
+
+
+def test_upgrade_stores_shapes_and_builds_the_index(tmp_path, small_index, figures, capsys):
+    from alembic import command
+    from conftest import run_cli
+
+    from gbdb.store import descriptors as descriptor_store
+    from gbdb.store.database import Database, _migrations_config, init_database
+    from gbdb.store.library import Library
+
+    db = init_database(tmp_path / "db")
+    lib = Library(db)
+    infos = _add_all(lib, figures[:7])
+    # As an older gbdb left it: descriptor files without shapes, rows without vectors.
+    for info in infos:
+        feats = descriptor_store.read_features(info.descriptor_file)
+        descriptor_store.write_features(info.descriptor_file, feats)
+    with db.write() as s:
+        s.execute(update(DescriptorSet).values(code=None, code_vocab=None))
+    shutil.rmtree(tmp_path / "db" / "index")
+    with db.engine.begin() as conn:
+        from sqlalchemy import text
+
+        conn.execute(text("DELETE FROM gbdb_meta WHERE key LIKE 'index.%'"))
+        command.downgrade(_migrations_config(conn), "0002")
+    db.dispose()
+    code, out, _ = run_cli(capsys, "db", "upgrade", "--db", tmp_path / "db")
+    assert code == 0, out
+    assert "stored the silhouette shapes of 7 exemplars" in out
+    lib = Library(Database(tmp_path / "db"))
+    for info in lib.list():
+        assert lib.load_ready(info)[2] is not None
+    assert lib.index.vocabulary() is not None and lib.index.check() == []
+    code, out, _ = run_cli(capsys, "reindex", "--index", "--db", tmp_path / "db")
+    assert code == 0 and "rebuilt the retrieval index: 7 exemplars" in out
+
+
+def test_float16_descriptors_are_read_back_as_float32(tmp_path):
+    from gbdb.featureset import Features
+    from gbdb.store import descriptors as descriptor_store
+
+    rng = np.random.default_rng(1)
+    f = Features(
+        rng.random((5, 2), dtype=np.float32),
+        rng.random((5, 192), dtype=np.float32),
+        np.arange(3),
+        8.0,
+        "abc",
+    )
+    p = descriptor_store.write_features(tmp_path / "a.h5", f, dtype="float16")
+    got = descriptor_store.read_features(p)
+    assert got.descriptors.dtype == np.float32
+    np.testing.assert_allclose(got.descriptors, f.descriptors, atol=1e-3)
+    assert p.stat().st_size < descriptor_store.write_features(tmp_path / "b.h5", f).stat().st_size
+
+
+def test_index_shortlist_breaks_ties_by_id_then_side():
+    vectors = np.ones((3, 2), np.float32)
+    costs = np.ones((2, 2), np.float32)
+    params = override(pipeline.settings_for("match"), match__ranking__index_top_k=6)
+    assert index_shortlist(np.array([7, 3, 5]), vectors, costs, params) == [
+        (3, False),
+        (3, True),
+        (5, False),
+        (5, True),
+        (7, False),
+        (7, True),
+    ]
