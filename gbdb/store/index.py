@@ -8,7 +8,7 @@ Where the vectors live, and why that keeps them consistent:
   its descriptors writes the vector in the same transaction as the row, so index and catalog
   never disagree, and removing an exemplar removes its vector with it: the row's deletion is
   the tombstone. Relabelling changes no vector (the histogram depends on the descriptors alone).
-- **A snapshot makes it fast.** ``index/snapshot-<vocabulary>-<max row id>/`` holds the vectors
+- **A snapshot makes it fast.** ``index/snapshot-<vocabulary>-<max row id>-<tag>/`` holds the vectors
   of every row up to that id as one (N, W) float32 array, memory-mapped by readers. A reader
   takes the snapshot's rows that are still current and reads from the catalog only the rows
   added since. The snapshot is written under the exclusive files lock (so no writer is between
@@ -21,8 +21,9 @@ Where the vectors live, and why that keeps them consistent:
   until it has seen ``VOCAB_EXEMPLARS``; each retraining re-encodes every row. After that it
   stays, and an add only encodes its own descriptors.
 
-A snapshot is rewritten when the rows added since exceed an eighth of it, so an import writes
-each vector a bounded number of times (never a rewrite per add).
+A snapshot is rewritten (compacted) when the rows added or removed since exceed an eighth of
+it, so an import writes each vector a bounded number of times (never a rewrite per add) and
+removals do not pile up in it.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ class Snapshot:
     """Vectors of every row up to ``max_id``: ``row_ids`` (N,) int64 ascending, ``vectors``
     (N, W) float32 (memory-mapped)."""
 
+    name: str
     vocab: str
     max_id: int
     row_ids: np.ndarray
@@ -152,7 +154,7 @@ class RetrievalIndex:
             return None
         name = meta.get("name", "")
         snap = self._snapshot
-        if snap is not None and f"snapshot-{snap.vocab}-{snap.max_id}" == name:
+        if snap is not None and snap.name == name:
             return snap
         folder = self.folder / name
         try:
@@ -162,7 +164,7 @@ class RetrievalIndex:
             return None
         if row_ids.ndim != 1 or vectors.ndim != 2 or len(vectors) != len(row_ids):
             return None
-        self._snapshot = Snapshot(meta["vocab"], int(meta["max_id"]), row_ids, vectors)
+        self._snapshot = Snapshot(name, meta["vocab"], int(meta["max_id"]), row_ids, vectors)
         return self._snapshot
 
     def vectors(self, row_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +249,11 @@ class RetrievalIndex:
                     DescriptorSet.param_hash == self.param_hash, DescriptorSet.id > max_id
                 )
             ).scalar_one()
-        return new >= max(SNAPSHOT_MIN_NEW, SNAPSHOT_GROWTH * held) or (new and held == 0)
+        # Rows removed since the snapshot are dead weight in it; rows added are read from the
+        # catalog on every query. Either, past an eighth of the snapshot, pays for a rewrite.
+        dead = held - (n - new) if held else 0
+        due = max(SNAPSHOT_MIN_NEW, SNAPSHOT_GROWTH * held)
+        return new >= due or dead >= due or bool(new and held == 0)
 
     def refresh(self, *, wait: bool = False) -> bool:
         """Train the vocabulary or write a snapshot where due (:meth:`needs_refresh`).
@@ -371,23 +377,24 @@ class RetrievalIndex:
             if v is not None:
                 ids.append(int(rid))
                 vecs.append(v)
-        name = f"snapshot-{vocab.hash}-{max_id}"
+        # A name of its own: a compaction after removals has the same max id as the snapshot
+        # it replaces, which readers may still have mapped.
+        name = f"snapshot-{vocab.hash}-{max_id}-{uuid.uuid4().hex[:8]}"
         final = self.folder / name
         self.folder.mkdir(exist_ok=True)
-        if not final.is_dir():
-            tmp = self.folder / f".{name}.{uuid.uuid4().hex[:8]}.tmp"
-            tmp.mkdir()
-            for fname, arr in (
-                ("row_ids.npy", np.asarray(ids, np.int64)),
-                ("vectors.npy", np.asarray(vecs, np.float32).reshape(len(ids), width)),
-            ):
-                with open(tmp / fname, "wb") as f:
-                    np.save(f, arr)
-                    f.flush()
-                    os.fsync(f.fileno())
-            fsync_dir(tmp)
-            os.replace(tmp, final)
-            fsync_dir(self.folder)
+        tmp = self.folder / f".{name}.tmp"
+        tmp.mkdir()
+        for fname, arr in (
+            ("row_ids.npy", np.asarray(ids, np.int64)),
+            ("vectors.npy", np.asarray(vecs, np.float32).reshape(len(ids), width)),
+        ):
+            with open(tmp / fname, "wb") as f:
+                np.save(f, arr)
+                f.flush()
+                os.fsync(f.fileno())
+        fsync_dir(tmp)
+        os.replace(tmp, final)
+        fsync_dir(self.folder)
         with self.db.write() as s:
             s.merge(
                 Meta(

@@ -733,6 +733,7 @@ class Library:
             for rel in files:
                 if rel not in referenced:
                     self._abs(rel).unlink(missing_ok=True)
+        self._refresh_index()
 
     # -- descriptors -------------------------------------------------------------------------
     def load_features(self, info: ExemplarInfo):

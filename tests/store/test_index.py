@@ -109,15 +109,21 @@ def test_small_library_is_prefiltered_in_full(library, figures):
     assert short == [(i.id, m) for i in infos for m in (False, True)]
 
 
-def test_removed_exemplar_never_comes_back(library, small_index, figures):
+def test_removed_exemplars_never_come_back_and_compact_the_snapshot(library, small_index, figures):
     infos = _add_all(library, figures)
-    gone = infos[0].id
-    library.remove_exemplar(gone)
-    ids = [i.id for i in infos[1:]]
+    rows = library.descriptor_rows()
+    held = set(library.index.snapshot().row_ids.tolist())
+    gone = [i.id for i in infos[:4]]
+    for e in gone:
+        library.remove_exemplar(e)
+    ids = [i.id for i in infos[4:]]
     params = override(library.params, match__ranking__index_top_k=4)
     short = Matcher(library, params).shortlist(_query(library, figures[0]), ids)
-    assert gone not in {e for e, _ in short}
+    assert not set(gone) & {e for e, _ in short}
     assert library.index.check() == []
+    # Three dead rows (SNAPSHOT_MIN_NEW) were enough to rewrite the snapshot without them.
+    dead = set(library.index.snapshot().row_ids.tolist()) & {rows[e] for e in gone}
+    assert {rows[e] for e in gone} <= held and len(dead) < index_module.SNAPSHOT_MIN_NEW
 
 
 def test_import_rewrites_the_snapshot_a_bounded_number_of_times(
