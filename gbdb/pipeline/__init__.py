@@ -8,7 +8,7 @@ demo, COCO import) goes through these functions, with the defaults of each use s
     image -> prepare_exemplar -> Library.add_exemplar (add_exemplar does both)
 """
 
-from gbdb.pipeline.exemplars import CurrentSource, ExemplarSource
+from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import (
     PreparedExemplar,
     add_exemplar,
@@ -30,7 +30,6 @@ from gbdb.pipeline.suggest import suggest_joints
 from gbdb.pipeline.uses import settings_for
 
 __all__ = [
-    "CurrentSource",
     "ExemplarSource",
     "MatchRun",
     "Matcher",

@@ -29,8 +29,18 @@ EXEMPLAR_CACHE_SIZE = 4096
 STACK_CACHE_SIZE = 32
 
 
+def stamp(info) -> tuple:
+    """What changes when an exemplar's catalog entry does: its version (every save of labels),
+    update time and current descriptor set. ``info``: ExemplarInfo or ExemplarSummary."""
+    return (info.version, info.updated_at, info.descriptor_row)
+
+
 class ExemplarSource:
     """Loads exemplars from a library for matching, with a cache (a worker keeps its own).
+
+    A cache kept between requests (the label page's suggestions, a pool's workers) forgets an
+    exemplar once its catalog entry changes (:meth:`sync`): loading the exemplars costs about
+    as much as matching them, and a match must never use joints older than the last save.
 
     Parameters
     ----------
@@ -41,8 +51,30 @@ class ExemplarSource:
         self.library = library
         self._cache: dict[tuple[int, bool], Exemplar] = {}
         self._infos: dict[int, object] = {}
+        self._stamps: dict[int, tuple] = {}
         self._skeletons: dict = {}
         self._stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
+
+    def sync(self, infos) -> None:
+        """Drop cached exemplars whose catalog entry changed since they were loaded.
+
+        Parameters
+        ----------
+        infos : iterable of ExemplarInfo or ExemplarSummary, fresh from the catalog
+        """
+        self.sync_stamps({info.id: stamp(info) for info in infos})
+
+    def sync_stamps(self, stamps: dict[int, tuple]) -> None:
+        """:meth:`sync` from stamps (:func:`stamp`) handed over by another process."""
+        for exemplar_id, new in stamps.items():
+            info = self._infos.get(exemplar_id)
+            old = self._stamps.get(exemplar_id, None if info is None else stamp(info))
+            if old is not None and old != new:
+                self.forget(exemplar_id)
+
+    def stamps(self, exemplar_ids) -> dict[int, tuple]:
+        """The stamps of the catalog entries the cache holds, for a worker's :meth:`sync_stamps`."""
+        return {e: stamp(self._infos[e]) for e in exemplar_ids if e in self._infos}
 
     def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
         """The exemplar as stored, or mirrored left-right.
@@ -67,6 +99,7 @@ class ExemplarSource:
         if len(self._cache) > EXEMPLAR_CACHE_SIZE:
             self._cache.clear()
             self._infos.clear()
+            self._stamps.clear()
         self._cache[key] = ex
         return ex
 
@@ -83,6 +116,7 @@ class ExemplarSource:
         for mirrored in (False, True):
             self._cache.pop((exemplar_id, mirrored), None)
         self._infos.pop(exemplar_id, None)
+        self._stamps.pop(exemplar_id, None)
         for key in [k for k in self._stacks if k[0] == exemplar_id]:
             del self._stacks[key]
 
@@ -90,6 +124,7 @@ class ExemplarSource:
         info = self._infos.get(exemplar_id)
         if info is None:
             info = self._infos[exemplar_id] = self.library.get(exemplar_id)
+        self._stamps[exemplar_id] = stamp(info)
         skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
         self._skeletons[info.template] = skel
         feats, parts, shape = self.library.load_ready(info)
@@ -137,28 +172,3 @@ class ExemplarSource:
             return stack
 
         return build
-
-
-class CurrentSource(ExemplarSource):
-    """An exemplar cache kept between requests that forgets an exemplar once it changes.
-
-    The label page's suggestions reuse it: loading the other exemplars costs about as much as
-    matching them, and a suggestion must never use joints older than the last save.
-    """
-
-    def __init__(self, library) -> None:
-        super().__init__(library)
-        self._stamps: dict[int, tuple] = {}
-
-    def sync(self, infos) -> None:
-        """Drop cached exemplars whose catalog entry changed since they were loaded.
-
-        Parameters
-        ----------
-        infos : iterable of ExemplarInfo or ExemplarSummary, fresh from the catalog
-        """
-        for info in infos:
-            stamp = (info.version, info.updated_at, info.descriptor_row)
-            if self._stamps.get(info.id) != stamp:
-                self.forget(info.id)
-                self._stamps[info.id] = stamp

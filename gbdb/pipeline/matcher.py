@@ -76,7 +76,12 @@ def _init_forked(params: Params) -> None:
     _WORKER["params"] = params
 
 
-def _match_chunk(query: Query, items: list[tuple[int, bool]], seed: int) -> list[MatchResult]:
+def _match_chunk(
+    query: Query, items: list[tuple[int, bool]], seed: int, stamps: dict[int, tuple]
+) -> list[MatchResult]:
+    # The parent's view of each exemplar's catalog entry: a worker that outlives a save of
+    # labels (the label page's) reloads what changed instead of matching stale joints.
+    _WORKER["source"].sync_stamps(stamps)
     return match_items(_WORKER["source"], query, items, _WORKER["params"], seed)
 
 
@@ -89,10 +94,18 @@ class Matcher:
     params : Params (the refinement, prefilter and mirroring among them)
     workers : processes for the full matches (1: in this process)
     source : the exemplar loader of this process; a fresh :class:`ExemplarSource` by default
+    start_method : how the pool's workers start: "fork" (the default where there is one:
+        they inherit this process's modules and loaded exemplars), or "forkserver" for a
+        process with threads of its own (the label server), where forking is unsafe
     """
 
     def __init__(
-        self, library, params: Params, workers: int = 1, source: ExemplarSource | None = None
+        self,
+        library,
+        params: Params,
+        workers: int = 1,
+        source: ExemplarSource | None = None,
+        start_method: str | None = None,
     ):
         if workers < 1:
             raise InputError(f"workers must be at least 1, got {workers}")
@@ -100,6 +113,7 @@ class Matcher:
         self.params = params
         self.workers = int(workers)
         self.source = source if source is not None else ExemplarSource(library)
+        self.start_method = start_method
         self._pool: ProcessPoolExecutor | None = None
 
     def __enter__(self) -> Matcher:
@@ -117,7 +131,10 @@ class Matcher:
         if self._pool is None:
             import multiprocessing as mp
 
-            if "fork" in mp.get_all_start_methods():
+            method = self.start_method
+            if method is None:
+                method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+            if method == "fork":
                 # Forking skips a second second of imports per worker and hands each worker
                 # the exemplars already loaded. The pool forks all its workers at the first
                 # submit, from this single-threaded moment of the matching.
@@ -130,9 +147,13 @@ class Matcher:
                 )
             else:
                 db = self.library.db
+                ctx = mp.get_context(method)
+                if method == "forkserver":
+                    # Workers fork from a server that has imported the matcher once.
+                    ctx.set_forkserver_preload(["gbdb.pipeline.matcher"])
                 self._pool = ProcessPoolExecutor(
                     max_workers=self.workers,
-                    mp_context=mp.get_context("spawn"),
+                    mp_context=ctx,
                     initializer=_init_worker,
                     initargs=(str(db.root), db.url, self.params),
                 )
@@ -179,7 +200,9 @@ class Matcher:
             pool = self._get_pool()
             n_chunks = min(len(items), self.workers * 3)
             chunks = [items[k::n_chunks] for k in range(n_chunks)]
-            futures = self._submit(pool, [(query, c, seed) for c in chunks])
+            futures = self._submit(
+                pool, [(query, c, seed, self.source.stamps({e for e, _ in c})) for c in chunks]
+            )
             got = {}
             for chunk, fut in zip(chunks, futures, strict=True):
                 for item, r in zip(chunk, fut.result(), strict=True):

@@ -5,9 +5,11 @@ like any query: the best of the other labelled exemplars of its template are def
 and the weighted geometric median of their transferred joints is a first guess the labeller
 corrects. The exemplar never matches itself (that would only hand back its own labels).
 
-The exemplars loaded for one suggestion are kept for the next (per library): loading them
-(catalog row, descriptor file, mirrored copy) costs about as much as the matches themselves. An
-exemplar is loaded again once its version, update time or descriptors change, so a suggestion
+The matcher of one suggestion is kept for the next (per library and settings), with the
+exemplars it loaded and, for a library of ``POOL_MIN_CANDIDATES`` or more, a pool of two worker
+processes that keep theirs: loading the exemplars (catalog row, descriptor file) costs about as
+much as the matches themselves, and two workers halve the matches. An exemplar is loaded again,
+here and in the workers, once its version, update time or descriptors change, so a suggestion
 never uses joints older than the last save.
 """
 
@@ -20,12 +22,18 @@ import weakref
 import numpy as np
 
 from gbdb.params import Params
-from gbdb.pipeline.exemplars import CurrentSource
+from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.matcher import Matcher
 from gbdb.pipeline.query import prepare_query
 from gbdb.pipeline.uses import settings_for
 
-_SOURCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: Candidates from which suggestions use a pool of worker processes: below it the matches are
+#: too few and quick for two processes to pay.
+POOL_MIN_CANDIDATES = 50
+#: Workers of that pool.
+POOL_WORKERS = 2
+
+_MATCHERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # The label server answers requests on threads; one suggestion at a time per process keeps the
 # shared caches consistent (and two matches at once would only share the same cores).
 _LOCK = threading.Lock()
@@ -93,11 +101,20 @@ def _ranking(library, exemplar_id, params, seed):
     query = prepare_query(
         library.load_image(info), mask=library.load_mask(info), params=params, rng=seed
     )
-    source = _SOURCES.get(library)
-    if source is None:
-        source = _SOURCES[library] = CurrentSource(library)
-    source.sync(infos)
-    # One process: the label page asks for one suggestion at a time, and a pool's start-up
-    # would cost more than the matches themselves.
-    with Matcher(library, params, workers=1, source=source) as matcher:
-        return matcher.rank(query, others, skel, seed=seed), skel
+    matcher = _matcher(library, params, len(others))
+    matcher.source.sync(infos)
+    return matcher.rank(query, others, skel, seed=seed), skel
+
+
+def _matcher(library, params: Params, n_candidates: int) -> Matcher:
+    """The library's kept matcher for these settings, with a pool once the library is large
+    enough for one to pay; its workers start from a fork server, since the label server that
+    asks has threads of its own."""
+    workers = POOL_WORKERS if n_candidates >= POOL_MIN_CANDIDATES else 1
+    kept = _MATCHERS.setdefault(library, {})
+    matcher = kept.get((params, workers))
+    if matcher is None:
+        source = next((m.source for m in kept.values()), None) or ExemplarSource(library)
+        matcher = Matcher(library, params, workers, source=source, start_method="forkserver")
+        kept[(params, workers)] = matcher
+    return matcher

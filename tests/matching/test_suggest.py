@@ -100,3 +100,30 @@ def test_a_saved_edit_is_seen_by_the_next_suggestion(tmp_path):
     fresh = suggest(Library(open_database(tmp_path / "db")), bare.id, 2)
     assert again == fresh
     assert again != first
+
+
+@pytest.mark.slow
+def test_a_saved_edit_is_seen_by_the_kept_pool_of_workers(tmp_path, monkeypatch):
+    """The kept matcher's workers hold exemplars of their own; a save reaches them too."""
+    import gbdb.pipeline.suggest as suggest_module
+    from gbdb.joints import JointLabel
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    monkeypatch.setattr(suggest_module, "POOL_MIN_CANDIDATES", 2)
+    lib, _, held_out = build_demo_database(tmp_path / "db", n=4)
+    bare = pipeline.add_exemplar(
+        lib, encode_png(held_out.image), mask=held_out.mask, decoded=held_out.image
+    )
+    first = suggest(lib, bare.id, 6)
+    (matcher,) = suggest_module._MATCHERS[lib].values()
+    assert matcher.workers == 2 and matcher._pool is not None
+    donor = lib.get(first["exemplar"])
+    moved = [JointLabel(j.name, j.visibility, j.x + 6, j.y) for j in donor.joints]
+    pipeline.set_joints(lib, donor.id, moved)
+    again = suggest(lib, bare.id, 6)
+    monkeypatch.setattr(suggest_module, "POOL_MIN_CANDIDATES", 1000)
+    fresh = suggest(Library(open_database(tmp_path / "db")), bare.id, 6)
+    assert again == fresh
+    assert again != first
+    matcher.close()
