@@ -37,7 +37,7 @@ MARKER = "gbdb.json"
 MARKER_FORMAT = 1
 #: How a new database stores descriptors (``gbdb.json``'s ``descriptor_dtype``); a database
 #: whose marker does not say keeps float32, as it was made.
-NEW_DESCRIPTOR_DTYPE = "float32"
+NEW_DESCRIPTOR_DTYPE = "float16"
 CATALOG = "catalog.sqlite"
 DEFAULT_DB = "gbdb-data"
 BUSY_TIMEOUT_MS = 60_000
