@@ -140,6 +140,32 @@ def prefilter_items(
     -------
     list of (exemplar id, mirrored, distance), ties broken by id then side
     """
+    scored = score_items(query, source, items, progress)
+    return best_scored(scored, params)
+
+
+def best_scored(
+    scored: list[tuple[int, bool, float]], params: Params
+) -> list[tuple[int, bool, float]]:
+    """Scored sides closest first (ties by id, then side), the best ``prefilter_top_k``: the
+    same whichever processes scored which sides."""
+    scored = sorted(scored, key=lambda s: (s[2], s[0], s[1]))
+    top_k = params.match.ranking.prefilter_top_k
+    return scored if top_k is None else scored[:top_k]
+
+
+def score_items(
+    query: Query,
+    source: ExemplarProvider,
+    items: list[tuple[int, bool]],
+    progress: Callable[[int], None] | None = None,
+) -> list[tuple[int, bool, float]]:
+    """The prefilter's distance of each exemplar side (:func:`prefilter_items`), in no order.
+
+    Returns
+    -------
+    list of (exemplar id, mirrored, distance); sides of exemplars without points left out
+    """
     q = unit_rows(query.features.descriptors)
     both = np.concatenate([q, unit_rows(mirror_descriptors(query.features.descriptors))])
     n_q = len(q)
@@ -158,9 +184,7 @@ def prefilter_items(
             for mirrored in mirrored_sides:
                 part = sims[:, n_q:] if mirrored else sims[:, :n_q]
                 scored.append((eid, mirrored, float(unit_costs(part.max(axis=1)).mean())))
-    scored.sort(key=lambda s: (s[2], s[0], s[1]))
-    top_k = params.match.ranking.prefilter_top_k
-    return scored if top_k is None else scored[:top_k]
+    return scored
 
 
 def word_costs(query: Query, vocabulary: np.ndarray) -> np.ndarray:
@@ -190,17 +214,16 @@ def word_costs(query: Query, vocabulary: np.ndarray) -> np.ndarray:
 
 def index_shortlist(
     exemplar_ids: np.ndarray,
-    vectors: np.ndarray,
-    costs: np.ndarray,
+    scores: np.ndarray,
     params: Params,
 ) -> list[tuple[int, bool]]:
     """The ``index_top_k`` exemplar sides of lowest index score, best first.
 
     Parameters
     ----------
-    exemplar_ids : (M,) int, the exemplars whose vectors are given
-    vectors : (M, W) float32, their word histograms
-    costs : (W, 2) float32, :func:`word_costs` of the query
+    exemplar_ids : (M,) int, the exemplars scored
+    scores : (M, S) float32, their word histograms times :func:`word_costs` of the query
+        (S = 2 columns, as stored and mirrored; only the first when mirroring is off)
     params : Params (``ranking.index_top_k`` and ``ranking.mirror``)
 
     Returns
@@ -208,8 +231,7 @@ def index_shortlist(
     list of (exemplar id, mirrored), ties broken by id then side
     """
     n_sides = 2 if params.match.ranking.mirror else 1
-    scores = vectors @ costs[:, :n_sides]  # (M, sides)
-    flat = scores.ravel()
+    flat = np.ascontiguousarray(np.asarray(scores)[:, :n_sides]).ravel()
     k = params.match.ranking.index_top_k
     if k is not None and k < len(flat):
         keep = np.argpartition(flat, k - 1)[:k]

@@ -72,9 +72,18 @@ class ExemplarSource:
             if old is not None and old != new:
                 self.forget(exemplar_id)
 
-    def stamps(self, exemplar_ids) -> dict[int, tuple]:
-        """The stamps of the catalog entries the cache holds, for a worker's :meth:`sync_stamps`."""
-        return {e: stamp(self._infos[e]) for e in exemplar_ids if e in self._infos}
+    def infos(self, exemplar_ids) -> list:
+        """The catalog entries the cache holds of these exemplars, to hand a worker
+        (:meth:`adopt`)."""
+        return [self._infos[e] for e in exemplar_ids if e in self._infos]
+
+    def adopt(self, infos) -> None:
+        """Take catalog entries read by another process: exemplars cached from an older entry
+        are forgotten (:meth:`sync`), and loading the others needs no catalog query."""
+        infos = list(infos)
+        self.sync(infos)
+        for info in infos:
+            self._infos.setdefault(info.id, info)
 
     def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
         """The exemplar as stored, or mirrored left-right.

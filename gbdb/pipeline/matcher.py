@@ -21,10 +21,11 @@ from gbdb.matching.consensus import PoseEstimate
 from gbdb.matching.match import MatchResult, Query
 from gbdb.matching.retrieve import (
     Ranking,
+    best_scored,
     index_shortlist,
     match_items,
-    prefilter_items,
     rank_results,
+    score_items,
     sides,
     word_costs,
 )
@@ -36,6 +37,9 @@ from gbdb.skeleton import Skeleton
 
 #: Fewer full matches than this run in this process: starting a pool costs more than they do.
 POOL_MIN_ITEMS = 4
+#: From this many shortlisted exemplars the pool's workers also prefilter them, each reading
+#: and scoring its share (reading them is most of the prefilter's time).
+POOL_MIN_PREFILTER = 32
 
 # -- the worker pool -----------------------------------------------------------------------------
 _WORKER: dict = {}
@@ -77,12 +81,17 @@ def _init_forked(params: Params) -> None:
 
 
 def _match_chunk(
-    query: Query, items: list[tuple[int, bool]], seed: int, stamps: dict[int, tuple]
+    query: Query, items: list[tuple[int, bool]], seed: int, infos: list
 ) -> list[MatchResult]:
-    # The parent's view of each exemplar's catalog entry: a worker that outlives a save of
-    # labels (the label page's) reloads what changed instead of matching stale joints.
-    _WORKER["source"].sync_stamps(stamps)
+    # The parent's catalog entries: a worker that outlives a save of labels (the label
+    # page's) reloads what changed instead of matching stale joints, and reads no entry itself.
+    _WORKER["source"].adopt(infos)
     return match_items(_WORKER["source"], query, items, _WORKER["params"], seed)
+
+
+def _score_chunk(query: Query, items: list[tuple[int, bool]], infos: list) -> list:
+    _WORKER["source"].adopt(infos)
+    return score_items(query, _WORKER["source"], items)
 
 
 class Matcher:
@@ -186,8 +195,29 @@ class Matcher:
         top_k = self.params.match.ranking.prefilter_top_k
         n_pre = len({eid for eid, _ in items})
         expected = n_pre + (len(items) if top_k is None else min(top_k, len(items)))
-        step = None if progress is None else (lambda n: progress(n, expected))
-        pre = prefilter_items(query, self.source, items, self.params, step)
+        if self.workers > 1 and n_pre >= POOL_MIN_PREFILTER:
+            pool = self._get_pool()
+            by_id: dict[int, list] = {}
+            for item in items:
+                by_id.setdefault(item[0], []).append(item)
+            ids = list(by_id)
+            n_chunks = self.workers * 2
+            chunks = [[it for e in ids[k::n_chunks] for it in by_id[e]] for k in range(n_chunks)]
+            futures = self._submit(
+                pool,
+                [(query, c, self.source.infos({e for e, _ in c})) for c in chunks],
+                _score_chunk,
+            )
+            scored, done = [], 0
+            for chunk, fut in zip(chunks, futures, strict=True):
+                scored += fut.result()
+                done += len({e for e, _ in chunk})
+                if progress is not None:
+                    progress(done, expected)
+        else:
+            step = None if progress is None else (lambda n: progress(n, expected))
+            scored = score_items(query, self.source, items, step)
+        pre = best_scored(scored, self.params)
         items = [(eid, mir) for eid, mir, _ in pre]
         total = n_pre + len(items)
         n_ids = n_pre
@@ -201,7 +231,7 @@ class Matcher:
             n_chunks = min(len(items), self.workers * 3)
             chunks = [items[k::n_chunks] for k in range(n_chunks)]
             futures = self._submit(
-                pool, [(query, c, seed, self.source.stamps({e for e, _ in c})) for c in chunks]
+                pool, [(query, c, seed, self.source.infos({e for e, _ in c})) for c in chunks]
             )
             got = {}
             for chunk, fut in zip(chunks, futures, strict=True):
@@ -214,17 +244,17 @@ class Matcher:
             query, results, skeleton, self.params, considered=len(exemplar_ids), prefiltered=pre
         )
 
-    def _submit(self, pool: ProcessPoolExecutor, args: list[tuple]) -> list:
+    def _submit(self, pool: ProcessPoolExecutor, args: list[tuple], task=_match_chunk) -> list:
         """Submit the chunks; a fork pool forks its workers at the first submit, with OpenCV's
         thread pool stopped for the moment (its threads would not exist in the children)."""
         if pool._mp_context.get_start_method() != "fork":
-            return [pool.submit(_match_chunk, *a) for a in args]
+            return [pool.submit(task, *a) for a in args]
         import cv2
 
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)
         try:
-            return [pool.submit(_match_chunk, *a) for a in args]
+            return [pool.submit(task, *a) for a in args]
         finally:
             cv2.setNumThreads(threads)
 
@@ -247,11 +277,10 @@ class Matcher:
         vocab = self.library.index.vocabulary()
         if vocab is None:
             return every
-        rows_of = self.library.descriptor_rows()
         ids = np.asarray(exemplar_ids, np.int64)
-        rows = np.array([rows_of.get(int(e), -1) for e in ids], np.int64)
-        found, vectors = self.library.index.vectors(rows)
-        short = index_shortlist(ids[found], vectors, word_costs(query, vocab.words), self.params)
+        rows = self.library.descriptor_rows_of(ids)
+        found, scores = self.library.index.scores(rows, word_costs(query, vocab.words))
+        short = index_shortlist(ids[found], scores, self.params)
         missing = [(int(e), m) for e in ids[~found] for m in mirrored]
         return short + missing
 

@@ -219,6 +219,47 @@ class RetrievalIndex:
                     found[k] = True
         return found, out[found]
 
+    def scores(self, row_ids: np.ndarray, costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The index score of the given rows: their vectors times ``costs``, without gathering
+        the vectors (at 100,000 exemplars they are 200 MB; the product is one pass over the
+        memory map).
+
+        Parameters
+        ----------
+        row_ids : (M,) int, descriptor set row ids
+        costs : (W, S) float32, a cost per word and column (``matching.retrieve.word_costs``)
+
+        Returns
+        -------
+        found : (M,) bool, which rows have a vector under the current vocabulary
+        scores : (found.sum(), S) float32, in the order of ``row_ids[found]``
+        """
+        row_ids = np.asarray(row_ids, np.int64)
+        costs = np.asarray(costs, np.float32)
+        vocab = self.vocabulary()
+        found = np.zeros(len(row_ids), bool)
+        out = np.zeros((len(row_ids), costs.shape[1]), np.float32)
+        if vocab is None or len(row_ids) == 0 or costs.shape[0] != len(vocab.words):
+            return found, out[found]
+        snap = self.snapshot()
+        max_id = 0
+        if snap is not None and snap.vocab == vocab.hash and len(snap.row_ids):
+            max_id = snap.max_id
+            every = np.asarray(snap.vectors @ costs)  # (N, S)
+            pos = np.searchsorted(snap.row_ids, row_ids).clip(0, len(snap.row_ids) - 1)
+            hit = snap.row_ids[pos] == row_ids
+            out[hit] = every[pos[hit]]
+            found |= hit
+        elif snap is not None and snap.vocab == vocab.hash:
+            max_id = snap.max_id
+        later = ~found & (row_ids > max_id)
+        if later.any():
+            sub_found, vectors = self.vectors(row_ids[later])
+            k = np.flatnonzero(later)[sub_found]
+            out[k] = vectors @ costs
+            found[k] = True
+        return found, out[found]
+
     # -- keeping it up to date -------------------------------------------------------------------
     def _current_rows(self, session) -> list[tuple[int, str]]:
         return [

@@ -387,6 +387,34 @@ class Library:
                 ).all()
             }
 
+    def descriptor_rows_of(self, exemplar_ids: np.ndarray) -> np.ndarray:
+        """(M,) int64: each exemplar's current descriptor set row, -1 where it has none; one
+        query read straight into arrays (100,000 exemplars in a fraction of a second)."""
+        # Read through the driver's own cursor: building 100,000 result rows in SQLAlchemy
+        # costs most of a second, the driver's plain tuples a few tens of milliseconds.
+        stmt = select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
+            DescriptorSet.param_hash == self.param_hash
+        )
+        sql = str(
+            stmt.compile(dialect=self.db.engine.dialect, compile_kwargs={"literal_binds": True})
+        )
+        raw = self.db.engine.raw_connection()
+        try:
+            cursor = raw.cursor()
+            cursor.execute(sql)
+            pairs = np.array(cursor.fetchall(), np.int64).reshape(-1, 2)
+            cursor.close()
+        finally:
+            raw.close()
+        keys, rows = pairs[:, 0], pairs[:, 1]
+        ids = np.asarray(exemplar_ids, np.int64)
+        if not len(keys) or len(keys) != len(rows):
+            return np.full(len(ids), -1, np.int64)
+        by_exemplar = np.argsort(keys, kind="stable")
+        keys, rows = keys[by_exemplar], rows[by_exemplar]
+        pos = np.searchsorted(keys, ids).clip(0, len(keys) - 1)
+        return np.where(keys[pos] == ids, rows[pos], -1)
+
     def templates(self) -> list[str]:
         """Names of the templates the database's exemplars use, sorted."""
         with self.db.session() as s:

@@ -79,3 +79,14 @@ def test_progress_counts_the_prefilter_then_the_full_matches(small_db):
         assert [d for d, _ in calls] == sorted(d for d, _ in calls)
         assert ranked.fully_matched == plain.fully_matched
         assert [r.cost for r in ranked.results] == pytest.approx([r.cost for r in plain.results])
+
+
+def test_a_prefilter_shared_by_the_workers_ranks_the_same(small_db, monkeypatch):
+    import gbdb.pipeline.matcher as matcher_module
+
+    lib, query = small_db
+    # Every library prefiltered by the pool (the default needs 32 shortlisted exemplars).
+    monkeypatch.setattr(matcher_module, "POOL_MIN_PREFILTER", 2)
+    one, two = _rank(lib, query, 6, "none")
+    assert one.prefilter == two.prefilter
+    _assert_same(one, two)

@@ -263,7 +263,7 @@ def test_index_shortlist_breaks_ties_by_id_then_side():
     vectors = np.ones((3, 2), np.float32)
     costs = np.ones((2, 2), np.float32)
     params = override(pipeline.settings_for("match"), match__ranking__index_top_k=6)
-    assert index_shortlist(np.array([7, 3, 5]), vectors, costs, params) == [
+    assert index_shortlist(np.array([7, 3, 5]), vectors @ costs, params) == [
         (3, False),
         (3, True),
         (5, False),
