@@ -157,7 +157,12 @@ def build_real(root: Path, n: int, seed: int = 0) -> dict:
     from gbdb.store.database import init_database
     from gbdb.store.library import Library
 
+    record = root / "bench_scale-build.json"
     lib = Library(init_database(root))
+    if lib.count() >= n and record.is_file():
+        # Built by an earlier run: its build time is the one to report.
+        lib.db.dispose()
+        return json.loads(record.read_text())
     t0 = time.perf_counter()
     if lib.count() == 0:
         report = import_coco(lib, TUD_DEV)
@@ -198,7 +203,9 @@ def build_real(root: Path, n: int, seed: int = 0) -> dict:
     lib.index.refresh(wait=True)
     seconds = time.perf_counter() - t0
     lib.db.dispose()
-    return {"seconds": seconds, "added": n, "skipped": skipped}
+    info = {"seconds": seconds, "added": n, "skipped": skipped, "load": load()}
+    record.write_text(json.dumps(info))
+    return info
 
 
 # -- replicated exemplars ------------------------------------------------------------------------
@@ -335,10 +342,21 @@ def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 
     }
 
 
-def one_shot(gbdb: str, root: Path, photo: Path, mask: Path, sequence: str, runs: int) -> dict:
-    """Wall time of ``gbdb match`` as a fresh process, ``runs`` times."""
+def one_shot(
+    gbdb: str,
+    root: Path,
+    photo: Path,
+    mask: Path,
+    sequence: str,
+    runs: int,
+    lean: int | None = None,
+) -> dict:
+    """Wall time of ``gbdb match`` as a fresh process, ``runs`` times (``lean``: of
+    :func:`lean_match` instead, for tud-dev's annotation ``lean``)."""
     cmd = [gbdb, "match", str(photo), "--mask", str(mask), "--db", str(root)]
     cmd += ["--exclude-sequence", sequence]
+    if lean is not None:
+        cmd = [sys.executable, __file__, "--lean-match", str(root), "--query", str(lean)]
     walls, loads = [], []
     for _ in range(runs):
         loads.append(os.getloadavg()[0])
@@ -357,6 +375,40 @@ def one_shot(gbdb: str, root: Path, photo: Path, mask: Path, sequence: str, runs
     }
 
 
+def lean_match(root: Path, photo: Path, mask: Path, sequence: str) -> None:
+    """What ``gbdb match photo --mask mask --exclude-sequence SEQ`` does (default settings,
+    two workers), with the candidates chosen from :meth:`Library.summaries` instead of the
+    command's full ``Library.list()``: run as a fresh process by ``--lean``, it separates the
+    command's catalog read from the pipeline's own cost. Prints the best exemplar and the
+    stages' seconds."""
+    t0 = time.perf_counter()
+    from gbdb.cli.common import DEFAULT_WORKERS, match_settings
+
+    from gbdb import imageio
+    from gbdb.pipeline import Matcher, estimate_pose
+    from gbdb.store.database import open_database
+    from gbdb.store.library import Library
+
+    t1 = time.perf_counter()
+    params = match_settings("match")
+    lib = Library(open_database(root))
+    summ = [s for s in lib.summaries() if s.labelled and s.sequence != sequence]
+    tpl = summ[0].template
+    ids = [s.id for s in summ if s.template == tpl]
+    t2 = time.perf_counter()
+    image = imageio.load_image(photo)
+    m = imageio.load_mask(mask, image.shape[:2])
+    with Matcher(lib, params, workers=DEFAULT_WORKERS) as matcher:
+        run = estimate_pose(matcher, image, ids, lib.skeleton(tpl), mask=m)
+    t3 = time.perf_counter()
+    best = run.best
+    print(
+        f"best: exemplar {best.exemplar_id}, score {best.score:.4f}; imports {t1 - t0:.2f} s, "
+        f"candidates {t2 - t1:.2f} s, query {run.timings['query']:.2f} s, ranking "
+        f"{run.timings['ranking']:.2f} s, total in process {t3 - t0:.2f} s"
+    )
+
+
 def index_bytes(root: Path) -> int:
     return disk_bytes(root / "index") if (root / "index").is_dir() else 0
 
@@ -373,11 +425,29 @@ def main() -> None:
     ap.add_argument("--gbdb", default=str(Path(sys.executable).with_name("gbdb")))
     ap.add_argument("--time-db", metavar="DB", help="only time the one-shot command on DB")
     ap.add_argument("--no-one-shot", action="store_true", help="skip the one-shot command")
+    ap.add_argument(
+        "--lean",
+        action="store_true",
+        help="with --time-db: time the command's pipeline with the candidates from "
+        "Library.summaries() (a fresh process each run) instead of gbdb match",
+    )
+    ap.add_argument("--lean-match", metavar="DB", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.lean_match:
+        lean_match(Path(args.lean_match), *query_photo(args.query))
+        return
     photo, mask, sequence = query_photo(args.query)
     print(f"query {photo.name}, sequence {sequence} left out; {load()}")
     if args.time_db:
-        r = one_shot(args.gbdb, Path(args.time_db), photo, mask, sequence, args.runs)
+        r = one_shot(
+            args.gbdb,
+            Path(args.time_db),
+            photo,
+            mask,
+            sequence,
+            args.runs,
+            args.query if args.lean else None,
+        )
         walls = ", ".join(
             f"{w:.2f} s (load {ld:.1f})" for w, ld in zip(r["walls"], r["loads"], strict=True)
         )
