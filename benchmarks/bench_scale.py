@@ -53,6 +53,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import resource  # noqa: E402
 import shutil  # noqa: E402
 import sqlite3  # noqa: E402
 import statistics  # noqa: E402
@@ -357,12 +358,17 @@ def one_shot(
     cmd += ["--exclude-sequence", sequence]
     if lean is not None:
         cmd = [sys.executable, __file__, "--lean-match", str(root), "--query", str(lean)]
-    walls, loads = [], []
+    walls, loads, cpus = [], [], []
     for _ in range(runs):
         loads.append(os.getloadavg()[0])
+        # The CPU time of the command and its pool's workers (reaped by it): on a loaded
+        # machine the figure that moves least.
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True, cwd="/tmp")
         walls.append(time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
         if done.returncode != 0:
             sys.exit(f"bench_scale: {' '.join(cmd)} failed:\n{done.stderr}")
     best = next((ln for ln in done.stdout.splitlines() if "best" in ln.lower()), "")
@@ -371,6 +377,7 @@ def one_shot(
         "min_s": min(walls),
         "walls": walls,
         "loads": loads,
+        "cpus": cpus,
         "best": best.strip(),
     }
 
@@ -449,7 +456,8 @@ def main() -> None:
             args.query if args.lean else None,
         )
         walls = ", ".join(
-            f"{w:.2f} s (load {ld:.1f})" for w, ld in zip(r["walls"], r["loads"], strict=True)
+            f"{w:.2f} s, CPU {c:.2f} s (load {ld:.1f})"
+            for w, c, ld in zip(r["walls"], r["cpus"], r["loads"], strict=True)
         )
         print(f"one-shot {args.gbdb} on {args.time_db}: {walls}")
         print(f"median {r['median_s']:.2f} s, min {r['min_s']:.2f} s; {r['best']}; {load()}")
@@ -497,7 +505,8 @@ def main() -> None:
             "summ": f"{iq['summaries_ms']:.0f} ms",
             "shot": "-"
             if shot is None
-            else f"{shot['median_s']:.2f} / {shot['min_s']:.2f} s "
+            else f"{shot['median_s']:.2f} / {shot['min_s']:.2f} s, "
+            f"CPU {statistics.median(shot['cpus']):.2f} s "
             f"(load {min(shot['loads']):.1f}-{max(shot['loads']):.1f})",
         }
         rows.append(row)
