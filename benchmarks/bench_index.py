@@ -169,7 +169,7 @@ def run(data: str, args) -> list[str]:
         f"{params.match.refine.mode}, default K {default_k}, prefilter {top_pre}"
     )
     per_k = {k: [] for k in args.k}
-    exact20, both20, short_vs_exact, search_ms, truth_s = [], [], [], [], []
+    exact20, both20, short_vs_exact, search_ms, truth_s, n_sides = [], [], [], [], [], []
     n_new = 0
     for qn, qi in enumerate(queries):
         ids = [c.id for c in labelled if seq_of(c) != seq_of(qi)]
@@ -195,6 +195,7 @@ def run(data: str, args) -> list[str]:
             )
         entry = cache[key]
         truth_s.append(entry["seconds"])
+        n_sides.append(entry["sides"])
         ok = [(e, m) for e, m, _, good in entry["results"] if good]
         truth = set(ok[: args.truth])
         exact = [(e, m) for e, m, _ in entry["prefilter"]][:top_pre]
@@ -229,8 +230,10 @@ def run(data: str, args) -> list[str]:
     def fmt(values):
         return f"{statistics.mean(values):.3f} (min {min(values):.2f})"
 
-    sides = 2 * (len(labelled) - 1) if ranking.mirror else len(labelled) - 1
-    rows = [f"| {data}: {n} queries, about {sides} candidate sides, top {args.truth} | |"]
+    rows = [
+        f"| {data}: {n} queries, {min(n_sides)}-{max(n_sides)} candidate sides, "
+        f"top {args.truth} | |"
+    ]
     for k in args.k:
         mark = " (default)" if k == default_k else ""
         rows.append(f"| index@{k}{mark} | {fmt(per_k[k])} |")
