@@ -83,8 +83,8 @@ def open_library(data: str, db_dir: Path):
             f"imported {len(report.added)} exemplars of {src.name} in "
             f"{time.perf_counter() - t:.1f} s ({len(report.refused)} refused)"
         )
-    # An import leaves the snapshot at most an eighth behind; a full one is what a library at
-    # rest has.
+    # Whatever refresh an import left undone (a vocabulary or snapshot that was due): the
+    # library as a user's would be at rest.
     lib.index.refresh(wait=True)
     return lib
 
