@@ -1,0 +1,528 @@
+"""Finding people in a photo: histograms of oriented gradients scored by linear window models
+learnt from the library's own exemplars, over positions and scales, then non-maximum
+suppression.
+
+OpenCV 5 no longer ships its HOG people detector in the main package, and a model trained
+elsewhere would be data from elsewhere; so the detector is Dalal and Triggs' method with the
+exemplars as its positives. Each exemplar's person box, mirrored too, is one positive window;
+windows of the exemplars' images away from the person are the negatives, and one round of
+hard negatives (the first model's best-scoring mistakes on those images) follows, as in their
+paper. The exemplars' boxes are grouped by aspect (tall walkers, square crouches, wide
+gymnasts) and each group gets its own window shape, like the components of Felzenszwalb et
+al. A detection's score is the linear model's margin; the calibrated default threshold is
+``DetectParams.threshold``.
+
+Everything here is plain arrays: the pipeline (``gbdb.pipeline.people``) hands in the
+exemplars' images and boxes and caches the model.
+
+References
+----------
+N. Dalal, B. Triggs. Histograms of oriented gradients for human detection. CVPR 2005.
+P. Felzenszwalb, R. Girshick, D. McAllester, D. Ramanan. Object detection with
+discriminatively trained part-based models. PAMI 2010.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from gbdb.errors import InputError
+
+#: Pixels per side of a HOG cell; orientation bins over 0-180 degrees (unsigned gradients).
+CELL = 8
+BINS = 9
+#: A window holds the person and this fraction of the person's size on each side (the INRIA
+#: windows' 16 px of 64 x 128 around a 96 px person are about 0.15 of the height).
+WINDOW_MARGIN = 0.15
+#: Cells in a window of each component (its cells' count stays about 8 x 16, as in the paper).
+WINDOW_CELLS = 128
+#: Windows above the threshold kept for the non-maximum suppression, best first.
+MAX_CANDIDATES = 400
+
+
+@dataclass(frozen=True)
+class DetectParams:
+    """Settings of the person detector.
+
+    Attributes
+    ----------
+    threshold : a window scoring above it is a person (the model's margin)
+    min_height : the smallest person looked for, pixels of the photo (photos are enlarged so
+        such a person fills a window)
+    max_height : the largest, as a fraction of the photo's taller side (the photo is padded so
+        a person filling it still has a window with a margin)
+    scale_step : ratio of successive pyramid levels
+    overlap : non-maximum suppression: a detection overlapping a better one by more than this
+        IoU is dropped
+    components : window shapes (aspect groups) learnt, fewer when there are few exemplars
+    negatives_per_image : random negative windows taken from each exemplar's image
+    jitter : positives added per exemplar, its box shifted and scaled a little (a window of the
+        pyramid never sits exactly on the person)
+    hard_images : at most so many exemplars' images (evenly spaced) are searched for hard
+        negatives, which costs a detection each
+    regularisation : L2 weight of the linear models
+    """
+
+    threshold: float = 0.0
+    min_height: float = 80.0
+    max_height: float = 1.25
+    scale_step: float = 1.1
+    overlap: float = 0.4
+    components: int = 3
+    negatives_per_image: int = 30
+    jitter: int = 2
+    hard_images: int = 60
+    regularisation: float = 1e-3
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A person found in a photo.
+
+    Attributes
+    ----------
+    box : (x, y, w, h), the person's own box in the photo's pixels (not enlarged)
+    score : the window model's margin; above ``DetectParams.threshold``
+    component : which window shape found it
+    """
+
+    box: tuple[float, float, float, float]
+    score: float
+    component: int
+
+
+@dataclass(frozen=True, eq=False)
+class WindowModel:
+    """One window shape's linear model over its HOG blocks.
+
+    Attributes
+    ----------
+    cells : (columns, rows) of cells in the window
+    aspect : the person's width over height inside the window
+    weights : (rows - 1, columns - 1, 4 * BINS) float32
+    bias : float
+    """
+
+    cells: tuple[int, int]
+    aspect: float
+    weights: np.ndarray
+    bias: float
+
+
+@dataclass(frozen=True, eq=False)
+class PersonDetector:
+    """The window models learnt from a set of exemplars, and the settings they search with."""
+
+    models: tuple[WindowModel, ...]
+    params: DetectParams
+
+    def detect(self, image: np.ndarray, threshold: float | None = None) -> list[Detection]:
+        """The people in a photo, best first, after non-maximum suppression.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 RGB
+        threshold : score a detection must pass (None: ``params.threshold``)
+
+        Returns
+        -------
+        list of Detection
+        """
+        t = self.params.threshold if threshold is None else float(threshold)
+        found = scan(image, self.models, self.params, t)
+        return non_maximum_suppression(found, self.params.overlap)
+
+
+# -- features --------------------------------------------------------------------------------
+
+
+def cell_histograms(image: np.ndarray) -> np.ndarray:
+    """Gradient orientation histograms of ``CELL`` x ``CELL`` pixel cells.
+
+    Each pixel of the grey image votes with its gradient's magnitude, split between the two
+    nearest of ``BINS`` unsigned orientation bins.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 or float
+
+    Returns
+    -------
+    (H // CELL, W // CELL, BINS) float32
+    """
+    img = np.asarray(image)
+    hc, wc = img.shape[0] // CELL, img.shape[1] // CELL
+    img = np.ascontiguousarray(img[: hc * CELL, : wc * CELL])
+    if img.ndim == 3:
+        # Grey, not the strongest colour channel of Dalal and Triggs: a third of the time, and
+        # they measured the difference as small.
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    img = img.astype(np.float32)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1)
+    mag, angle = cv2.cartToPolar(gx, gy, angleInDegrees=True)
+    pos = angle * np.float32(BINS / 180.0) - np.float32(0.5)  # in bins, two turns of BINS
+    lo = np.floor(pos)
+    upper = mag * (pos - lo)
+    lo = lo.astype(np.int32) % BINS
+    # Each pixel's cell and bin as one index: two weighted counts give every cell's histogram.
+    cell = (np.arange(hc * CELL, dtype=np.int32)[:, None] // CELL) * wc + (
+        np.arange(wc * CELL, dtype=np.int32)[None, :] // CELL
+    )
+    n = hc * wc * BINS
+    base = cell * BINS
+    out = np.bincount((base + lo).ravel(), (mag - upper).ravel(), n)
+    out += np.bincount((base + (lo + 1) % BINS).ravel(), upper.ravel(), n)
+    return out.reshape(hc, wc, BINS).astype(np.float32)
+
+
+def block_features(cells: np.ndarray) -> np.ndarray:
+    """2 x 2 cell blocks, each normalised by L2-Hys (clipped at 0.2 and renormalised).
+
+    Parameters
+    ----------
+    cells : (Hc, Wc, BINS) float32
+
+    Returns
+    -------
+    (Hc - 1, Wc - 1, 4 * BINS) float32
+    """
+    hc, wc = cells.shape[:2]
+    if hc < 2 or wc < 2:
+        return np.zeros((max(hc - 1, 0), max(wc - 1, 0), 4 * BINS), np.float32)
+    blocks = np.concatenate(
+        [cells[:-1, :-1], cells[:-1, 1:], cells[1:, :-1], cells[1:, 1:]], axis=2
+    )
+    for _ in range(2):
+        blocks = blocks / np.sqrt((blocks * blocks).sum(axis=2, keepdims=True) + 1e-3)
+        blocks = np.minimum(blocks, 0.2)
+    return blocks / np.sqrt((blocks * blocks).sum(axis=2, keepdims=True) + 1e-3)
+
+
+def window_features(
+    image: np.ndarray, window: tuple[float, float, float, float], cells
+) -> np.ndarray:
+    """The HOG blocks of one window of an image, resized to ``cells`` (columns, rows) cells.
+
+    Parts of the window outside the image are filled by replicating its border.
+
+    Returns
+    -------
+    (rows - 1, columns - 1, 4 * BINS) float32
+    """
+    cw, ch = cells
+    x, y, w, h = window
+    size = (cw * CELL, ch * CELL)
+    # An affine warp samples the window straight from the photo, with the border replicated.
+    sx, sy = size[0] / w, size[1] / h
+    m = np.array([[sx, 0, -x * sx], [0, sy, -y * sy]], np.float32)
+    interp = cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR
+    crop = cv2.warpAffine(image, m, size, flags=interp, borderMode=cv2.BORDER_REPLICATE)
+    return block_features(cell_histograms(crop))
+
+
+def person_window(box, aspect: float, margin: float = WINDOW_MARGIN):
+    """The window of shape ``aspect`` (the person's width over height) around a person's box,
+    centred on it, ``margin`` of the person's height above and below."""
+    x, y, w, h = box
+    cx, cy = x + w / 2, y + h / 2
+    # The window's person part takes the box's height, or its width where the box is wider.
+    ph = max(h, w / aspect)
+    pw = ph * aspect
+    wh, ww = ph * (1 + 2 * margin), pw + 2 * margin * ph
+    return (cx - ww / 2, cy - wh / 2, ww, wh)
+
+
+def window_person(window, aspect: float, margin: float = WINDOW_MARGIN):
+    """The person's box inside a window (the inverse of :func:`person_window`)."""
+    x, y, ww, wh = window
+    ph = wh / (1 + 2 * margin)
+    pw = ph * aspect
+    return (x + (ww - pw) / 2, y + margin * ph, pw, ph)
+
+
+def component_cells(aspect: float, margin: float = WINDOW_MARGIN) -> tuple[int, int]:
+    """(columns, rows) of cells of a window around a person of width over height ``aspect``,
+    about ``WINDOW_CELLS`` cells in all."""
+    window_aspect = (aspect + 2 * margin) / (1 + 2 * margin)
+    rows = max(4, int(round(np.sqrt(WINDOW_CELLS / window_aspect))))
+    cols = max(4, int(round(WINDOW_CELLS / rows)))
+    return cols, rows
+
+
+def window_aspect_of(cells: tuple[int, int], margin: float = WINDOW_MARGIN) -> float:
+    """The person's aspect in a window of ``cells`` (columns, rows)."""
+    cw, ch = cells
+    return (cw / ch) * (1 + 2 * margin) - 2 * margin
+
+
+# -- scanning --------------------------------------------------------------------------------
+
+
+def scan(
+    image: np.ndarray,
+    models: Iterable[WindowModel],
+    params: DetectParams,
+    threshold: float,
+) -> list[Detection]:
+    """Every window of every model scoring above ``threshold``, over positions and scales.
+
+    The photo is enlarged so the smallest person looked for (``params.min_height``) fills a
+    window, then shrunk by ``params.scale_step`` per level until the largest
+    (``params.max_height`` of the taller side) does; it is padded by replicating its border so a
+    person touching its edge still gets a window with a margin.
+
+    Returns
+    -------
+    list of Detection, in no particular order, boxes in the photo's pixels
+    """
+    models = list(models)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise InputError("the person detector needs an (H, W, 3) colour image")
+    h, w = image.shape[:2]
+    if not models or min(h, w) < 8:
+        return []
+    rows = max(m.cells[1] for m in models)
+    person_px = rows * CELL / (1 + 2 * WINDOW_MARGIN)  # a person's height at a window's size
+    first = person_px / params.min_height
+    last = person_px / (params.max_height * max(h, w))
+    # Enough border for the window margin around a person who fills the photo.
+    pad = int(np.ceil(WINDOW_MARGIN * params.max_height * max(h, w))) + CELL
+    padded = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    boxes, scores, comps = [], [], []
+    scale = first
+    while scale >= last * 0.999:
+        size = (int(round(padded.shape[1] * scale)), int(round(padded.shape[0] * scale)))
+        if min(size) < 2 * CELL:
+            break
+        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        blocks = block_features(cell_histograms(cv2.resize(padded, size, interpolation=interp)))
+        for k, model in enumerate(models):
+            smap = score_map(blocks, model)
+            ys, xs = np.nonzero(smap > threshold)
+            if not len(ys):
+                continue
+            # Window corners back in the photo's pixels, then the person's box inside each.
+            wx, wy = xs * CELL / scale - pad, ys * CELL / scale - pad
+            ww, wh = model.cells[0] * CELL / scale, model.cells[1] * CELL / scale
+            ph = wh / (1 + 2 * WINDOW_MARGIN)
+            pw = ph * model.aspect
+            px, py = wx + (ww - pw) / 2, wy + WINDOW_MARGIN * ph
+            boxes.append(np.stack([px, py, np.full_like(px, pw), np.full_like(px, ph)], 1))
+            scores.append(smap[ys, xs])
+            comps.append(np.full(len(ys), k))
+        scale /= params.scale_step
+    if not boxes:
+        return []
+    box_arr, score_arr, comp_arr = map(np.concatenate, (boxes, scores, comps))
+    # Only the best windows can survive the suppression; the rest need no Python objects.
+    keep = np.argsort(-score_arr, kind="stable")[:MAX_CANDIDATES]
+    return [
+        Detection(tuple(float(v) for v in box_arr[i]), float(score_arr[i]), int(comp_arr[i]))
+        for i in keep
+    ]
+
+
+def score_map(blocks: np.ndarray, model: WindowModel) -> np.ndarray:
+    """The model's score of the window at each cell position of a level.
+
+    Parameters
+    ----------
+    blocks : (Hb, Wb, 4 * BINS) float32, a level's :func:`block_features`
+    model : WindowModel
+
+    Returns
+    -------
+    (Hb - rows + 2, Wb - columns + 2) float32 (empty when the level is smaller than a window)
+    """
+    kh, kw = model.weights.shape[:2]
+    hb, wb = blocks.shape[:2]
+    oh, ow = hb - kh + 1, wb - kw + 1
+    if oh <= 0 or ow <= 0:
+        return np.zeros((0, 0), np.float32)
+    # One product gives every block's dot product with every one of the model's block weights;
+    # a window's score is then the sum along its diagonal of offsets.
+    per = blocks.reshape(-1, blocks.shape[2]) @ model.weights.reshape(-1, blocks.shape[2]).T
+    per = per.reshape(hb, wb, kh, kw)
+    out = np.full((oh, ow), model.bias, np.float32)
+    for dy in range(kh):
+        for dx in range(kw):
+            out += per[dy : dy + oh, dx : dx + ow, dy, dx]
+    return out
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two (x, y, w, h) boxes."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def non_maximum_suppression(found: list[Detection], overlap: float) -> list[Detection]:
+    """The detections, best first, without any that overlaps a better one by more than
+    ``overlap`` (IoU) or lies mostly inside it (a person's legs are not another person)."""
+    kept: list[Detection] = []
+    for d in sorted(found, key=lambda d: -d.score):
+        if all(box_iou(d.box, k.box) <= overlap and _inside(d.box, k.box) < 0.7 for k in kept):
+            kept.append(d)
+    return kept
+
+
+def _inside(a, b) -> float:
+    """The fraction of box ``a`` that lies inside box ``b``."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    return float(ix * iy / max(a[2] * a[3], 1e-9))
+
+
+# -- learning --------------------------------------------------------------------------------
+
+
+def train_detector(
+    images: list[np.ndarray],
+    boxes: list[tuple[float, float, float, float]],
+    params: DetectParams = DetectParams(),
+    rng: int = 0,
+) -> PersonDetector:
+    """Window models learnt from photos of people and their boxes.
+
+    Parameters
+    ----------
+    images : (H, W, 3) uint8 RGB each
+    boxes : each photo's person box (x, y, w, h), not enlarged
+    params : DetectParams
+    rng : seed of the negative windows' draw
+
+    Returns
+    -------
+    PersonDetector
+
+    Raises
+    ------
+    InputError
+        Fewer than two exemplars to learn from.
+    """
+    if len(images) != len(boxes):
+        raise InputError("one box per image is needed to learn the person detector")
+    if len(images) < 2:
+        raise InputError("the person detector needs at least two exemplars to learn from")
+    gen = np.random.default_rng(rng)
+    aspects = np.array([b[2] / max(b[3], 1e-6) for b in boxes])
+    groups = aspect_groups(aspects, params.components)
+    negatives = _random_negatives(images, boxes, params.negatives_per_image, gen)
+    models = []
+    for members in groups:
+        aspect = float(np.median(aspects[members]))
+        cells = component_cells(aspect)
+        aspect = window_aspect_of(cells)
+        pos = []
+        for i in members:
+            for box in [boxes[i], *_jittered(boxes[i], params.jitter, gen)]:
+                f = window_features(images[i], person_window(box, aspect), cells)
+                pos += [f, _mirrored(f)]
+        neg = [window_features(images[i], _shaped(win, aspect), cells) for i, win in negatives]
+        model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
+        # One round of hard negatives: the model's own best mistakes on the exemplars' photos.
+        hard = _hard_negatives(images, boxes, model, params)
+        if hard:
+            neg += [window_features(images[i], win, cells) for i, win in hard]
+            model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
+        models.append(model)
+    return PersonDetector(tuple(models), params)
+
+
+def aspect_groups(aspects: np.ndarray, n: int) -> list[np.ndarray]:
+    """Indices of the boxes split into up to ``n`` groups of similar aspect (equal counts by
+    log aspect, at least 40 in a group)."""
+    order = np.argsort(np.log(np.maximum(aspects, 1e-6)), kind="stable")
+    n = max(1, min(n, len(order) // 40))
+    return [g for g in np.array_split(order, n) if len(g)]
+
+
+def _jittered(box, n: int, gen: np.random.Generator):
+    """``n`` copies of a box moved by up to 4 % of its height and scaled by up to 6 %."""
+    x, y, w, h = box
+    out = []
+    for _ in range(n):
+        s = float(np.exp(gen.uniform(-0.06, 0.06)))
+        dx, dy = gen.uniform(-0.04, 0.04, 2) * h
+        cx, cy = x + w / 2 + dx, y + h / 2 + dy
+        out.append((cx - s * w / 2, cy - s * h / 2, s * w, s * h))
+    return out
+
+
+def _mirrored(blocks: np.ndarray) -> np.ndarray:
+    """The blocks of the mirror image of a window: columns reversed, each block's cells
+    swapped left for right and its orientations reflected (phi -> pi - phi)."""
+    b = blocks[:, ::-1].reshape(blocks.shape[0], blocks.shape[1], 4, BINS)
+    b = b[:, :, [1, 0, 3, 2]]
+    # Bin k covers angles around (k + 0.5) pi / BINS; its reflection is bin BINS - 1 - k.
+    b = b[..., ::-1]
+    return np.ascontiguousarray(b.reshape(blocks.shape))
+
+
+def _shaped(window, aspect: float):
+    """A random negative window (x, y, h) given only by its top-left corner and height, made
+    the component's shape."""
+    x, y, h = window
+    cols_over_rows = (aspect + 2 * WINDOW_MARGIN) / (1 + 2 * WINDOW_MARGIN)
+    return (x, y, h * cols_over_rows, h)
+
+
+def _random_negatives(images, boxes, per_image: int, gen: np.random.Generator):
+    """(image index, (x, y, height)) of random windows that keep clear of the person."""
+    out = []
+    for i, (img, box) in enumerate(zip(images, boxes, strict=True)):
+        ih, iw = img.shape[:2]
+        got = tries = 0
+        while got < per_image and tries < 20 * per_image:
+            tries += 1
+            hgt = gen.uniform(0.3, 1.0) * ih
+            wid = 0.5 * hgt
+            x, y = gen.uniform(-0.1 * wid, iw - 0.9 * wid), gen.uniform(-0.1 * hgt, ih - 0.9 * hgt)
+            if box_iou((x, y, wid, hgt), box) > 0.2 or _inside(box, (x, y, wid, hgt)) > 0.3:
+                continue
+            out.append((i, (x, y, hgt)))
+            got += 1
+    return out
+
+
+def _hard_negatives(images, boxes, model: WindowModel, params: DetectParams, per_image: int = 3):
+    """(image index, window) of the model's best-scoring windows that are not the person."""
+    out = []
+    step = max(1, -(-len(images) // params.hard_images))
+    for i in range(0, len(images), step):
+        img, box = images[i], boxes[i]
+        found = scan(img, [model], params, threshold=-1.0)
+        wrong = [d for d in found if box_iou(d.box, box) < 0.3 and _inside(d.box, box) < 0.5]
+        for d in sorted(wrong, key=lambda d: -d.score)[:per_image]:
+            out.append((i, person_window(d.box, model.aspect)))
+    return out
+
+
+def _fit(pos: np.ndarray, neg: np.ndarray, cells, aspect: float, lam: float) -> WindowModel:
+    """A linear model by the squared hinge loss (an L2-SVM), positives weighted as much as the
+    negatives in all."""
+    from scipy.optimize import minimize
+
+    x = np.concatenate([pos.reshape(len(pos), -1), neg.reshape(len(neg), -1)]).astype(np.float64)
+    y = np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])
+    c = np.where(y > 0, 0.5 / len(pos), 0.5 / len(neg))
+
+    def loss(wb):
+        w, b = wb[:-1], wb[-1]
+        margin = 1 - y * (x @ w + b)
+        act = np.maximum(margin, 0)
+        f = float((c * act * act).sum() + 0.5 * lam * w @ w)
+        g = -2 * (c * act * y)
+        return f, np.concatenate([x.T @ g + lam * w, [g.sum()]])
+
+    res = minimize(loss, np.zeros(x.shape[1] + 1), jac=True, method="L-BFGS-B")
+    w = res.x[:-1].astype(np.float32).reshape(pos.shape[1:])
+    return WindowModel(tuple(cells), float(aspect), w, float(res.x[-1]))
