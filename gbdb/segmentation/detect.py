@@ -40,6 +40,9 @@ BINS = 9
 WINDOW_MARGIN = 0.15
 #: Cells in a window of each component (its cells' count stays about 8 x 16, as in the paper).
 WINDOW_CELLS = 128
+#: Non-maximum suppression also drops a detection whose overlap with a better one covers this
+#: much of the smaller box.
+SMALLER_COVERED = 0.6
 #: Windows above the threshold kept for the non-maximum suppression, best first.
 MAX_CANDIDATES = 400
 
@@ -52,7 +55,8 @@ class DetectParams:
     ----------
     threshold : a window scoring above it is a person (the model's margin)
     min_height : the smallest person looked for, pixels of the photo (photos are enlarged so
-        such a person fills a window)
+        such a person fills a window), or ``min_fraction`` of the photo's height where that
+        is less (a small photo is a crop around its person)
     max_height : the largest, as a fraction of the photo's taller side (the photo is padded so
         a person filling it still has a window with a margin)
     scale_step : ratio of successive pyramid levels
@@ -67,8 +71,9 @@ class DetectParams:
     regularisation : L2 weight of the linear models
     """
 
-    threshold: float = 0.0
+    threshold: float = 0.75
     min_height: float = 80.0
+    min_fraction: float = 0.35
     max_height: float = 1.25
     scale_step: float = 1.1
     overlap: float = 0.4
@@ -288,7 +293,7 @@ def scan(
         return []
     rows = max(m.cells[1] for m in models)
     person_px = rows * CELL / (1 + 2 * WINDOW_MARGIN)  # a person's height at a window's size
-    first = person_px / params.min_height
+    first = person_px / min(params.min_height, params.min_fraction * h)
     last = person_px / (params.max_height * max(h, w))
     # Enough border for the window margin around a person who fills the photo.
     pad = int(np.ceil(WINDOW_MARGIN * params.max_height * max(h, w))) + CELL
@@ -366,10 +371,15 @@ def box_iou(a, b) -> float:
 
 def non_maximum_suppression(found: list[Detection], overlap: float) -> list[Detection]:
     """The detections, best first, without any that overlaps a better one by more than
-    ``overlap`` (IoU) or lies mostly inside it (a person's legs are not another person)."""
+    ``overlap`` (IoU), or whose overlap with it covers most of the smaller of the two (a
+    person's legs, or a window half on the person, are not another person)."""
     kept: list[Detection] = []
     for d in sorted(found, key=lambda d: -d.score):
-        if all(box_iou(d.box, k.box) <= overlap and _inside(d.box, k.box) < 0.7 for k in kept):
+        if all(
+            box_iou(d.box, k.box) <= overlap
+            and max(_inside(d.box, k.box), _inside(k.box, d.box)) < SMALLER_COVERED
+            for k in kept
+        ):
             kept.append(d)
     return kept
 
@@ -427,6 +437,11 @@ def train_detector(
                 f = window_features(images[i], person_window(box, aspect), cells)
                 pos += [f, _mirrored(f)]
         neg = [window_features(images[i], _shaped(win, aspect), cells) for i, win in negatives]
+        # Near misses: windows on a part of the person or around them at the wrong scale, which
+        # teach the model where a person's box begins and ends.
+        for i, box in enumerate(boxes):
+            for miss in _near_misses(box):
+                neg.append(window_features(images[i], person_window(miss, aspect), cells))
         model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
         # One round of hard negatives: the model's own best mistakes on the exemplars' photos.
         hard = _hard_negatives(images, boxes, model, params)
@@ -443,6 +458,22 @@ def aspect_groups(aspects: np.ndarray, n: int) -> list[np.ndarray]:
     order = np.argsort(np.log(np.maximum(aspects, 1e-6)), kind="stable")
     n = max(1, min(n, len(order) // 40))
     return [g for g in np.array_split(order, n) if len(g)]
+
+
+def _near_misses(box):
+    """Person-shaped boxes that a detection must not return for this person: the upper and
+    the lower half, the box twice as large and half as large about its centre, and the box
+    moved sideways by two thirds of its width either way (each at IoU 0.5 or less)."""
+    x, y, w, h = box
+    cx, cy = x + w / 2, y + h / 2
+    return [
+        (x, y, w, h / 2),
+        (x, y + h / 2, w, h / 2),
+        (cx - w, cy - h, 2 * w, 2 * h),
+        (cx - w / 4, cy - h / 4, w / 2, h / 2),
+        (x - 2 * w / 3, y, w, h),
+        (x + 2 * w / 3, y, w, h),
+    ]
 
 
 def _jittered(box, n: int, gen: np.random.Generator):
@@ -485,6 +516,8 @@ def _random_negatives(images, boxes, per_image: int, gen: np.random.Generator):
             tries += 1
             hgt = gen.uniform(0.3, 1.0) * ih
             wid = 0.5 * hgt
+            if wid > iw:
+                continue  # a narrow photo: only its shorter windows fit
             x, y = gen.uniform(-0.1 * wid, iw - 0.9 * wid), gen.uniform(-0.1 * hgt, ih - 0.9 * hgt)
             if box_iou((x, y, wid, hgt), box) > 0.2 or _inside(box, (x, y, wid, hgt)) > 0.3:
                 continue
@@ -500,7 +533,7 @@ def _hard_negatives(images, boxes, model: WindowModel, params: DetectParams, per
     for i in range(0, len(images), step):
         img, box = images[i], boxes[i]
         found = scan(img, [model], params, threshold=-1.0)
-        wrong = [d for d in found if box_iou(d.box, box) < 0.3 and _inside(d.box, box) < 0.5]
+        wrong = [d for d in found if box_iou(d.box, box) < 0.4 and _inside(d.box, box) < 0.5]
         for d in sorted(wrong, key=lambda d: -d.score)[:per_image]:
             out.append((i, person_window(d.box, model.aspect)))
     return out
