@@ -27,3 +27,7 @@ class SchemaError(DatabaseError):
 
 class ParameterMismatchError(GbdbError):
     """Stored descriptors were computed with other parameters than the ones in use."""
+
+
+class NoPersonError(GbdbError):
+    """The person detector found nobody in a photo that came with no mask, plate or box."""

@@ -14,10 +14,11 @@ import numpy as np
 from gbdb.matching.consensus import PoseEstimate
 from gbdb.matching.match import MatchResult
 from gbdb.pipeline import MatchRun
+from gbdb.pipeline.people import PeopleRun
 from gbdb.skeleton import Skeleton
 
 #: Version of the match document; bump it when a field changes meaning or disappears.
-DOCUMENT_VERSION = 3
+DOCUMENT_VERSION = 4
 
 
 def _num(v: float, digits: int = 3) -> float | None:
@@ -129,6 +130,7 @@ def match_document(run: MatchRun, top_n: int = 5) -> dict:
             {"exemplar": int(r.exemplar_id), "mirrored": bool(r.mirrored), "reason": r.reason}
             for r in failed
         ],
+        "people": [person_entry(run)],
         "exemplars_considered": int(run.ranking.considered),
         "fully_matched": len(run.ranking.fully_matched),
         "timings_ms": timings,
@@ -160,3 +162,75 @@ def coco_result(run: MatchRun, image_id, category_id: int = 1) -> dict | None:
         "keypoints": kp,
         "score": round(mean_confidence(estimate), 4),
     }
+
+
+def person_entry(run: MatchRun, detection=None) -> dict:
+    """One person of a photo: box, detection score, joints and confidences.
+
+    Parameters
+    ----------
+    run : MatchRun of the person's query
+    detection : gbdb.segmentation.detect.Detection, or None when the foreground was given
+
+    Returns
+    -------
+    dict: ``box`` (the person's own box, the detection's when one found them), ``score`` (the
+    detection's, null when given), ``foreground``, ``joints`` (as ``best.joints``, null when
+    nothing matched), ``mean_confidence``
+    """
+    estimate = run.estimate
+    box = detection.box if detection is not None else run.query.bbox
+    return {
+        "box": None if box is None else [round(float(v), 1) for v in box],
+        "score": None if detection is None else _num(detection.score, 4),
+        "foreground": run.query.foreground,
+        "joints": None
+        if estimate is None
+        else joints_dict(run.skeleton, estimate.joints, estimate.confidence),
+        "mean_confidence": None if estimate is None else _num(mean_confidence(estimate)),
+    }
+
+
+def people_document(people: PeopleRun, top_n: int = 5) -> dict:
+    """The result JSON of a photo whose people the detector found (``docs/match-json.md``).
+
+    The top-level fields are those of the best-scoring detection's match, as for a single
+    person, with ``foreground`` ``detect``; ``people`` lists everyone posed, best first.
+    """
+    first = people.people[0]
+    doc = match_document(first.run, top_n)
+    doc["foreground"] = "detect"
+    doc["people"] = [person_entry(p.run, p.detection) for p in people.people]
+    doc["people_found"] = int(people.detections)
+    doc["timings_ms"].update({f"people_{k}": round(1000 * v, 1) for k, v in people.timings.items()})
+    return doc
+
+
+def no_person_document(name: str, image_size: tuple[int, int], template: str) -> dict:
+    """The result JSON of a photo in which the detector found nobody: ``people`` is empty and
+    ``best`` null."""
+    return {
+        "version": DOCUMENT_VERSION,
+        "query": name,
+        "foreground": "detect",
+        "image_size": [int(image_size[0]), int(image_size[1])],
+        "person_box": None,
+        "template": template,
+        "best": None,
+        "people": [],
+        "people_found": 0,
+    }
+
+
+def coco_people_results(people: PeopleRun, image_id, category_id: int = 1) -> list[dict]:
+    """One COCO keypoint result per person posed, each with its ``bbox`` and the detection's
+    ``detection_score`` beside the mean joint confidence ``score``."""
+    out = []
+    for p in people.people:
+        entry = coco_result(p.run, image_id, category_id)
+        if entry is None:
+            continue
+        entry["bbox"] = [round(float(v), 1) for v in p.detection.box]
+        entry["detection_score"] = round(float(p.detection.score), 4)
+        out.append(entry)
+    return out

@@ -1,0 +1,203 @@
+"""A photo alone: find each person in it (``gbdb.segmentation.detect``), then each one's pose
+through the box path (GrabCut with the shape prior, ``estimate_pose`` with ``bbox=``).
+
+The detector is learnt from the candidate exemplars themselves, so a query is never searched
+with a model that has seen its own sequence when the candidates exclude it; it is kept per
+library and set of exemplars, since learning it takes tens of seconds.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gbdb.errors import InputError, NoPersonError
+from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
+from gbdb.segmentation.detect import Detection, DetectParams, PersonDetector, train_detector
+from gbdb.segmentation.prior import drawn_box
+from gbdb.silhouette import mask_bbox
+from gbdb.skeleton import Skeleton
+
+#: The people posed in one photo unless the caller says otherwise (``gbdb match --max-people``).
+MAX_PEOPLE = 10
+#: At most so many exemplars (evenly spaced by id) teach the detector: learning time grows with
+#: them and the positives' variety stops growing long before.
+MAX_TRAINING_EXEMPLARS = 200
+
+#: Detectors learnt in this process: (database, exemplar ids, settings) -> PersonDetector.
+_DETECTORS: dict = {}
+
+
+@dataclass
+class PersonPose:
+    """One person of a photo and their pose.
+
+    Attributes
+    ----------
+    detection : Detection, the box the detector found (the person's own box) and its score
+    drawn_box : (x, y, w, h), that box enlarged as a user would draw it, handed to GrabCut
+    run : MatchRun of the box query
+    """
+
+    detection: Detection
+    drawn_box: tuple[float, float, float, float]
+    run: MatchRun
+
+
+@dataclass
+class PeopleRun:
+    """Everyone found in one photo.
+
+    Attributes
+    ----------
+    name : str, what the photo is called in reports
+    image : (H, W, 3) uint8
+    people : PersonPose each, best detection first; never empty
+    detections : int, people the detector found before ``max_people`` capped them
+    timings : seconds: ``detect`` (learning the detector excluded), ``train`` (0 when cached),
+        ``poses``, ``total``
+    """
+
+    name: str
+    image: np.ndarray
+    people: list[PersonPose]
+    detections: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def exemplar_boxes(library, exemplar_ids: list[int]):
+    """The exemplars' images and person boxes (the given silhouette's box, else the stored
+    box), at most ``MAX_TRAINING_EXEMPLARS`` evenly spaced by id.
+
+    Returns
+    -------
+    images : list of (H, W, 3) uint8
+    boxes : list of (x, y, w, h)
+    """
+    ids = sorted(exemplar_ids)
+    step = max(1, -(-len(ids) // MAX_TRAINING_EXEMPLARS))
+    infos = library.list(ids=ids[::step])
+    images, boxes = [], []
+    for info in infos:
+        box = None
+        if not info.mask_estimated:
+            box = mask_bbox(library.load_mask(info))
+        images.append(library.load_image(info))
+        boxes.append(tuple(float(v) for v in (box if box is not None else info.bbox)))
+    return images, boxes
+
+
+def person_detector(
+    library, exemplar_ids: list[int], params: DetectParams = DetectParams()
+) -> PersonDetector:
+    """The person detector learnt from these exemplars (kept for the next call).
+
+    Raises
+    ------
+    InputError
+        Fewer than two exemplars.
+    """
+    # Keyed by the database's folder, not the Library object, so the commands of one process
+    # (a batch, the tests) learn it once; an exemplar's image and box never change under its id.
+    key = (str(library.db.root), library.db.url, tuple(sorted(exemplar_ids)), params)
+    det = _DETECTORS.get(key)
+    if det is None:
+        images, boxes = exemplar_boxes(library, exemplar_ids)
+        det = train_detector(images, boxes, params)
+        _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up
+        _DETECTORS[key] = det
+    return det
+
+
+def find_people(
+    image: np.ndarray,
+    detector: PersonDetector,
+    *,
+    max_people: int = MAX_PEOPLE,
+    threshold: float | None = None,
+) -> tuple[list[Detection], int]:
+    """The best ``max_people`` detections in a photo, and how many there were.
+
+    Raises
+    ------
+    InputError
+        ``max_people`` below 1.
+    """
+    if max_people < 1:
+        raise InputError(f"max_people must be at least 1, got {max_people}")
+    found = detector.detect(image, threshold)
+    return found[:max_people], len(found)
+
+
+def estimate_people(
+    matcher: Matcher,
+    image: np.ndarray,
+    exemplar_ids: list[int],
+    skeleton: Skeleton,
+    *,
+    name: str = "query",
+    detector: PersonDetector | None = None,
+    max_people: int = MAX_PEOPLE,
+    threshold: float | None = None,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> PeopleRun:
+    """Every person the detector finds in a photo, each posed from its box.
+
+    Parameters
+    ----------
+    matcher : Matcher
+    image : (H, W, 3) uint8 RGB
+    exemplar_ids : the candidates; they also teach the detector unless ``detector`` is given
+    skeleton : their template
+    name : what the photo is called in reports
+    detector : PersonDetector, or None to learn (or reuse) the candidates'
+    max_people : at most so many people are posed, best detections first
+    threshold : detection score to pass (None: the detector's default)
+    seed : as in :func:`gbdb.pipeline.estimate_pose`
+    progress : called with (done, total) over all the people's full matches
+
+    Returns
+    -------
+    PeopleRun
+
+    Raises
+    ------
+    NoPersonError
+        Nobody was found: no pose is placed at random.
+    InputError
+        As :func:`gbdb.pipeline.estimate_pose`, for a person whose box has no edges.
+    """
+    t0 = time.perf_counter()
+    if detector is None:
+        detector = person_detector(matcher.library, exemplar_ids)
+    t1 = time.perf_counter()
+    found, n = find_people(image, detector, max_people=max_people, threshold=threshold)
+    t2 = time.perf_counter()
+    if not found:
+        raise NoPersonError(f"{name}: no person found")
+    margin = matcher.params.segmentation.box_margin
+    people = []
+    for k, det in enumerate(found):
+        step = None
+        if progress is not None:
+
+            def step(done: int, total: int, k: int = k) -> None:
+                progress(k * total + done, len(found) * total)
+
+        box = drawn_box(det.box, margin)
+        run = estimate_pose(
+            matcher, image, exemplar_ids, skeleton, name=name, bbox=box, seed=seed, progress=step
+        )
+        people.append(PersonPose(det, box, run))
+    t3 = time.perf_counter()
+    return PeopleRun(
+        name=name,
+        image=image,
+        people=people,
+        detections=n,
+        timings={"train": t1 - t0, "detect": t2 - t1, "poses": t3 - t2, "total": t3 - t0},
+    )
