@@ -30,7 +30,7 @@ from gbdb.cli.common import (
     split_names,
 )
 
-from gbdb.errors import GbdbError, InputError, NotFoundError
+from gbdb.errors import GbdbError, InputError, NoPersonError, NotFoundError
 
 
 def register(app: typer.Typer) -> None:
@@ -130,12 +130,23 @@ def match(
     ] = None,
     refine: RefineOption = None,
     seed: Annotated[int, typer.Option(metavar="N", help="Seed of the sampling and RANSAC.")] = 0,
+    max_people: Annotated[
+        int,
+        typer.Option(
+            "--max-people",
+            metavar="N",
+            help="With no --mask, --background or --bbox the person detector finds the people "
+            "in the photo: pose at most this many, best detections first.",
+        ),
+    ] = 10,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.
 
     Prints which foreground was used, the best exemplar and its cost, each joint's position
-    and confidence, and the runners-up. With --results (several images, or --coco) writes COCO
-    keypoint results instead, one per person.
+    and confidence, and the runners-up. A photo with no --mask, --background or --bbox is
+    searched for people first (a detector learnt from the exemplars), and each one found is
+    posed from its box; a photo with nobody in it exits with 1. With --results (several
+    images, or --coco) writes COCO keypoint results instead, one per person.
 
     \b
     Example: gbdb match me.png --mask me-mask.png --out pose.png --explain why.png
@@ -152,6 +163,8 @@ def match(
         raise typer.BadParameter("must be at least 1", param_hint="--workers")
     if runners_up < 0:
         raise typer.BadParameter("must be at least 0", param_hint="--runners-up")
+    if max_people < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--max-people")
     batch = coco is not None or len(images) > 1 or results is not None
     if coco is not None and images:
         raise typer.BadParameter("give query images or --coco, not both")
@@ -184,7 +197,7 @@ def match(
     ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     with Matcher(library, params, workers=workers) as matcher:
-        job = _Job(matcher, ids, skeleton, seed, mask_threshold)
+        job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people)
         if batch:
             queries = (
                 coco_queries(coco, images_dir=images_root)
@@ -285,6 +298,7 @@ class _Job:
     skeleton: object
     seed: int
     mask_threshold: int | None = None
+    max_people: int = 10
 
     def mask(self, query, shape: tuple[int, ...]):
         """A batch query's silhouette, its mask file read with ``--mask-threshold`` if given."""
@@ -316,6 +330,28 @@ class _Job:
             if bar is not None:
                 bar.close()
 
+    def people(self, image, name, progress: bool = False):
+        """Everyone the person detector finds in a photo, each posed from their box.
+
+        Raises NoPersonError when it finds nobody."""
+        from gbdb.pipeline.people import estimate_people
+
+        bar = StderrProgress("matching") if progress else None
+        try:
+            return estimate_people(
+                self.matcher,
+                image,
+                self.ids,
+                self.skeleton,
+                name=name,
+                max_people=self.max_people,
+                seed=self.seed,
+                progress=bar,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+
 
 def _single(
     job: _Job, image_path, mask, background, box, runners_up, as_json, out, explain
@@ -333,6 +369,9 @@ def _single(
         imageio.box_in_image(box, image.shape)
     m = imageio.load_mask(mask, image.shape[:2], job.mask_threshold) if mask is not None else None
     plate = imageio.load_image(background) if background is not None else None
+    if m is None and plate is None and box is None:
+        _photo_alone(job, image, image_path, runners_up, as_json, out, explain)
+        return
     run = job.run(image, str(image_path), progress=True, mask=m, background=plate, bbox=box)
     doc = match_document(run, top_n=runners_up)
     if out is not None:
@@ -349,9 +388,46 @@ def _single(
         typer.echo(f"wrote {explain}" if run.best is not None else "nothing to explain: no match")
 
 
+def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain) -> None:
+    """A photo with no foreground: find the people, pose each, report them all."""
+    from gbdb.cli.match_text import format_people
+
+    from gbdb import draw
+    from gbdb.formats.match_document import no_person_document, people_document
+    from gbdb.pipeline.pictures import explain_picture, people_picture
+
+    try:
+        people = job.people(image, str(image_path), progress=True)
+    except NoPersonError:
+        if as_json:
+            size = (image.shape[1], image.shape[0])
+            typer.echo(json.dumps(no_person_document(str(image_path), size, job.skeleton.name)))
+        raise
+    doc = people_document(people, top_n=runners_up)
+    first = people.people[0]
+    if out is not None:
+        draw.save_png(out, people_picture(people))
+    if explain is not None and first.run.best is not None:
+        draw.save_png(explain, explain_picture(first.run, job.matcher, detection=first.detection))
+    if as_json:
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    typer.echo(format_people(doc))
+    if out is not None:
+        typer.echo(f"wrote {out}")
+    if explain is not None:
+        typer.echo(f"wrote {explain}" if first.run.best is not None else "nothing to explain")
+
+
 def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None:
     from gbdb import imageio
-    from gbdb.formats.match_document import coco_result, match_document
+    from gbdb.formats.match_document import (
+        coco_people_results,
+        coco_result,
+        match_document,
+        no_person_document,
+        people_document,
+    )
 
     plate = imageio.load_image(background) if background is not None else None
     entries, docs, skipped = [], [], []
@@ -361,6 +437,23 @@ def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None
         for n, q in enumerate(queries):
             try:
                 image = imageio.load_image(q.image_file)
+                alone = q.bbox is None and q.mask_file is None and q.segmentation is None
+                if alone and (plate is None or not q.uses_plate):
+                    # Nothing says where the person is: the detector finds everyone.
+                    try:
+                        people = job.people(image, q.name)
+                    except NoPersonError:
+                        skipped.append((q.name, "no person found"))
+                        if as_json:
+                            size = (image.shape[1], image.shape[0])
+                            docs.append(no_person_document(q.name, size, job.skeleton.name))
+                        bar(n + 1, len(queries))
+                        continue
+                    entries += coco_people_results(people, q.image_id)
+                    if as_json:
+                        docs.append(people_document(people, top_n=0))
+                    bar(n + 1, len(queries))
+                    continue
                 run = job.run(
                     image,
                     q.name,

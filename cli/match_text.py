@@ -6,6 +6,7 @@ FOREGROUND_TEXT = {
     "mask": "the given mask",
     "background": "background subtraction against the given plate",
     "box": "GrabCut from the given box",
+    "detect": "found by the person detector, then GrabCut from its box",
     "none": "none (the whole image is searched; give --mask, --background or --bbox for better "
     "results)",
 }
@@ -64,4 +65,38 @@ def format_match(doc: dict) -> str:
     lines.append(
         f"time: {t['total']:.0f} ms (query {t['query']:.0f} ms, ranking {t['ranking']:.0f} ms)"
     )
+    return "\n".join(lines)
+
+
+def format_people(doc: dict) -> str:
+    """The text report of a photo whose people the detector found.
+
+    One person reads as a single match with a line for the box found; several get one joints
+    table each after the first person's full report.
+    """
+    people = doc["people"]
+    first = people[0]
+    found = doc.get("people_found", len(people))
+    box = ", ".join(f"{v:.0f}" for v in first["box"])
+    head = format_match(doc)
+    more = f" of {found} found" if found > len(people) else ""
+    if len(people) == 1:
+        note = f"person found: box {box} (x, y, w, h), detection score {first['score']:.2f}"
+        return head.replace("\nexemplars:", f"\n{note}\nexemplars:", 1)
+    lines = [f"{len(people)} people posed{more}, best detection first", head]
+    for k, p in enumerate(people[1:], start=2):
+        box = ", ".join(f"{v:.0f}" for v in p["box"])
+        lines.append(f"person {k}: box {box}, detection score {p['score']:.2f}")
+        if p["joints"] is None:
+            lines.append("  no exemplar could be matched")
+            continue
+        width = max(len(n) for n in p["joints"])
+        for name, j in p["joints"].items():
+            if j["x"] is None:
+                lines.append(f"  {name:<{width}} {'-':>8} {'-':>8}")
+            else:
+                lines.append(
+                    f"  {name:<{width}} {j['x']:>8.1f} {j['y']:>8.1f}  {j['confidence']:.2f}"
+                )
+    lines[1] = "person 1:\n" + lines[1]
     return "\n".join(lines)

@@ -59,6 +59,7 @@ def draw_skeleton(
     limb_colour=GREEN,
     sides: bool = False,
     scale: int = 2,
+    thickness: int | None = None,
 ) -> np.ndarray:
     """Joints as dots and limbs as lines over the image (NaN joints are skipped).
 
@@ -68,6 +69,7 @@ def draw_skeleton(
     joints_xy : (J, 2) float, template order
     sides : colour the two sides of each left/right pair differently instead of one limb colour
     scale : the picture is enlarged by this factor so thin lines stay readable.
+    thickness : of the lines (default ``scale``), for drawing on a picture already enlarged
 
     Returns
     -------
@@ -78,7 +80,7 @@ def draw_skeleton(
     side_of = {}
     for a, b in skeleton.joint_pairs:
         side_of[a], side_of[b] = SIDE_A, SIDE_B
-    thick = max(1, scale)
+    thick = max(1, scale if thickness is None else thickness)
     for a, b in skeleton.edges:
         pa, pb = xy[skeleton.joint_index(a)], xy[skeleton.joint_index(b)]
         if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
@@ -170,10 +172,9 @@ def _text(canvas: np.ndarray, text: str, at: tuple[int, int], colour, scale: flo
 LEGEND_HEIGHT = 22
 
 
-def _legend(canvas: np.ndarray) -> np.ndarray:
-    """The canvas with a strip below saying what each mark means."""
-    strip = np.full((LEGEND_HEIGHT, canvas.shape[1], 3), 255, np.uint8)
-    y, x = LEGEND_HEIGHT // 2, 6
+def _legend(canvas: np.ndarray, person: bool = False) -> np.ndarray:
+    """The canvas with a strip below saying what each mark means (with ``person``, also the
+    person's box and the silhouette used)."""
     items = [
         ("line", GREEN, "inlier match"),
         (
@@ -186,6 +187,39 @@ def _legend(canvas: np.ndarray) -> np.ndarray:
         ("line", SKELETON_COLOUR, "skeleton (query: the estimate)"),
         ("text", (200, 0, 200), "part rotation, degrees"),
     ]
+    if person:
+        items += PERSON_LEGEND
+    return legend_strip(canvas, items)
+
+
+#: Colours of a person's box (with its detection score) and of the silhouette actually used.
+BOX_COLOUR = (255, 0, 180)
+OUTLINE_COLOUR = (0, 200, 230)
+PERSON_LEGEND = [
+    ("line", BOX_COLOUR, "person box (detection score)"),
+    ("line", OUTLINE_COLOUR, "silhouette used"),
+]
+
+
+def legend_strip(canvas: np.ndarray, items) -> np.ndarray:
+    """The canvas with a strip below, one mark and label per item ``(kind, colour, label)``;
+    kind is ``line``, ``dot`` or ``text``. Items that do not fit start a new row."""
+    rows: list[list] = [[]]
+    x = 6
+    for item in items:
+        width = 48 + cv2.getTextSize(item[2], cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
+        if x + width > canvas.shape[1] and rows[-1]:
+            rows.append([])
+            x = 6
+        rows[-1].append(item)
+        x += width
+    strips = [_legend_row(canvas.shape[1], row) for row in rows]
+    return np.concatenate([canvas, *strips], axis=0)
+
+
+def _legend_row(width: int, items) -> np.ndarray:
+    strip = np.full((LEGEND_HEIGHT, width, 3), 255, np.uint8)
+    y, x = LEGEND_HEIGHT // 2, 6
     for kind, colour, label in items:
         if kind == "line":
             cv2.line(strip, (x, y), (x + 16, y), colour, 2, cv2.LINE_AA)
@@ -198,7 +232,79 @@ def _legend(canvas: np.ndarray) -> np.ndarray:
             x += 28
         cv2.putText(strip, label, (x, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
         x += cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0] + 14
-    return np.concatenate([canvas, strip], axis=0)
+    return strip
+
+
+def draw_person(
+    canvas: np.ndarray,
+    *,
+    box: tuple[float, float, float, float] | None = None,
+    text: str | None = None,
+    outline: np.ndarray | None = None,
+    scale: int = 1,
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> None:
+    """Draw a person's box (with ``text`` above it) and the outline of a silhouette, in place.
+
+    Parameters
+    ----------
+    canvas : (H', W', 3) uint8, the picture (the image enlarged ``scale`` times, placed at
+        ``offset``)
+    box : (x, y, w, h) in the image's pixels, or None
+    text : written at the box's top-left corner (the detection score)
+    outline : (H, W) bool silhouette in the image's pixels, or None
+    """
+    ox, oy = offset
+    if outline is not None and outline.any():
+        big = cv2.resize(
+            outline.astype(np.uint8), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST
+        )
+        contours, _ = cv2.findContours(big, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        shifted = [c + np.array([[int(ox), int(oy)]]) for c in contours]
+        cv2.drawContours(canvas, shifted, -1, OUTLINE_COLOUR, max(1, scale // 2 + 1), cv2.LINE_AA)
+    if box is not None:
+        x, y, w, h = (float(v) * scale for v in box)
+        p0 = _pt((x + ox + 0.5, y + oy + 0.5))
+        p1 = _pt((x + w + ox - 0.5, y + h + oy - 0.5))
+        cv2.rectangle(canvas, p0, p1, BOX_COLOUR, max(1, scale), cv2.LINE_AA)
+        if text:
+            _text(canvas, text, (p0[0] + 2, p0[1] - 4), BOX_COLOUR)
+
+
+def draw_people(
+    image: np.ndarray,
+    people: list[dict],
+    skeleton: Skeleton,
+    *,
+    scale: int = 2,
+    legend: bool = True,
+) -> np.ndarray:
+    """Everyone's skeleton, box and silhouette over one photo (``gbdb match --out``).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    people : dicts with ``joints`` ((J, 2) float, NaN where absent), and optionally ``box``,
+        ``text`` and ``outline`` as in :func:`draw_person`
+    skeleton : Skeleton
+    legend : add the strip saying what the box and the outline are
+
+    Returns
+    -------
+    (H * scale + legend strips, W * scale, 3) uint8
+    """
+    big = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    for p in people:
+        draw_person(
+            big, box=p.get("box"), text=p.get("text"), outline=p.get("outline"), scale=scale
+        )
+    for p in people:
+        big = draw_skeleton(
+            big, np.asarray(p["joints"], float) * scale, skeleton, scale=1, thickness=scale
+        )
+    if not legend:
+        return big
+    return legend_strip(big, [("line", GREEN, "limbs"), ("dot", RED, "joints"), *PERSON_LEGEND])
 
 
 def explain_picture(
@@ -215,6 +321,9 @@ def explain_picture(
     captions: tuple[str, str] = ("exemplar", "query"),
     scale: int = 2,
     max_lines: int = EXPLAIN_LINES,
+    query_box: tuple[float, float, float, float] | None = None,
+    box_text: str | None = None,
+    query_outline: np.ndarray | None = None,
 ) -> np.ndarray:
     """Exemplar and query side by side with the correspondences of a match (the paper's Fig. 3).
 
@@ -236,6 +345,8 @@ def explain_picture(
     captions : the two titles
     scale : enlargement of both images, so points and text stay readable
     max_lines : correspondences drawn as lines
+    query_box, box_text : the person's box in the query (and its detection score), drawn
+    query_outline : (H2, W2) bool, the query silhouette actually used, drawn as its outline
 
     Returns
     -------
@@ -260,6 +371,16 @@ def explain_picture(
         captions=captions,
     )
     offset_x = scale * exemplar_image.shape[1] + 10
+    person = query_box is not None or query_outline is not None
+    if person:
+        draw_person(
+            canvas,
+            box=query_box,
+            text=box_text,
+            outline=query_outline,
+            scale=scale,
+            offset=(offset_x, 20),
+        )
     placed: list[tuple[float, float]] = []
     for part_name, theta in (part_rotations or {}).items():
         if part_name not in skeleton.part_names or abs(math.degrees(theta)) < 0.5:
@@ -276,7 +397,7 @@ def explain_picture(
         placed.append((cx, cy))
         text = f"{part_name} {math.degrees(theta):+.0f} deg"
         _text(canvas, text, (int(cx + offset_x + 6), int(cy + 20)), (200, 0, 200))
-    return _legend(canvas)
+    return _legend(canvas, person)
 
 
 def save_png(path, image: np.ndarray) -> None:

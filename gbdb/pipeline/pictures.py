@@ -7,6 +7,7 @@ import numpy as np
 from gbdb import draw
 from gbdb.errors import InputError
 from gbdb.pipeline.matcher import Matcher, MatchRun
+from gbdb.pipeline.people import PeopleRun
 
 
 def result_picture(run: MatchRun, scale: int = 2) -> np.ndarray:
@@ -27,14 +28,38 @@ def estimate_joints(run: MatchRun) -> np.ndarray:
     return run.estimate.joints
 
 
-def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2) -> np.ndarray:
-    """The best match's exemplar beside the query, with its correspondences and the estimate.
+def people_picture(people: PeopleRun, scale: int = 2) -> np.ndarray:
+    """The photo with everyone found: each person's box and detection score, the silhouette
+    GrabCut made from it, and the estimated skeleton, with a legend below.
+
+    Returns
+    -------
+    (H * scale + legend, W * scale, 3) uint8
+    """
+    drawn = [
+        {
+            "joints": estimate_joints(p.run),
+            "box": p.detection.box,
+            "text": f"{p.detection.score:.2f}",
+            "outline": p.run.query.mask if p.run.query.mask is not None else None,
+        }
+        for p in people.people
+    ]
+    skeleton = people.people[0].run.skeleton
+    return draw.draw_people(people.image, drawn, skeleton, scale=scale)
+
+
+def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2, detection=None) -> np.ndarray:
+    """The best match's exemplar beside the query, with its correspondences and the estimate;
+    the query side also shows the silhouette used and, for a person the detector found, the
+    box and its score.
 
     Parameters
     ----------
     run : MatchRun
     matcher : the Matcher that ranked ``run`` (its library and exemplar loader)
     scale : enlargement of both images
+    detection : gbdb.segmentation.detect.Detection that found the person, or None
 
     Raises
     ------
@@ -66,4 +91,7 @@ def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2) -> np.ndarr
             f"query: score {best.score:.3f}, {int(np.sum(best.inliers))}/{n} inliers",
         ),
         scale=scale,
+        query_box=None if detection is None else detection.box,
+        box_text=None if detection is None else f"{detection.score:.2f}",
+        query_outline=run.query.mask,
     )

@@ -110,6 +110,8 @@ def test_empty_foreground_and_no_edges_say_so(capsys, demo_db, tmp_path):
     flat = tmp_path / "flat.png"
     flat.write_bytes(encode_png(np.full(held.image.shape, 128, np.uint8)))
     code, _, err = run(capsys, "match", flat, "--db", root / "db", *FAST)
+    assert code == 1 and "no person found" in err  # alone, a photo is searched for people
+    code, _, err = run(capsys, "match", flat, "--bbox", "20,20,100,200", "--db", root / "db", *FAST)
     assert code == 1 and "no edges" in err
     # A background plate identical to the query leaves nothing in front of it.
     code, _, err = run(

@@ -1,0 +1,170 @@
+"""Finding people in a photo alone: the detector's pieces, synthetic walkers found (several in
+one photo, nobody in an empty one), the multi-person pipeline and its error for an empty photo,
+and the detector's recall on a slice of TUD."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gbdb import synth
+from gbdb.errors import InputError, NoPersonError
+from gbdb.segmentation.detect import (
+    CELL,
+    Detection,
+    _mirrored,
+    block_features,
+    box_iou,
+    cell_histograms,
+    non_maximum_suppression,
+    person_window,
+    train_detector,
+    window_person,
+)
+
+#: Walkers the synthetic detector learns from, and the photo of two others it searches.
+N_TRAIN = 24
+
+
+def two_walkers(seed: int = 11):
+    """A photo of two walkers side by side (held out from every detector here), and their
+    silhouettes' boxes."""
+    a, b = synth.make_walkers(2, rng=seed)
+    photo = np.concatenate([a.image, b.image], axis=1)
+    w = a.image.shape[1]
+    return photo, [a.bbox, (b.bbox[0] + w, *b.bbox[1:])]
+
+
+def empty_photo(seed: int = 5) -> np.ndarray:
+    """The synthetic figures' cluttered background, with nobody on it."""
+    rng = np.random.default_rng(seed)
+    return synth._background(rng, (320, 480), "clutter", 200.0).clip(0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def walker_detector():
+    walkers = synth.make_walkers(N_TRAIN, rng=3)
+    return train_detector([f.image for f in walkers], [f.bbox for f in walkers])
+
+
+def test_mirrored_blocks_are_the_blocks_of_the_mirror_image():
+    rng = np.random.default_rng(0)
+    img = (rng.random((6 * CELL, 5 * CELL, 3)) * 255).astype(np.uint8)
+    img = np.ascontiguousarray(np.repeat(np.repeat(img[::4, ::4], 4, 0), 4, 1))  # some structure
+    blocks = block_features(cell_histograms(img))
+    flipped = block_features(cell_histograms(np.ascontiguousarray(img[:, ::-1])))
+    assert blocks.shape == (5, 4, 36)
+    np.testing.assert_allclose(_mirrored(blocks), flipped, atol=1e-5)
+    assert not np.allclose(blocks, flipped, atol=1e-3)  # the image is not symmetric itself
+
+
+def test_a_window_and_its_person_are_inverse():
+    box = (30.0, 40.0, 50.0, 120.0)
+    for aspect in (0.3, 0.42, 1.5):
+        back = window_person(person_window(box, aspect), aspect)
+        # The window keeps the box's centre and its height (or its width where it is wider).
+        assert back[0] + back[2] / 2 == pytest.approx(55.0)
+        assert back[1] + back[3] / 2 == pytest.approx(100.0)
+        assert back[3] == pytest.approx(max(120.0, 50.0 / aspect))
+
+
+def test_non_maximum_suppression_keeps_the_best_of_overlapping_boxes():
+    a = Detection((0.0, 0.0, 40.0, 100.0), 2.0, 0)
+    shifted = Detection((5.0, 5.0, 40.0, 100.0), 1.0, 0)
+    legs = Detection((5.0, 50.0, 30.0, 50.0), 1.5, 0)  # inside the better box
+    other = Detection((200.0, 0.0, 40.0, 100.0), 0.5, 0)
+    kept = non_maximum_suppression([shifted, other, legs, a], overlap=0.4)
+    assert kept == [a, other]
+    assert box_iou(a.box, a.box) == pytest.approx(1.0)
+
+
+def test_learning_needs_exemplars():
+    img = np.zeros((64, 64, 3), np.uint8)
+    with pytest.raises(InputError, match="at least two"):
+        train_detector([img], [(1.0, 1.0, 20.0, 50.0)])
+
+
+def test_two_walkers_are_found_and_an_empty_photo_has_nobody(walker_detector):
+    photo, truth = two_walkers()
+    found = walker_detector.detect(photo)
+    assert len(found) >= 2
+    # Each walker is found, by a different detection, and the best two are the walkers.
+    best = found[:2]
+    for box in truth:
+        assert max(box_iou(d.box, box) for d in best) >= 0.5
+    assert all(d.score > walker_detector.params.threshold for d in found)
+    assert walker_detector.detect(empty_photo()) == []
+
+
+@pytest.fixture(scope="module")
+def walker_library(tmp_path_factory):
+    from gbdb.demo import build_demo_database
+
+    lib, _, _ = build_demo_database(tmp_path_factory.mktemp("people") / "db", n=N_TRAIN)
+    yield lib
+    lib.db.dispose()
+
+
+def test_everyone_found_is_posed_and_nobody_is_an_error(walker_library):
+    from gbdb.params import override
+    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline.people import estimate_people
+
+    lib = walker_library
+    params = override(settings_for("match"), match__refine__mode="none")
+    ids = [i.id for i in lib.list() if i.labelled]
+    skeleton = lib.skeleton(lib.list()[0].template)
+    photo, truth = two_walkers()
+    with Matcher(lib, params) as matcher:
+        run = estimate_people(matcher, photo, ids, skeleton, name="two.png")
+        assert len(run.people) == 2 and run.detections >= 2
+        by_x = sorted(run.people, key=lambda p: p.detection.box[0])
+        for p, box in zip(by_x, truth, strict=True):
+            assert box_iou(p.detection.box, box) >= 0.5
+            # The box handed to GrabCut is the detection drawn 10 % larger each side.
+            assert p.drawn_box[2] == pytest.approx(1.2 * p.detection.box[2])
+            assert p.run.query.foreground == "box"
+            joints = p.run.estimate.joints
+            inside = (joints[:, 0] > box[0] - 20) & (joints[:, 0] < box[0] + box[2] + 20)
+            assert inside.mean() > 0.8  # each person's pose is on that person
+        one = estimate_people(matcher, photo, ids, skeleton, max_people=1)
+        assert len(one.people) == 1
+        assert one.people[0].detection == run.people[0].detection
+        with pytest.raises(NoPersonError, match="no person found"):
+            estimate_people(matcher, empty_photo(), ids, skeleton, name="empty.png")
+
+
+@pytest.mark.slow
+def test_detector_finds_the_person_on_a_slice_of_tud(shared_data):
+    """Learnt from a quarter of the tud-dev photos outside tud-arms' sequences, searched on 20
+    tud-arms photos: the best detection is the person (the threshold's calibration depends on
+    how many exemplars teach the detector; benchmarks/bench_detect.py measures it)."""
+    import json
+
+    from PIL import Image
+
+    def load(name):
+        doc = json.loads((shared_data / "tud" / name).read_text())
+        anns = {a["image_id"]: a for a in doc["annotations"]}
+        out = []
+        for im in doc["images"]:
+            a = anns.get(im["id"])
+            if a is None or not a.get("mask_file"):
+                continue
+            img = np.asarray(Image.open(shared_data / "tud" / im["file_name"]).convert("RGB"))
+            m = np.asarray(Image.open(shared_data / "tud" / a["mask_file"]).convert("L")) > 127
+            ys, xs = np.nonzero(m)
+            box = (xs.min(), ys.min(), xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min())
+            out.append((im["sequence"], img, tuple(float(v) for v in box)))
+        return out
+
+    arms = load("tud-arms.json")
+    arms_seqs = {s for s, _, _ in arms}
+    train = [x for x in load("tud-dev.json") if x[0] not in arms_seqs][::4]
+    det = train_detector([i for _, i, _ in train], [b for _, _, b in train])
+    test = arms[::5]
+    found = 0
+    for _, img, box in test:
+        best = det.detect(img, threshold=-np.inf)[:1]
+        found += bool(best) and box_iou(best[0].box, box) >= 0.5
+    assert found / len(test) >= 0.8
