@@ -746,8 +746,9 @@ def coco_queries(path, images_dir=None) -> list[BatchQuery]:
     """One batch query per person annotation of a COCO file (images without one: the image).
 
     The silhouette is the annotation's ``mask_file``, else its ``segmentation``, else GrabCut
-    from its ``bbox``; an image without annotations is searched whole. Image and mask files are
-    read under ``images_dir``, else the COCO file's folder, as in :func:`import_coco`.
+    from its ``bbox``; an image without annotations is searched for people (``gbdb match``).
+    Image and mask files are read under ``images_dir``, else the COCO file's folder, as in
+    :func:`import_coco`.
 
     Raises
     ------
