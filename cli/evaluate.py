@@ -62,7 +62,8 @@ def evaluate_command(
         typer.Option(
             metavar="KIND",
             help="Query foreground: mask (the stored silhouette), box (GrabCut from the "
-            "person's box enlarged by 10 %) or none.",
+            "person's box enlarged by 10 %), detect (the photo alone: the person detector, "
+            "learnt from the other sequences' exemplars, finds the box) or none.",
         ),
     ] = "mask",
     workers: WorkersOption = DEFAULT_WORKERS,

@@ -24,14 +24,17 @@ from gbdb.errors import InputError
 from gbdb.joints import joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, prepare_query, settings_for
+from gbdb.pipeline.people import person_detector
+from gbdb.segmentation.detect import box_iou
 from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
 #: Query foregrounds of the protocol: the stored silhouette, GrabCut from the person's box
 #: enlarged by ``SegmentationParams.box_margin`` on each side (``drawn_box``, the box a
-#: user would draw), or none.
-FOREGROUNDS = ("mask", "box", "none")
+#: user would draw), the photo alone (``detect``: the person detector learnt from the
+#: exemplars outside the query's sequence finds the box), or none.
+FOREGROUNDS = ("mask", "box", "detect", "none")
 
 
 @dataclass(frozen=True)
@@ -236,6 +239,28 @@ def score_joints(
     return err, False
 
 
+def seq_key(info) -> str:
+    """A query's sequence, or the image itself when it has none."""
+    return info.sequence if info.sequence is not None else f"image:{info.id}"
+
+
+def detected_person(detector, image: np.ndarray, box):
+    """The detection that stands for the labelled person in ``box``: the best-scoring one that
+    overlaps it at IoU >= 0.5, else the best-scoring one of all (a person the detector missed
+    is scored by the pose it would have given, never dropped), else the best window below the
+    threshold (a photo with no detection at all still gets a pose to score)."""
+    found = detector.detect(image)
+    hits = [d for d in found if box_iou(d.box, box) >= 0.5]
+    if hits:
+        return hits[0]
+    if found:
+        return found[0]
+    anything = detector.detect(image, threshold=-np.inf)
+    if not anything:
+        raise InputError("the photo is too small for the person detector's windows")
+    return anything[0]
+
+
 def person_height(info, mask: np.ndarray) -> float:
     """The box height: the silhouette's (given ones), else the annotation's box."""
     if not info.mask_estimated:
@@ -276,6 +301,7 @@ def evaluate(
         templates = [cfg.template]
     byid = {i.id: i for i in infos}
     normalised: dict[int, tuple | None] = {}  # exemplars' normalised silhouettes, read once
+    detectors: dict[str, object] = {}  # --foreground detect: one per query sequence
     if len(templates) > 1:
         raise InputError(
             f"exemplars of several templates ({', '.join(templates)}); evaluate one "
@@ -317,6 +343,20 @@ def evaluate(
             try:
                 if cfg.foreground == "mask":
                     query = prepare_query(image, mask=mask, params=params)
+                elif cfg.foreground == "detect":
+                    box = mask_bbox(mask) if not q.mask_estimated else q.bbox
+                    key = seq_key(q)
+                    if key not in detectors:
+                        others = [c.id for c in infos if seq_key(c) != key]
+                        detectors[key] = person_detector(library, others)
+                    det = detected_person(detectors[key], image, box)
+                    box = drawn_box(det.box, params.segmentation.box_margin)
+                    # As for a box query: the prior of this query's exemplars, never itself.
+                    for e in ex_ids:
+                        if e not in normalised:
+                            normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
+                    prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
+                    query = prepare_query(image, bbox=box, params=params, prior=prior)
                 elif cfg.foreground == "box":
                     box = mask_bbox(mask) if not q.mask_estimated else q.bbox
                     # The shape prior comes from this query's exemplars only, never itself.

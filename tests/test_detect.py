@@ -168,3 +168,19 @@ def test_detector_finds_the_person_on_a_slice_of_tud(shared_data):
         best = det.detect(img, threshold=-np.inf)[:1]
         found += bool(best) and box_iou(best[0].box, box) >= 0.5
     assert found / len(test) >= 0.8
+
+
+def test_eval_of_photos_alone_scores_every_query(walker_library):
+    from gbdb.evaluate import EvalConfig, evaluate
+    from gbdb.params import override
+    from gbdb.pipeline import settings_for
+
+    params = override(settings_for("eval"), match__refine__mode="none")
+    cfg = EvalConfig(foreground="detect", max_queries=3, per_sequence=6, sequences=1)
+    report = evaluate(walker_library, cfg, params)
+    assert len(report.outcomes) == 3
+    for o in report.outcomes:
+        assert o.reason == "" and o.best_exemplar is not None
+        # The detector learnt from the other sequence found the walker: the pose is on them
+        # (a pose on the wrong spot is off by half the height and more).
+        assert np.nanmean(o.errors) < 0.25 * o.height  # loose: six exemplars, no refinement
