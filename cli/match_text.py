@@ -83,6 +83,7 @@ def format_people(doc: dict) -> str:
     if len(people) == 1:
         note = f"person found: box {box} (x, y, w, h), detection score {first['score']:.2f}"
         return head.replace("\nexemplars:", f"\n{note}\nexemplars:", 1)
+    box_1 = box
     lines = [f"{len(people)} people posed{more}, best detection first", head]
     for k, p in enumerate(people[1:], start=2):
         box = ", ".join(f"{v:.0f}" for v in p["box"])
@@ -98,5 +99,5 @@ def format_people(doc: dict) -> str:
                 lines.append(
                     f"  {name:<{width}} {j['x']:>8.1f} {j['y']:>8.1f}  {j['confidence']:.2f}"
                 )
-    lines[1] = "person 1:\n" + lines[1]
+    lines[1] = f"person 1: box {box_1}, detection score {first['score']:.2f}\n" + lines[1]
     return "\n".join(lines)

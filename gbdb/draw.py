@@ -197,7 +197,7 @@ BOX_COLOUR = (255, 0, 180)
 OUTLINE_COLOUR = (0, 200, 230)
 PERSON_LEGEND = [
     ("line", BOX_COLOUR, "person box (detection score)"),
-    ("line", OUTLINE_COLOUR, "silhouette used"),
+    ("line", OUTLINE_COLOUR, "silhouette used (search area)"),
 ]
 
 
