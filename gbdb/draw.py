@@ -187,9 +187,9 @@ def _legend(canvas: np.ndarray, person: bool = False) -> np.ndarray:
         ("line", SKELETON_COLOUR, "skeleton (query: the estimate)"),
         ("text", (200, 0, 200), "part rotation, degrees"),
     ]
-    if person:
-        items += PERSON_LEGEND
-    return legend_strip(canvas, items)
+    if not person:
+        return legend_strip(canvas, items, wrap=False)
+    return legend_strip(canvas, items + PERSON_LEGEND)
 
 
 #: Colours of a person's box (with its detection score) and of the silhouette actually used.
@@ -201,18 +201,21 @@ PERSON_LEGEND = [
 ]
 
 
-def legend_strip(canvas: np.ndarray, items) -> np.ndarray:
+def legend_strip(canvas: np.ndarray, items, wrap: bool = True) -> np.ndarray:
     """The canvas with a strip below, one mark and label per item ``(kind, colour, label)``;
-    kind is ``line``, ``dot`` or ``text``. Items that do not fit start a new row."""
+    kind is ``line``, ``dot`` or ``text``. With ``wrap`` items that do not fit start a new row
+    (without, one row of ``LEGEND_HEIGHT``, cut at the canvas's edge)."""
     rows: list[list] = [[]]
     x = 6
-    for item in items:
+    for item in items if wrap else []:
         width = 48 + cv2.getTextSize(item[2], cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
         if x + width > canvas.shape[1] and rows[-1]:
             rows.append([])
             x = 6
         rows[-1].append(item)
         x += width
+    if not wrap:
+        rows = [list(items)]
     strips = [_legend_row(canvas.shape[1], row) for row in rows]
     return np.concatenate([canvas, *strips], axis=0)
 

@@ -9,8 +9,9 @@ windows of the exemplars' images away from the person are the negatives, and one
 hard negatives (the first model's best-scoring mistakes on those images) follows, as in their
 paper. The exemplars' boxes are grouped by aspect (tall walkers, square crouches, wide
 gymnasts) and each group gets its own window shape, like the components of Felzenszwalb et
-al. A detection's score is the linear model's margin; the calibrated default threshold is
-``DetectParams.threshold``.
+al. A detection's score is the linear model's margin shifted so that 0 is passed by a wrong
+window in only 5 % of the exemplars' photos (``DetectParams.calibration``); a window above
+``DetectParams.threshold`` is a person.
 
 Everything here is plain arrays: the pipeline (``gbdb.pipeline.people``) hands in the
 exemplars' images and boxes and caches the model.
@@ -53,7 +54,9 @@ class DetectParams:
 
     Attributes
     ----------
-    threshold : a window scoring above it is a person (the model's margin)
+    threshold : a window scoring above it is a person; scores are calibrated (below)
+    calibration : each model's scores are shifted so that 0 is passed by a window that is not
+        the person in only ``1 - calibration`` of its exemplars' photos
     min_height : the smallest person looked for, pixels of the photo (photos are enlarged so
         such a person fills a window), or ``min_fraction`` of the photo's height where that
         is less (a small photo is a crop around its person)
@@ -71,7 +74,8 @@ class DetectParams:
     regularisation : L2 weight of the linear models
     """
 
-    threshold: float = 0.75
+    threshold: float = 0.25
+    calibration: float = 0.95
     min_height: float = 80.0
     min_fraction: float = 0.35
     max_height: float = 1.25
@@ -448,8 +452,36 @@ def train_detector(
         if hard:
             neg += [window_features(images[i], win, cells) for i, win in hard]
             model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
-        models.append(model)
+        models.append(_calibrated(model, images, boxes, params))
     return PersonDetector(tuple(models), params)
+
+
+def _calibrated(model: WindowModel, images, boxes, params: DetectParams) -> WindowModel:
+    """The model with its bias moved so that a score of 0 is passed by a window that is not
+    the person in only ``1 - params.calibration`` of the exemplars' photos.
+
+    A linear model's margin depends on how many exemplars taught it and on its window shape (a
+    model learnt from 164 TUD exemplars scored the people of tud-arms far lower than one learnt
+    from 106), so the threshold is set on each model's own mistakes instead.
+    """
+    worst = []
+    step = max(1, -(-len(images) // params.hard_images))
+    for i in range(0, len(images), step):
+        found = scan(images[i], [model], params, threshold=-np.inf)
+        # Windows clear of the person: what an empty photo offers (a window half on the
+        # person is the suppression's business, not another person).
+        box = boxes[i]
+        wrong = [
+            d.score
+            for d in found
+            if box_iou(d.box, box) < 0.2 and max(_inside(d.box, box), _inside(box, d.box)) < 0.3
+        ]
+        worst.append(max(wrong, default=-np.inf))
+    worst = np.array(worst)
+    if not np.isfinite(worst).any():
+        return model
+    level = float(np.quantile(worst[np.isfinite(worst)], params.calibration))
+    return WindowModel(model.cells, model.aspect, model.weights, model.bias - level)
 
 
 def aspect_groups(aspects: np.ndarray, n: int) -> list[np.ndarray]:
