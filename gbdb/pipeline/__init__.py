@@ -8,7 +8,7 @@ demo, COCO import) goes through these functions, with the defaults of each use s
     image -> prepare_exemplar -> Library.add_exemplar (add_exemplar does both)
 """
 
-from gbdb.pipeline.exemplars import CurrentSource, ExemplarSource
+from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import (
     PreparedExemplar,
     add_exemplar,
@@ -22,6 +22,7 @@ from gbdb.pipeline.library import (
     set_labels,
     set_part_masks,
     shape_prior,
+    store_shapes,
 )
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.pipeline.query import prepare_query
@@ -29,7 +30,6 @@ from gbdb.pipeline.suggest import suggest_joints
 from gbdb.pipeline.uses import settings_for
 
 __all__ = [
-    "CurrentSource",
     "ExemplarSource",
     "MatchRun",
     "Matcher",
@@ -48,5 +48,6 @@ __all__ = [
     "set_part_masks",
     "settings_for",
     "shape_prior",
+    "store_shapes",
     "suggest_joints",
 ]

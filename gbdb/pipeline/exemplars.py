@@ -1,9 +1,11 @@
 """The one loader of exemplars for matching: from the library's catalog and files into the plain
 :class:`~gbdb.matching.match.Exemplar` the matcher works on, with a cache.
 
-Everything the matcher needs of an exemplar is read here, once: its features and parts, its
-silhouette's box, shape code and row middles, and (on the refinement's first request) the channel
-stack of its image for rotated descriptors. The matcher itself never opens a file.
+Everything the matcher needs of an exemplar is read here, once: its catalog entry (in bulk,
+:meth:`ExemplarSource.preload`), its features, parts and silhouette's shape (box, shape code,
+row middles) from its one descriptor file, and (on the refinement's first request) the channel
+stack of its image for rotated descriptors. No mask is decoded for a descriptor file that holds
+the shape (every file written since format 2). The matcher itself never opens a file.
 """
 
 from __future__ import annotations
@@ -14,11 +16,10 @@ import numpy as np
 
 from gbdb.features import ChannelStack, prepare_rotations
 from gbdb.joints import joints_array
-from gbdb.matching.centres import row_centres
 from gbdb.matching.match import Exemplar
 from gbdb.matching.retrieve import mirror_exemplar
 from gbdb.params import Params, descriptor_hash
-from gbdb.silhouette import mask_bbox, shape_code
+from gbdb.pipeline.library import silhouette_shape
 
 #: Exemplars kept (as stored and mirrored count apart); past it the cache starts afresh.
 EXEMPLAR_CACHE_SIZE = 4096
@@ -28,8 +29,18 @@ EXEMPLAR_CACHE_SIZE = 4096
 STACK_CACHE_SIZE = 32
 
 
+def stamp(info) -> tuple:
+    """What changes when an exemplar's catalog entry does: its version (every save of labels),
+    update time and current descriptor set. ``info``: ExemplarInfo or ExemplarSummary."""
+    return (info.version, info.updated_at, info.descriptor_row)
+
+
 class ExemplarSource:
     """Loads exemplars from a library for matching, with a cache (a worker keeps its own).
+
+    A cache kept between requests (the label page's suggestions, a pool's workers) forgets an
+    exemplar once its catalog entry changes (:meth:`sync`): loading the exemplars costs about
+    as much as matching them, and a match must never use joints older than the last save.
 
     Parameters
     ----------
@@ -40,8 +51,30 @@ class ExemplarSource:
         self.library = library
         self._cache: dict[tuple[int, bool], Exemplar] = {}
         self._infos: dict[int, object] = {}
+        self._stamps: dict[int, tuple] = {}
         self._skeletons: dict = {}
         self._stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
+
+    def sync(self, infos) -> None:
+        """Drop cached exemplars whose catalog entry changed since they were loaded.
+
+        Parameters
+        ----------
+        infos : iterable of ExemplarInfo or ExemplarSummary, fresh from the catalog
+        """
+        self.sync_stamps({info.id: stamp(info) for info in infos})
+
+    def sync_stamps(self, stamps: dict[int, tuple]) -> None:
+        """:meth:`sync` from stamps (:func:`stamp`) handed over by another process."""
+        for exemplar_id, new in stamps.items():
+            info = self._infos.get(exemplar_id)
+            old = self._stamps.get(exemplar_id, None if info is None else stamp(info))
+            if old is not None and old != new:
+                self.forget(exemplar_id)
+
+    def stamps(self, exemplar_ids) -> dict[int, tuple]:
+        """The stamps of the catalog entries the cache holds, for a worker's :meth:`sync_stamps`."""
+        return {e: stamp(self._infos[e]) for e in exemplar_ids if e in self._infos}
 
     def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar:
         """The exemplar as stored, or mirrored left-right.
@@ -66,24 +99,37 @@ class ExemplarSource:
         if len(self._cache) > EXEMPLAR_CACHE_SIZE:
             self._cache.clear()
             self._infos.clear()
+            self._stamps.clear()
         self._cache[key] = ex
         return ex
+
+    def preload(self, exemplar_ids) -> None:
+        """Read the catalog entries of the exemplars not cached yet in one query, so that
+        loading each of them needs none."""
+        todo = [i for i in dict.fromkeys(exemplar_ids) if i not in self._infos]
+        if todo:
+            for info in self.library.list(ids=todo):
+                self._infos[info.id] = info
 
     def forget(self, exemplar_id: int) -> None:
         """Drop an exemplar (both sides) from the cache, so the next ``get`` reads it afresh."""
         for mirrored in (False, True):
             self._cache.pop((exemplar_id, mirrored), None)
         self._infos.pop(exemplar_id, None)
+        self._stamps.pop(exemplar_id, None)
         for key in [k for k in self._stacks if k[0] == exemplar_id]:
             del self._stacks[key]
 
     def _load(self, exemplar_id: int) -> Exemplar:
-        info = self._infos[exemplar_id] = self.library.get(exemplar_id)
+        info = self._infos.get(exemplar_id)
+        if info is None:
+            info = self._infos[exemplar_id] = self.library.get(exemplar_id)
+        self._stamps[exemplar_id] = stamp(info)
         skel = self._skeletons.get(info.template) or self.library.skeleton(info.template)
         self._skeletons[info.template] = skel
-        feats, parts = self.library.load_features(info)
-        mask = self.library.load_mask(info)
-        box = mask_bbox(mask)
+        feats, parts, shape = self.library.load_ready(info)
+        if shape is None:  # a descriptor file from before shapes were stored
+            shape = silhouette_shape(self.library.load_mask(info))
         jxy, _ = joints_array(info.joints, skel)
         return Exemplar(
             id=info.id,
@@ -94,9 +140,9 @@ class ExemplarSource:
             height=info.bbox[3],
             sequence=info.sequence,
             image_size=(info.height, info.width),
-            box=box,
-            shape_code=shape_code(mask),
-            centres=None if box is None else row_centres(mask, box[3]),
+            box=None if shape is None else shape.box,
+            shape_code=None if shape is None else shape.code,
+            centres=None if shape is None else shape.centres,
             rotations=self._rotations(exemplar_id, False),
         )
 
@@ -126,28 +172,3 @@ class ExemplarSource:
             return stack
 
         return build
-
-
-class CurrentSource(ExemplarSource):
-    """An exemplar cache kept between requests that forgets an exemplar once it changes.
-
-    The label page's suggestions reuse it: loading the other exemplars costs about as much as
-    matching them, and a suggestion must never use joints older than the last save.
-    """
-
-    def __init__(self, library) -> None:
-        super().__init__(library)
-        self._stamps: dict[int, tuple] = {}
-
-    def sync(self, infos) -> None:
-        """Drop cached exemplars whose catalog entry changed since they were loaded.
-
-        Parameters
-        ----------
-        infos : iterable of ExemplarInfo, fresh from the catalog
-        """
-        for info in infos:
-            stamp = (info.version, info.updated_at, tuple(info.descriptor_hashes))
-            if self._stamps.get(info.id) != stamp:
-                self.forget(info.id)
-                self._stamps[info.id] = stamp
