@@ -274,6 +274,7 @@ def chosen_exemplars(
     labelled: bool = False,
     strict: bool = True,
     summaries: bool = False,
+    entries: list | None = None,
 ) -> list:
     """The exemplars a command works on, in id order.
 
@@ -290,6 +291,8 @@ def chosen_exemplars(
     summaries : return :class:`~gbdb.store.library.ExemplarSummary` entries (read for the whole
         library in three plain queries) instead of full ExemplarInfo: what choosing the
         candidates of a match among 100,000 exemplars needs
+    entries : the summaries already read (implies ``summaries``), so that several choices
+        among them read the catalog once
 
     Raises
     ------
@@ -297,8 +300,8 @@ def chosen_exemplars(
         A given id does not exist; or, when ``strict``, no exemplar has the template or a
         sequence named (the message lists the ones there are).
     """
-    if summaries:
-        infos = lib.summaries()
+    if summaries or entries is not None:
+        infos = lib.summaries() if entries is None else list(entries)
         if ids:
             wanted = set(ids)
             missing = sorted(wanted - {i.id for i in infos})

@@ -233,13 +233,14 @@ def candidates(
     InputError
         No labelled exemplar is left, or they are of several templates and none is named.
     """
+    every = library.summaries()
     infos = chosen_exemplars(
-        library, template=template, sequences=sequences, labelled=True, summaries=True
+        library, template=template, sequences=sequences, labelled=True, entries=every
     )
     if exclude:
-        chosen_exemplars(library, ids=exclude, summaries=True)
+        chosen_exemplars(library, ids=exclude, entries=every)
     if exclude_sequences:
-        chosen_exemplars(library, sequences=exclude_sequences, summaries=True)
+        chosen_exemplars(library, sequences=exclude_sequences, entries=every)
     dropped, dropped_seqs = set(exclude or ()), set(exclude_sequences or ())
     kept = [i for i in infos if i.id not in dropped and i.sequence not in dropped_seqs]
     if not kept:

@@ -341,35 +341,55 @@ class Library:
             out = [e for e in out if not e.labelled]
         return out
 
+    def _raw_rows(self, stmt) -> list[tuple]:
+        """A read through the driver's own cursor, as plain tuples: for 100,000 rows,
+        SQLAlchemy's result rows cost most of a second, the driver's tuples a few tens of
+        milliseconds. Only for statements whose parameters are this library's own values."""
+        sql = str(
+            stmt.compile(dialect=self.db.engine.dialect, compile_kwargs={"literal_binds": True})
+        )
+        raw = self.db.engine.raw_connection()
+        try:
+            cursor = raw.cursor()
+            cursor.execute(sql)
+            out = cursor.fetchall()
+            cursor.close()
+        finally:
+            raw.close()
+        return out
+
     def summaries(self) -> list[ExemplarSummary]:
         """Every exemplar's :class:`ExemplarSummary`, in id order: three plain queries, so that
         choosing among 100,000 exemplars costs a fraction of a second."""
-        with self.db.session() as s:
-            labelled = set(s.execute(select(Joint.exemplar_id).distinct()).scalars())
-            rows_of = dict(
-                s.execute(
-                    select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
-                        DescriptorSet.param_hash == self.param_hash
-                    )
-                ).all()
-            )
-            rows = s.execute(
-                select(
-                    ExemplarRow.id,
-                    Template.name,
-                    ExemplarRow.sequence,
-                    Image.sha256,
-                    ExemplarRow.mask_estimated,
-                    ExemplarRow.version,
-                    ExemplarRow.updated_at,
+        labelled = {e for (e,) in self._raw_rows(select(Joint.exemplar_id).distinct())}
+        rows_of = dict(
+            self._raw_rows(
+                select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
+                    DescriptorSet.param_hash == self.param_hash
                 )
-                .join(Template, ExemplarRow.template_id == Template.id)
-                .join(Image, ExemplarRow.image_id == Image.id)
-                .order_by(ExemplarRow.id)
-            ).all()
+            )
+        )
+        rows = self._raw_rows(
+            select(
+                ExemplarRow.id,
+                Template.name,
+                ExemplarRow.sequence,
+                Image.sha256,
+                ExemplarRow.mask_estimated,
+                ExemplarRow.version,
+                ExemplarRow.updated_at,
+            )
+            .join(Template, ExemplarRow.template_id == Template.id)
+            .join(Image, ExemplarRow.image_id == Image.id)
+            .order_by(ExemplarRow.id)
+        )
+        # The driver's timestamps as the ORM hands them over, so that stamps compare equal.
+        dialect = self.db.engine.dialect
+        column_type = ExemplarRow.__table__.c.updated_at.type.dialect_impl(dialect)
+        when = column_type.result_processor(dialect, None) or (lambda v: v)
         return [
             ExemplarSummary(
-                eid, tpl, seq, eid in labelled, sha, bool(est), rows_of.get(eid), ver, upd
+                eid, tpl, seq, eid in labelled, sha, bool(est), rows_of.get(eid), ver, when(upd)
             )
             for eid, tpl, seq, sha, est, ver, upd in rows
         ]
@@ -390,22 +410,10 @@ class Library:
     def descriptor_rows_of(self, exemplar_ids: np.ndarray) -> np.ndarray:
         """(M,) int64: each exemplar's current descriptor set row, -1 where it has none; one
         query read straight into arrays (100,000 exemplars in a fraction of a second)."""
-        # Read through the driver's own cursor: building 100,000 result rows in SQLAlchemy
-        # costs most of a second, the driver's plain tuples a few tens of milliseconds.
         stmt = select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
             DescriptorSet.param_hash == self.param_hash
         )
-        sql = str(
-            stmt.compile(dialect=self.db.engine.dialect, compile_kwargs={"literal_binds": True})
-        )
-        raw = self.db.engine.raw_connection()
-        try:
-            cursor = raw.cursor()
-            cursor.execute(sql)
-            pairs = np.array(cursor.fetchall(), np.int64).reshape(-1, 2)
-            cursor.close()
-        finally:
-            raw.close()
+        pairs = np.array(self._raw_rows(stmt), np.int64).reshape(-1, 2)
         keys, rows = pairs[:, 0], pairs[:, 1]
         ids = np.asarray(exemplar_ids, np.int64)
         if not len(keys) or len(keys) != len(rows):
