@@ -59,7 +59,7 @@ def _pin_threads(opencv: bool = True) -> None:
 
 
 def _init_worker(db_root: str, url: str | None, params: Params) -> None:
-    """A spawned worker: its own imports, catalog connection and exemplar cache."""
+    """A spawned or fork-server worker: its own catalog connection and exemplar cache."""
     _pin_threads()
     from gbdb.store.database import Database
     from gbdb.store.library import Library
