@@ -17,9 +17,10 @@ Where the vectors live, and why that keeps them consistent:
   first, catalog last. A missing or damaged snapshot costs speed, never an answer, and
   ``rebuild`` makes everything again from the descriptor files.
 - **The vocabulary** (``index/vocabulary-<hash>.npy``, named in ``gbdb_meta``) is trained on the
-  library itself once it has ``MIN_TRAIN_EXEMPLARS`` exemplars, and trained again as it doubles
-  until it has seen ``VOCAB_EXEMPLARS``; each retraining re-encodes every row. After that it
-  stays, and an add only encodes its own descriptors.
+  library itself once it has ``MIN_TRAIN_EXEMPLARS`` exemplars, and trained again once it has
+  ``RETRAIN_GROWTH`` times the exemplars it saw, until it has seen ``VOCAB_EXEMPLARS``; each
+  retraining re-encodes every row. After that it stays, and an add only encodes its own
+  descriptors.
 
 A snapshot is rewritten (compacted) when the rows added or removed since exceed an eighth of
 it, so an import writes each vector a bounded number of times (never a rewrite per add) and
@@ -50,6 +51,9 @@ INDEX_DIR = "index"
 MIN_TRAIN_EXEMPLARS = 100
 #: Exemplars a vocabulary is trained on at most, evenly spaced by row id.
 VOCAB_EXEMPLARS = 400
+#: A vocabulary is trained again once the library has this many times the exemplars it saw
+#: (up to VOCAB_EXEMPLARS): at 100 and then 400, so importing a few hundred trains once.
+RETRAIN_GROWTH = 4
 #: Rows added since the snapshot that make a new one worth writing: at least this many ...
 SNAPSHOT_MIN_NEW = 256
 #: ... and at least this share of the snapshot's rows.
@@ -280,7 +284,7 @@ class RetrievalIndex:
                 )
             ).scalar_one()
             vocab = self.vocabulary()
-            if vocab is None or vocab.trained_on < min(n, VOCAB_EXEMPLARS) / 2:
+            if vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS):
                 return n >= MIN_TRAIN_EXEMPLARS
             snap = self.snapshot()
             max_id = snap.max_id if snap is not None and snap.vocab == vocab.hash else 0
@@ -314,7 +318,7 @@ class RetrievalIndex:
             vocab = self.vocabulary()
             with self.db.session() as s:
                 n = len(self._current_rows(s))
-            if vocab is None or vocab.trained_on < min(n, VOCAB_EXEMPLARS) / 2:
+            if vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS):
                 self._train_and_encode()
             self._write_snapshot()
             return True
