@@ -317,21 +317,7 @@ class _Job:
         exemplars for the prefilter the first time."""
         from gbdb.pipeline import estimate_pose
 
-        bar = StderrProgress("matching") if progress else None
-        try:
-            return estimate_pose(
-                self.matcher,
-                image,
-                self.ids,
-                self.skeleton,
-                name=name,
-                seed=self.seed,
-                progress=bar,
-                **foreground,
-            )
-        finally:
-            if bar is not None:
-                bar.close()
+        return self._with_bar(estimate_pose, image, name, progress, **foreground)
 
     def people(self, image, name, progress: bool = False):
         """Everyone the person detector finds in a photo, each posed from their box.
@@ -339,17 +325,20 @@ class _Job:
         Raises NoPersonError when it finds nobody."""
         from gbdb.pipeline.people import estimate_people
 
+        return self._with_bar(estimate_people, image, name, progress, max_people=self.max_people)
+
+    def _with_bar(self, estimate, image, name, progress: bool, **kw):
         bar = StderrProgress("matching") if progress else None
         try:
-            return estimate_people(
+            return estimate(
                 self.matcher,
                 image,
                 self.ids,
                 self.skeleton,
                 name=name,
-                max_people=self.max_people,
                 seed=self.seed,
                 progress=bar,
+                **kw,
             )
         finally:
             if bar is not None:

@@ -104,19 +104,6 @@ def sides(params: Params) -> tuple[bool, ...]:
     return (False, True) if params.match.ranking.mirror else (False,)
 
 
-def prefilter(
-    query: Query,
-    source: ExemplarProvider,
-    exemplar_ids: list[int],
-    params: Params,
-    progress: Callable[[int], None] | None = None,
-) -> list[tuple[int, bool, float]]:
-    """Every side of every exemplar by a coarse descriptor distance, closest first, the best
-    ``prefilter_top_k`` (:func:`prefilter_items` over all sides)."""
-    items = [(eid, mirrored) for eid in exemplar_ids for mirrored in sides(params)]
-    return prefilter_items(query, source, items, params, progress)
-
-
 def prefilter_items(
     query: Query,
     source: ExemplarProvider,

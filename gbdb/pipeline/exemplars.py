@@ -62,15 +62,11 @@ class ExemplarSource:
         ----------
         infos : iterable of ExemplarInfo or ExemplarSummary, fresh from the catalog
         """
-        self.sync_stamps({info.id: stamp(info) for info in infos})
-
-    def sync_stamps(self, stamps: dict[int, tuple]) -> None:
-        """:meth:`sync` from stamps (:func:`stamp`) handed over by another process."""
-        for exemplar_id, new in stamps.items():
-            info = self._infos.get(exemplar_id)
-            old = self._stamps.get(exemplar_id, None if info is None else stamp(info))
-            if old is not None and old != new:
-                self.forget(exemplar_id)
+        for fresh in infos:
+            held = self._infos.get(fresh.id)
+            old = self._stamps.get(fresh.id, None if held is None else stamp(held))
+            if old is not None and old != stamp(fresh):
+                self.forget(fresh.id)
 
     def infos(self, exemplar_ids) -> list:
         """The catalog entries the cache holds of these exemplars, to hand a worker

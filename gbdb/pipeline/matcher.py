@@ -195,56 +195,60 @@ class Matcher:
         top_k = self.params.match.ranking.prefilter_top_k
         n_pre = len({eid for eid, _ in items})
         expected = n_pre + (len(items) if top_k is None else min(top_k, len(items)))
-        if self.workers > 1 and n_pre >= POOL_MIN_PREFILTER:
-            pool = self._get_pool()
-            by_id: dict[int, list] = {}
-            for item in items:
-                by_id.setdefault(item[0], []).append(item)
-            ids = list(by_id)
-            n_chunks = self.workers * 2
-            chunks = [[it for e in ids[k::n_chunks] for it in by_id[e]] for k in range(n_chunks)]
-            futures = self._submit(
-                pool,
-                [(query, c, self.source.infos({e for e, _ in c})) for c in chunks],
-                _score_chunk,
-            )
-            scored, done = [], 0
-            for chunk, fut in zip(chunks, futures, strict=True):
-                scored += fut.result()
-                done += len({e for e, _ in chunk})
-                if progress is not None:
-                    progress(done, expected)
-        else:
-            step = None if progress is None else (lambda n: progress(n, expected))
-            scored = score_items(query, self.source, items, step)
-        pre = best_scored(scored, self.params)
+        step = None if progress is None else (lambda n: progress(n, expected))
+        pre = best_scored(self._score(query, items, n_pre, step), self.params)
         items = [(eid, mir) for eid, mir, _ in pre]
         total = n_pre + len(items)
-        n_ids = n_pre
         if progress is not None:
-            progress(n_ids, total)
-        if self.workers == 1 or len(items) < POOL_MIN_ITEMS:
-            step = None if progress is None else (lambda k: progress(n_ids + k, total))
-            results = match_items(self.source, query, items, self.params, seed, step)
-        else:
-            pool = self._get_pool()
-            n_chunks = min(len(items), self.workers * 3)
-            chunks = [items[k::n_chunks] for k in range(n_chunks)]
-            futures = self._submit(
-                pool, [(query, c, seed, self.source.infos({e for e, _ in c})) for c in chunks]
-            )
-            got = {}
-            for chunk, fut in zip(chunks, futures, strict=True):
-                for item, r in zip(chunk, fut.result(), strict=True):
-                    got[item] = r
-                if progress is not None:
-                    progress(n_ids + len(got), total)
-            results = [got[it] for it in items]
+            progress(n_pre, total)
+        step = None if progress is None else (lambda k: progress(n_pre + k, total))
+        results = self._match(query, items, seed, step)
         return rank_results(
             query, results, skeleton, self.params, considered=len(exemplar_ids), prefiltered=pre
         )
 
-    def _submit(self, pool: ProcessPoolExecutor, args: list[tuple], task=_match_chunk) -> list:
+    def _score(self, query: Query, items, n_exemplars: int, step) -> list:
+        """The prefilter's distance of every shortlisted side, here or shared by the workers
+        (each reads and scores its share of the exemplars); ``step(n)`` per exemplar scored."""
+        if self.workers == 1 or n_exemplars < POOL_MIN_PREFILTER:
+            return score_items(query, self.source, items, step)
+        by_id: dict[int, list] = {}
+        for item in items:
+            by_id.setdefault(item[0], []).append(item)
+        ids = list(by_id)
+        n_chunks = self.workers * 2
+        chunks = [[it for e in ids[k::n_chunks] for it in by_id[e]] for k in range(n_chunks)]
+        scored, done = [], 0
+        for chunk, got in self._in_pool(_score_chunk, query, chunks):
+            scored += got
+            done += len({e for e, _ in chunk})
+            if step is not None:
+                step(done)
+        return scored
+
+    def _match(self, query: Query, items, seed: int, step) -> list[MatchResult]:
+        """The full match of each side, in order, here or in the workers; ``step(k)`` after
+        the k-th."""
+        if self.workers == 1 or len(items) < POOL_MIN_ITEMS:
+            return match_items(self.source, query, items, self.params, seed, step)
+        n_chunks = min(len(items), self.workers * 3)
+        chunks = [items[k::n_chunks] for k in range(n_chunks)]
+        got = {}
+        for chunk, results in self._in_pool(_match_chunk, query, chunks, seed):
+            got.update(zip(chunk, results, strict=True))
+            if step is not None:
+                step(len(got))
+        return [got[it] for it in items]
+
+    def _in_pool(self, task, query: Query, chunks: list[list], *extra):
+        """``task(query, chunk, *extra, infos)`` for each chunk in the pool, with the catalog
+        entries of the chunk's exemplars; yields (chunk, result) in chunk order."""
+        args = [(query, c, *extra, self.source.infos({e for e, _ in c})) for c in chunks]
+        futures = self._submit(self._get_pool(), args, task)
+        for chunk, fut in zip(chunks, futures, strict=True):
+            yield chunk, fut.result()
+
+    def _submit(self, pool: ProcessPoolExecutor, args: list[tuple], task) -> list:
         """Submit the chunks; a fork pool forks its workers at the first submit, with OpenCV's
         thread pool stopped for the moment (its threads would not exist in the children)."""
         if pool._mp_context.get_start_method() != "fork":

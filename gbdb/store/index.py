@@ -29,6 +29,7 @@ removals do not pile up in it.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -41,7 +42,7 @@ from sqlalchemy import func, select, update
 
 from gbdb.codebook import DEFAULT_WORDS, encode, train_vocabulary, vocabulary_hash
 from gbdb.errors import GbdbError
-from gbdb.fileio import fsync_dir
+from gbdb.fileio import fsync_dir, write_atomic
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.models import DescriptorSet, Meta
 
@@ -79,6 +80,12 @@ class Snapshot:
     max_id: int
     row_ids: np.ndarray
     vectors: np.ndarray
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
 
 
 def _code_bytes(hist: np.ndarray) -> bytes:
@@ -171,6 +178,44 @@ class RetrievalIndex:
         self._snapshot = Snapshot(name, meta["vocab"], int(meta["max_id"]), row_ids, vectors)
         return self._snapshot
 
+    def _usable_snapshot(self, vocab: Vocabulary) -> Snapshot | None:
+        snap = self.snapshot()
+        if snap is None or snap.vocab != vocab.hash or snap.vectors.shape[1] != len(vocab.words):
+            return None
+        return snap
+
+    @staticmethod
+    def _positions(snap: Snapshot, row_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which rows the snapshot holds, and where: (M,) bool and (M,) int positions."""
+        if not len(snap.row_ids):
+            return np.zeros(len(row_ids), bool), np.zeros(len(row_ids), np.int64)
+        pos = np.searchsorted(snap.row_ids, row_ids).clip(0, len(snap.row_ids) - 1)
+        return snap.row_ids[pos] == row_ids, pos
+
+    def _catalog_vectors(
+        self, row_ids: np.ndarray, after: int, vocab: Vocabulary
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Vectors of the rows added since a snapshot (ids above ``after``), from the catalog:
+        (M,) bool found and (found.sum(), W) float32."""
+        found = np.zeros(len(row_ids), bool)
+        out = np.zeros((len(row_ids), len(vocab.words)), np.float32)
+        where = {int(r): k for k, r in enumerate(row_ids)}
+        with self.db.session() as s:
+            rows = s.execute(
+                select(DescriptorSet.id, DescriptorSet.code).where(
+                    DescriptorSet.id > after,
+                    DescriptorSet.param_hash == self.param_hash,
+                    DescriptorSet.code_vocab == vocab.hash,
+                )
+            ).all()
+        for rid, code in rows:
+            k = where.get(int(rid))
+            vec = None if k is None or code is None else _code_array(code, len(vocab.words))
+            if vec is not None:
+                out[k] = vec
+                found[k] = True
+        return found, out[found]
+
     def vectors(self, row_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The vectors of the given descriptor set rows, where the index has them.
 
@@ -187,40 +232,22 @@ class RetrievalIndex:
         vocab = self.vocabulary()
         if vocab is None or len(row_ids) == 0:
             return np.zeros(len(row_ids), bool), np.zeros((0, DEFAULT_WORDS), np.float32)
-        width = len(vocab.words)
-        out = np.zeros((len(row_ids), width), np.float32)
+        out = np.zeros((len(row_ids), len(vocab.words)), np.float32)
         found = np.zeros(len(row_ids), bool)
-        snap = self.snapshot()
-        max_id = 0
-        if snap is not None and snap.vocab == vocab.hash and snap.vectors.shape[1] == width:
-            max_id = snap.max_id
-            if len(snap.row_ids):
-                pos = np.searchsorted(snap.row_ids, row_ids).clip(0, len(snap.row_ids) - 1)
-                hit = snap.row_ids[pos] == row_ids
-                k = np.flatnonzero(hit)
-                order = np.argsort(pos[k], kind="stable")
-                # Ascending positions read the memory map in one sweep.
-                out[k[order]] = snap.vectors[pos[k][order]]
-                found |= hit
-        later = row_ids > max_id
+        snap = self._usable_snapshot(vocab)
+        max_id = 0 if snap is None else snap.max_id
+        if snap is not None:
+            found, pos = self._positions(snap, row_ids)
+            k = np.flatnonzero(found)
+            order = np.argsort(pos[k], kind="stable")
+            # Ascending positions read the memory map in one sweep.
+            out[k[order]] = snap.vectors[pos[k][order]]
+        later = ~found & (row_ids > max_id)
         if later.any():
-            where = {int(r): k for k, r in enumerate(row_ids) if r > max_id}
-            with self.db.session() as s:
-                rows = s.execute(
-                    select(DescriptorSet.id, DescriptorSet.code).where(
-                        DescriptorSet.id > max_id,
-                        DescriptorSet.param_hash == self.param_hash,
-                        DescriptorSet.code_vocab == vocab.hash,
-                    )
-                ).all()
-            for rid, code in rows:
-                k = where.get(int(rid))
-                if k is None or code is None:
-                    continue
-                vec = _code_array(code, width)
-                if vec is not None:
-                    out[k] = vec
-                    found[k] = True
+            sub_found, vectors = self._catalog_vectors(row_ids[later], max_id, vocab)
+            k = np.flatnonzero(later)[sub_found]
+            out[k] = vectors
+            found[k] = True
         return found, out[found]
 
     def scores(self, row_ids: np.ndarray, costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -245,20 +272,15 @@ class RetrievalIndex:
         out = np.zeros((len(row_ids), costs.shape[1]), np.float32)
         if vocab is None or len(row_ids) == 0 or costs.shape[0] != len(vocab.words):
             return found, out[found]
-        snap = self.snapshot()
-        max_id = 0
-        if snap is not None and snap.vocab == vocab.hash and len(snap.row_ids):
-            max_id = snap.max_id
-            every = np.asarray(snap.vectors @ costs)  # (N, S)
-            pos = np.searchsorted(snap.row_ids, row_ids).clip(0, len(snap.row_ids) - 1)
-            hit = snap.row_ids[pos] == row_ids
-            out[hit] = every[pos[hit]]
-            found |= hit
-        elif snap is not None and snap.vocab == vocab.hash:
-            max_id = snap.max_id
+        snap = self._usable_snapshot(vocab)
+        max_id = 0 if snap is None else snap.max_id
+        if snap is not None:
+            found, pos = self._positions(snap, row_ids)
+            if found.any():
+                out[found] = np.asarray(snap.vectors @ costs)[pos[found]]
         later = ~found & (row_ids > max_id)
         if later.any():
-            sub_found, vectors = self.vectors(row_ids[later])
+            sub_found, vectors = self._catalog_vectors(row_ids[later], max_id, vocab)
             k = np.flatnonzero(later)[sub_found]
             out[k] = vectors @ costs
             found[k] = True
@@ -275,25 +297,28 @@ class RetrievalIndex:
             ).all()
         ]
 
+    def _count(self, session, after: int = 0) -> int:
+        """Current rows of these parameters, of ids above ``after``."""
+        return session.execute(
+            select(func.count(DescriptorSet.id)).where(
+                DescriptorSet.param_hash == self.param_hash, DescriptorSet.id > after
+            )
+        ).scalar_one()
+
+    def _training_due(self, vocab: Vocabulary | None, n: int) -> bool:
+        return vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS)
+
     def needs_refresh(self) -> bool:
         """Whether :meth:`refresh` has work: a vocabulary to train, or a snapshot to write."""
         with self.db.session() as s:
-            n = s.execute(
-                select(func.count(DescriptorSet.id)).where(
-                    DescriptorSet.param_hash == self.param_hash
-                )
-            ).scalar_one()
+            n = self._count(s)
             vocab = self.vocabulary()
-            if vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS):
+            if self._training_due(vocab, n):
                 return n >= MIN_TRAIN_EXEMPLARS
             snap = self.snapshot()
             max_id = snap.max_id if snap is not None and snap.vocab == vocab.hash else 0
             held = len(snap.row_ids) if snap is not None and max_id else 0
-            new = s.execute(
-                select(func.count(DescriptorSet.id)).where(
-                    DescriptorSet.param_hash == self.param_hash, DescriptorSet.id > max_id
-                )
-            ).scalar_one()
+            new = self._count(s, max_id)
         # Rows removed since the snapshot are dead weight in it; rows added are read from the
         # catalog on every query. Either, past an eighth of the snapshot, pays for a rewrite.
         dead = held - (n - new) if held else 0
@@ -315,10 +340,9 @@ class RetrievalIndex:
         with self.db.files_lock.exclusive(timeout=None if wait else 0.0) as held:
             if not held or not self.needs_refresh():
                 return False
-            vocab = self.vocabulary()
             with self.db.session() as s:
-                n = len(self._current_rows(s))
-            if vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS):
+                n = self._count(s)
+            if self._training_due(self.vocabulary(), n):
                 self._train_and_encode()
             self._write_snapshot()
             return True
@@ -355,14 +379,7 @@ class RetrievalIndex:
         centres = train_vocabulary(stacked, words)
         vh = vocabulary_hash(centres)
         self.folder.mkdir(exist_ok=True)
-        path = self.folder / f"vocabulary-{vh}.npy"
-        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-        with open(tmp, "wb") as f:
-            np.save(f, centres)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        fsync_dir(self.folder)
+        write_atomic(self.folder / f"vocabulary-{vh}.npy", _npy_bytes(centres))
         vocab = Vocabulary(centres, vh, len(sample))
         encoded = 0
         batch: list[dict] = []
@@ -429,15 +446,9 @@ class RetrievalIndex:
         self.folder.mkdir(exist_ok=True)
         tmp = self.folder / f".{name}.tmp"
         tmp.mkdir()
-        for fname, arr in (
-            ("row_ids.npy", np.asarray(ids, np.int64)),
-            ("vectors.npy", np.asarray(vecs, np.float32).reshape(len(ids), width)),
-        ):
-            with open(tmp / fname, "wb") as f:
-                np.save(f, arr)
-                f.flush()
-                os.fsync(f.fileno())
-        fsync_dir(tmp)
+        write_atomic(tmp / "row_ids.npy", _npy_bytes(np.asarray(ids, np.int64)))
+        vectors = np.asarray(vecs, np.float32).reshape(len(ids), width)
+        write_atomic(tmp / "vectors.npy", _npy_bytes(vectors))
         os.replace(tmp, final)
         fsync_dir(self.folder)
         with self.db.write() as s:

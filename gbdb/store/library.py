@@ -362,13 +362,7 @@ class Library:
         """Every exemplar's :class:`ExemplarSummary`, in id order: three plain queries, so that
         choosing among 100,000 exemplars costs a fraction of a second."""
         labelled = {e for (e,) in self._raw_rows(select(Joint.exemplar_id).distinct())}
-        rows_of = dict(
-            self._raw_rows(
-                select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
-                    DescriptorSet.param_hash == self.param_hash
-                )
-            )
-        )
+        rows_of = self.descriptor_rows()
         rows = self._raw_rows(
             select(
                 ExemplarRow.id,
@@ -394,26 +388,23 @@ class Library:
             for eid, tpl, seq, sha, est, ver, upd in rows
         ]
 
+    def _descriptor_pairs(self) -> list[tuple[int, int]]:
+        """(exemplar id, current descriptor set row) of every exemplar that has one."""
+        return self._raw_rows(
+            select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
+                DescriptorSet.param_hash == self.param_hash
+            )
+        )
+
     def descriptor_rows(self) -> dict[int, int]:
         """Exemplar id -> its current descriptor set's row id (the retrieval index's key), for
         every exemplar that has one: a single plain query."""
-        with self.db.session() as s:
-            return {
-                int(e): int(r)
-                for e, r in s.execute(
-                    select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
-                        DescriptorSet.param_hash == self.param_hash
-                    )
-                ).all()
-            }
+        return {int(e): int(r) for e, r in self._descriptor_pairs()}
 
     def descriptor_rows_of(self, exemplar_ids: np.ndarray) -> np.ndarray:
         """(M,) int64: each exemplar's current descriptor set row, -1 where it has none; one
         query read straight into arrays (100,000 exemplars in a fraction of a second)."""
-        stmt = select(DescriptorSet.exemplar_id, DescriptorSet.id).where(
-            DescriptorSet.param_hash == self.param_hash
-        )
-        pairs = np.array(self._raw_rows(stmt), np.int64).reshape(-1, 2)
+        pairs = np.array(self._descriptor_pairs(), np.int64).reshape(-1, 2)
         keys, rows = pairs[:, 0], pairs[:, 1]
         ids = np.asarray(exemplar_ids, np.int64)
         if not len(keys) or len(keys) != len(rows):
