@@ -52,10 +52,10 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from gbdb.errors import InputError
 from gbdb.matching.costs import distortion_in_frame
+from gbdb.matching.neighbours import nearest
 from gbdb.params import IQPParams
 
 METHODS = ("greedy", "icm", "ipfp", "exhaustive")
@@ -89,8 +89,7 @@ def neighbour_graph(points: np.ndarray, k: int = 8, radius: float = np.inf) -> n
     if k < 1 or n < 2:
         return np.zeros((0, 2), dtype=np.int64)
     kk = min(k + 1, n)
-    dist, idx = cKDTree(pts).query(pts, k=kk, distance_upper_bound=radius)
-    dist, idx = dist.reshape(n, kk), idx.reshape(n, kk)
+    dist, idx = nearest(pts, pts, kk, radius)
     rows = np.repeat(np.arange(n), kk)
     cols = idx.ravel()
     keep = np.isfinite(dist.ravel()) & (cols != rows) & (cols < n)

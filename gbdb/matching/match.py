@@ -35,12 +35,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from gbdb.features import ChannelStack
 from gbdb.features.distance import descriptor_costs
 from gbdb.featureset import Features
-from gbdb.matching import iqp
+from gbdb.matching import iqp, neighbours
 from gbdb.matching.centres import centre_upper_body
 from gbdb.matching.deform import deform_joints, fit_similarity, ransac_similarity
 from gbdb.params import DEFAULT, Params
@@ -238,8 +237,7 @@ def predict_positions(
     (n, 2) predicted normalised query positions
     """
     k = min(k, len(seeds_src))
-    _, idx = cKDTree(seeds_src).query(points, k=k)
-    idx = np.asarray(idx).reshape(len(points), k)
+    _, idx = neighbours.nearest(points, seeds_src, k)
     pred = seeds_dst[idx] + (points[:, None, :] - seeds_src[idx])
     return np.median(pred, axis=1)
 

@@ -24,9 +24,14 @@ from gbdb.params import Params
 
 
 class ExemplarProvider(Protocol):
-    """Anything that hands the matcher exemplars by id and side."""
+    """Anything that hands the matcher exemplars by id and side, and the prefilter their
+    descriptors alone."""
 
     def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar: ...
+
+    def descriptors(self, exemplar_id: int) -> np.ndarray:
+        """(N, D) float32: the exemplar's descriptors as stored."""
+        ...
 
 
 @dataclass
@@ -164,10 +169,10 @@ def score_items(
         for n, (eid, mirrored_sides) in enumerate(wanted.items()):
             if progress is not None:
                 progress(n)
-            ex = source.get(eid, False)
-            if ex.features.empty:
+            desc = source.descriptors(eid)
+            if not len(desc):
                 continue
-            sims = unit_rows(ex.features.descriptors) @ both.T
+            sims = unit_rows(desc) @ both.T
             for mirrored in mirrored_sides:
                 part = sims[:, n_q:] if mirrored else sims[:, :n_q]
                 scored.append((eid, mirrored, float(unit_costs(part.max(axis=1)).mean())))

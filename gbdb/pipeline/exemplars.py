@@ -11,9 +11,11 @@ the shape (every file written since format 2). The matcher itself never opens a 
 from __future__ import annotations
 
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 
+from gbdb.errors import ParameterMismatchError
 from gbdb.features import ChannelStack, prepare_rotations
 from gbdb.joints import joints_array
 from gbdb.matching.match import Exemplar
@@ -23,6 +25,9 @@ from gbdb.pipeline.library import silhouette_shape
 
 #: Exemplars kept (as stored and mirrored count apart); past it the cache starts afresh.
 EXEMPLAR_CACHE_SIZE = 4096
+#: Descriptor arrays kept for the prefilter, least recently used dropped first (each about
+#: 200 kB: the prefilter of a one-shot match reads about 200, a warm label page all of them).
+DESCRIPTOR_CACHE_SIZE = 2048
 #: Channel stacks kept, least recently used dropped first: matching one query against many
 #: exemplars, and many queries against the same exemplars in an evaluation, asks for the same
 #: stacks again, and each is a few megabytes.
@@ -54,6 +59,8 @@ class ExemplarSource:
         self._stamps: dict[int, tuple] = {}
         self._skeletons: dict = {}
         self._stacks: OrderedDict[tuple, ChannelStack] = OrderedDict()
+        self._files: dict[int, Path] = {}
+        self._descriptors: OrderedDict[Path, np.ndarray] = OrderedDict()
 
     def sync(self, infos) -> None:
         """Drop cached exemplars whose catalog entry changed since they were loaded.
@@ -72,6 +79,11 @@ class ExemplarSource:
         """The catalog entries the cache holds of these exemplars, to hand a worker
         (:meth:`adopt`)."""
         return [self._infos[e] for e in exemplar_ids if e in self._infos]
+
+    def files(self, exemplar_ids) -> dict[int, Path]:
+        """The descriptor files known of these exemplars (:meth:`know_files`), to hand a
+        worker."""
+        return {e: self._files[e] for e in exemplar_ids if e in self._files}
 
     def adopt(self, infos) -> None:
         """Take catalog entries read by another process: exemplars cached from an older entry
@@ -108,6 +120,44 @@ class ExemplarSource:
         self._cache[key] = ex
         return ex
 
+    def know_files(self, files: dict[int, Path]) -> None:
+        """Take the exemplars' current descriptor files (:meth:`Library.descriptor_files_of`,
+        read by this process or handed over by another), so :meth:`descriptors` reads them
+        without a catalog query."""
+        self._files.update(files)
+
+    def descriptors(self, exemplar_id: int) -> np.ndarray:
+        """(N, D) float32: the exemplar's descriptors as stored, all the prefilter needs.
+
+        Read alone from the current descriptor file, unless the whole exemplar is cached; the
+        arrays are kept by file path, which names a file's content (files are never rewritten).
+
+        Raises
+        ------
+        ParameterMismatchError
+            The exemplar has no descriptors for the library's parameters.
+        """
+        held = self._cache.get((exemplar_id, False))
+        if held is not None:
+            return held.features.descriptors
+        path = self._files.get(exemplar_id)
+        if path is None:
+            path = self.library.descriptor_files_of([exemplar_id]).get(exemplar_id)
+            if path is None:
+                raise ParameterMismatchError(
+                    f"exemplar {exemplar_id} has no descriptors for the current parameters; "
+                    "run `gbdb reindex`"
+                )
+            self._files[exemplar_id] = path
+        desc = self._descriptors.get(path)
+        if desc is None:
+            desc = self._descriptors[path] = self.library.load_descriptors(path)
+            while len(self._descriptors) > DESCRIPTOR_CACHE_SIZE:
+                self._descriptors.popitem(last=False)
+        else:
+            self._descriptors.move_to_end(path)
+        return desc
+
     def preload(self, exemplar_ids) -> None:
         """Read the catalog entries of the exemplars not cached yet in one query, so that
         loading each of them needs none."""
@@ -122,6 +172,7 @@ class ExemplarSource:
             self._cache.pop((exemplar_id, mirrored), None)
         self._infos.pop(exemplar_id, None)
         self._stamps.pop(exemplar_id, None)
+        self._files.pop(exemplar_id, None)
         for key in [k for k in self._stacks if k[0] == exemplar_id]:
             del self._stacks[key]
 

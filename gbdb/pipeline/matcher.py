@@ -89,8 +89,9 @@ def _match_chunk(
     return match_items(_WORKER["source"], query, items, _WORKER["params"], seed)
 
 
-def _score_chunk(query: Query, items: list[tuple[int, bool]], infos: list) -> list:
-    _WORKER["source"].adopt(infos)
+def _score_chunk(query: Query, items: list[tuple[int, bool]], files: dict) -> list:
+    # The parent's reading of the current descriptor files: the worker reads no catalog.
+    _WORKER["source"].know_files(files)
     return score_items(query, _WORKER["source"], items)
 
 
@@ -191,13 +192,16 @@ class Matcher:
             it turned out
         """
         items = self.shortlist(query, exemplar_ids)
-        self.source.preload(eid for eid, _ in items)
+        # The prefilter reads only descriptors, from the files the catalog names now; the
+        # catalog entries are read for the few sides matched in full.
+        self.source.know_files(self.library.descriptor_files_of(eid for eid, _ in items))
         top_k = self.params.match.ranking.prefilter_top_k
         n_pre = len({eid for eid, _ in items})
         expected = n_pre + (len(items) if top_k is None else min(top_k, len(items)))
         step = None if progress is None else (lambda n: progress(n, expected))
         pre = best_scored(self._score(query, items, n_pre, step), self.params)
         items = [(eid, mir) for eid, mir, _ in pre]
+        self.source.preload(eid for eid, _ in items)
         total = n_pre + len(items)
         if progress is not None:
             progress(n_pre, total)
@@ -219,7 +223,7 @@ class Matcher:
         n_chunks = self.workers * 2
         chunks = [[it for e in ids[k::n_chunks] for it in by_id[e]] for k in range(n_chunks)]
         scored, done = [], 0
-        for chunk, got in self._in_pool(_score_chunk, query, chunks):
+        for chunk, got in self._in_pool(_score_chunk, query, chunks, handover=self.source.files):
             scored += got
             done += len({e for e, _ in chunk})
             if step is not None:
@@ -240,10 +244,12 @@ class Matcher:
                 step(len(got))
         return [got[it] for it in items]
 
-    def _in_pool(self, task, query: Query, chunks: list[list], *extra):
-        """``task(query, chunk, *extra, infos)`` for each chunk in the pool, with the catalog
-        entries of the chunk's exemplars; yields (chunk, result) in chunk order."""
-        args = [(query, c, *extra, self.source.infos({e for e, _ in c})) for c in chunks]
+    def _in_pool(self, task, query: Query, chunks: list[list], *extra, handover=None):
+        """``task(query, chunk, *extra, handed)`` for each chunk in the pool, ``handed`` being
+        ``handover(exemplar ids)`` (by default the catalog entries of the chunk's exemplars);
+        yields (chunk, result) in chunk order."""
+        handover = handover or self.source.infos
+        args = [(query, c, *extra, handover({e for e, _ in c})) for c in chunks]
         futures = self._submit(self._get_pool(), args, task)
         for chunk, fut in zip(chunks, futures, strict=True):
             yield chunk, fut.result()
@@ -274,13 +280,14 @@ class Matcher:
         """
         ranking = self.params.match.ranking
         mirrored = sides(self.params)
-        every = [(eid, m) for eid in exemplar_ids for m in mirrored]
         k = ranking.index_top_k
-        if k is None or len(every) <= k:
-            return every
-        vocab = self.library.index.vocabulary()
+        vocab = (
+            None
+            if k is None or len(exemplar_ids) * len(mirrored) <= k
+            else self.library.index.vocabulary()
+        )
         if vocab is None:
-            return every
+            return [(eid, m) for eid in exemplar_ids for m in mirrored]
         ids = np.asarray(exemplar_ids, np.int64)
         rows = self.library.descriptor_rows_of(ids)
         found, scores = self.library.index.scores(rows, word_costs(query, vocab.words))

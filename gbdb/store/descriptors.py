@@ -222,6 +222,31 @@ def read_exemplar(
     return Features(xy, desc, init, scale, phash), shape
 
 
+def read_descriptors(path: str | Path, *, expected_hash: str | None = None) -> np.ndarray:
+    """Only the descriptors of one exemplar's file: what the prefilter needs, at a fraction of
+    :func:`read_exemplar`'s cost (one dataset instead of seven).
+
+    Returns
+    -------
+    (N, D) float32 ndarray, whatever the storage type
+
+    Raises
+    ------
+    NotFoundError, ParameterMismatchError, DatabaseError
+        As :func:`read_exemplar`.
+    """
+    path = Path(path)
+    with _open(path) as f:
+        try:
+            _check_attrs(f, path, expected_hash)
+            desc = np.asarray(f["descriptors"][()], np.float32)
+        except (KeyError, OSError, ValueError, TypeError) as exc:
+            raise DatabaseError(f"{path}: damaged descriptor file ({exc})") from None
+    if desc.ndim != 2:
+        raise DatabaseError(f"{path}: damaged descriptor file (inconsistent shapes)")
+    return desc
+
+
 def read_rotated(
     path: str | Path, *, expected_hash: str | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:

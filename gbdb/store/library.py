@@ -414,6 +414,20 @@ class Library:
         pos = np.searchsorted(keys, ids).clip(0, len(keys) - 1)
         return np.where(keys[pos] == ids, rows[pos], -1)
 
+    def descriptor_files_of(self, exemplar_ids: Iterable[int]) -> dict[int, Path]:
+        """Exemplar id -> its current descriptor file, for those of ``exemplar_ids`` that have
+        one: a single plain query. A file is written once and never changed (a new one takes
+        its place), so its path also names its content."""
+        ids = sorted({int(e) for e in exemplar_ids})
+        if not ids:
+            return {}
+        pairs = self._raw_rows(
+            select(DescriptorSet.exemplar_id, DescriptorSet.file).where(
+                DescriptorSet.param_hash == self.param_hash, DescriptorSet.exemplar_id.in_(ids)
+            )
+        )
+        return {int(e): self._abs(f) for e, f in pairs}
+
     def templates(self) -> list[str]:
         """Names of the templates the database's exemplars use, sorted."""
         with self.db.session() as s:
@@ -809,6 +823,17 @@ class Library:
             else np.full(len(feats.xy), -1, np.int8)
         )
         return feats, parts, shape
+
+    def load_descriptors(self, path: Path) -> np.ndarray:
+        """(N, D) float32: the descriptors of one descriptor file of this library's parameters
+        (:meth:`descriptor_files_of`), without the rest of the file.
+
+        Raises
+        ------
+        ParameterMismatchError
+            The file holds descriptors of other parameters.
+        """
+        return descriptor_store.read_descriptors(path, expected_hash=self.param_hash)
 
     def needs_descriptors(self, force: bool = False) -> list[ExemplarInfo]:
         """Exemplars without descriptors for the library's parameters (all with ``force``)."""

@@ -4,6 +4,7 @@ never come back, and check / repair / upgrade that find and mend what is wrong."
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -203,6 +204,53 @@ def test_matching_decodes_no_exemplar_mask(library, small_index, figures, monkey
     with Matcher(library, params) as m:
         ranking = m.rank(query, [i.id for i in infos], library.skeleton(infos[0].template))
     assert ranking.best is not None
+
+
+def test_prefilter_reads_descriptors_alone_and_full_entries_only_for_matched_sides(
+    library, small_index, figures, monkeypatch
+):
+    from gbdb.store.library import Library
+
+    infos = _add_all(library, figures[:8])
+    params = override(library.params, match__refine__mode="none", match__ranking__prefilter_top_k=3)
+    full_reads, listed = [], []
+    read_ready, list_entries = Library.load_ready, Library.list
+
+    def counting_ready(self, info):
+        full_reads.append(info.id)
+        return read_ready(self, info)
+
+    def counting_list(self, ids=None, **kw):
+        listed.append(sorted(ids) if ids is not None else None)
+        return list_entries(self, ids=ids, **kw)
+
+    monkeypatch.setattr(Library, "load_ready", counting_ready)
+    monkeypatch.setattr(Library, "list", counting_list)
+    query = _query(library, figures[0])
+    ids = [i.id for i in infos]
+    with Matcher(library, params) as m:
+        ranking = m.rank(query, ids, library.skeleton(infos[0].template))
+        matched = {e for e, _ in ranking.fully_matched}
+        # Every side was prefiltered (a library this small is not shortlisted by the
+        # index), but only the exemplars of the 3 best sides were read in full.
+        assert len(ranking.prefilter) == 3
+        assert set(full_reads) == matched and len(matched) <= 3
+        assert listed == [sorted(matched)]
+        # The prefilter's arrays are those of the files, kept by path.
+        for e in ids:
+            stored = library.load_ready(library.get(e))[0].descriptors
+            np.testing.assert_array_equal(m.source.descriptors(e), stored)
+        # New descriptors are a new file: a source told of it reads the new file.
+        fresh = library.get(ids[0])
+        feats, parts, shape = library.load_ready(fresh)
+        flipped = dataclasses.replace(feats, descriptors=feats.descriptors[::-1].copy())
+        library.replace_descriptors(fresh, flipped, parts, shape)
+        m.source.forget(ids[0])
+        m.source.know_files(library.descriptor_files_of([ids[0]]))
+        np.testing.assert_array_equal(
+            m.source.descriptors(ids[0]),
+            library.load_ready(library.get(ids[0]))[0].descriptors,
+        )
 
 
 def test_upgrade_stores_shapes_and_builds_the_index(tmp_path, small_index, figures, capsys):
