@@ -123,5 +123,8 @@ def upgrade(db: DbOption = None) -> None:
         bar.close()
     if n:
         typer.echo(f"stored the silhouette shapes of {n} exemplars with their descriptors")
-    if lib.index.refresh(wait=True):
+    built = lib.index.refresh(wait=True)
+    if lib.index.complete_shapes():
+        built = True
+    if built:
         typer.echo("built the retrieval index")

@@ -315,6 +315,10 @@ class RankingParams(_Checked):
     #: then reads only their descriptors; None reads every exemplar's. A library with no more
     #: sides than this is prefiltered in full, exactly as without an index.
     index_top_k: int | None = 200
+    #: The index ranks a side by its vector's score less this times the overlap of its coarse
+    #: silhouette shape with the query's (``gbdb.silhouette.coarse_shape``; not for a query
+    #: without a measured silhouette): the full match's score rewards that overlap too.
+    index_shape_weight: float = 0.05
     #: Also match each exemplar mirrored left-right.
     mirror: bool = True
     dist_weight: float = 0.25
@@ -322,7 +326,11 @@ class RankingParams(_Checked):
     shape_weight: float = 0.25
     estimated_shape_weight: float = 0.1
 
-    _RANGES = {"prefilter_top_k": (1, None, True), "index_top_k": (1, None, True)}
+    _RANGES = {
+        "prefilter_top_k": (1, None, True),
+        "index_top_k": (1, None, True),
+        "index_shape_weight": (0.0, None, True),
+    }
 
 
 @dataclass(frozen=True)

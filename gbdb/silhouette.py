@@ -67,3 +67,42 @@ def shape_overlap(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two shape codes (:func:`shape_code`), in [0, 1]."""
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 0.0
+
+
+#: The retrieval index's coarse shape: the shape code pooled over 4 x 4 cells (24 rows x 12
+#: columns, 36 bytes packed), which ranks exemplars as well as the full code and costs a
+#: sixteenth of it to store and compare at 100,000 exemplars.
+COARSE_POOL = 4
+COARSE_BYTES = (SHAPE_SIZE[0] // COARSE_POOL) * (SHAPE_SIZE[1] // COARSE_POOL) // 8
+_POPCOUNT = np.array([bin(v).count("1") for v in range(256)], np.uint8)
+
+
+def coarse_shape(code: np.ndarray) -> np.ndarray:
+    """A shape code (:func:`shape_code`, (96, 48) bool) pooled by majority over 4 x 4 cells and
+    packed: (36,) uint8."""
+    code = np.asarray(code, bool)
+    rows, cols = SHAPE_SIZE[1], SHAPE_SIZE[0]
+    if code.shape != (rows, cols):
+        raise ValueError(f"a shape code is {rows} x {cols}, got {code.shape}")
+    f = COARSE_POOL
+    cells = code.reshape(rows // f, f, cols // f, f).mean(axis=(1, 3)) >= 0.5
+    return np.packbits(cells.ravel())
+
+
+def coarse_overlaps(shapes: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Intersection over union of many coarse shapes with one (:func:`coarse_shape`).
+
+    Parameters
+    ----------
+    shapes : (N, 36) uint8
+    query : (36,) uint8
+
+    Returns
+    -------
+    (N,) float32 in [0, 1]; 0 where both are empty
+    """
+    shapes = np.asarray(shapes, np.uint8)
+    query = np.asarray(query, np.uint8)
+    inter = _POPCOUNT[shapes & query].sum(axis=1, dtype=np.int32)
+    union = _POPCOUNT[shapes].sum(axis=1, dtype=np.int32) + int(_POPCOUNT[query].sum()) - inter
+    return (inter / np.maximum(union, 1)).astype(np.float32)

@@ -21,6 +21,7 @@ from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
 from gbdb.params import Params
+from gbdb.silhouette import coarse_shape
 
 
 class ExemplarProvider(Protocol):
@@ -202,6 +203,21 @@ def word_costs(query: Query, vocabulary: np.ndarray) -> np.ndarray:
     return np.stack(
         [unit_costs((words @ q.T).max(axis=1)), unit_costs((words @ qm.T).max(axis=1))], axis=1
     ).astype(np.float32)
+
+
+def query_coarse_shapes(query: Query) -> np.ndarray | None:
+    """The query's coarse shape as the index compares it (``gbdb.silhouette.coarse_shape``),
+    for the exemplars as stored and mirrored: an exemplar mirrored overlaps the query as the
+    exemplar overlaps the mirrored query.
+
+    Returns
+    -------
+    (2, 36) uint8, or None for a query without a measured silhouette
+    """
+    if query.shape_code is None:
+        return None
+    code = np.asarray(query.shape_code, bool)
+    return np.stack([coarse_shape(code), coarse_shape(code[:, ::-1])])
 
 
 def index_shortlist(

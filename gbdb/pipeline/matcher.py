@@ -24,6 +24,7 @@ from gbdb.matching.retrieve import (
     best_scored,
     index_shortlist,
     match_items,
+    query_coarse_shapes,
     rank_results,
     score_items,
     sides,
@@ -290,7 +291,12 @@ class Matcher:
             return [(eid, m) for eid in exemplar_ids for m in mirrored]
         ids = np.asarray(exemplar_ids, np.int64)
         rows = self.library.descriptor_rows_of(ids)
-        found, scores = self.library.index.scores(rows, word_costs(query, vocab.words))
+        found, scores = self.library.index.scores(
+            rows,
+            word_costs(query, vocab.words),
+            query_coarse_shapes(query),
+            ranking.index_shape_weight,
+        )
         short = index_shortlist(ids[found], scores, self.params)
         missing = [(int(e), m) for e in ids[~found] for m in mirrored]
         return short + missing

@@ -43,6 +43,7 @@ from sqlalchemy import func, select, update
 from gbdb.codebook import DEFAULT_WORDS, encode, train_vocabulary, vocabulary_hash
 from gbdb.errors import GbdbError
 from gbdb.fileio import fsync_dir, write_atomic
+from gbdb.silhouette import COARSE_BYTES, coarse_overlaps, coarse_shape
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.models import DescriptorSet, Meta
 
@@ -73,13 +74,15 @@ class Vocabulary:
 @dataclass(frozen=True)
 class Snapshot:
     """Vectors of every row up to ``max_id``: ``row_ids`` (N,) int64 ascending, ``vectors``
-    (N, W) float32 (memory-mapped)."""
+    (N, W) float32 and ``shapes`` (N, 36) uint8 coarse shapes, zero where a row has none (both
+    memory-mapped)."""
 
     name: str
     vocab: str
     max_id: int
     row_ids: np.ndarray
     vectors: np.ndarray
+    shapes: np.ndarray
 
 
 def _npy_bytes(array: np.ndarray) -> bytes:
@@ -95,6 +98,17 @@ def _code_bytes(hist: np.ndarray) -> bytes:
 def _code_array(code: bytes, words: int) -> np.ndarray | None:
     v = np.frombuffer(code, np.float16)
     return v.astype(np.float32) if len(v) == words else None
+
+
+def _shape_array(bits: bytes | None) -> np.ndarray:
+    """(36,) uint8 coarse shape of a catalog row; zeros (an empty shape: no bonus) for none."""
+    v = np.frombuffer(bits, np.uint8) if bits is not None else np.zeros(0, np.uint8)
+    return v if len(v) == COARSE_BYTES else np.zeros(COARSE_BYTES, np.uint8)
+
+
+def shape_bits(shape) -> bytes | None:
+    """A silhouette shape's (``SilhouetteShape``) coarse shape as stored in a catalog row."""
+    return None if shape is None else coarse_shape(shape.code).tobytes()
 
 
 class RetrievalIndex:
@@ -148,13 +162,21 @@ class RetrievalIndex:
         self._vocab = Vocabulary(words.astype(np.float32), meta["hash"], int(meta["trained_on"]))
         return self._vocab
 
-    def encode(self, descriptors: np.ndarray) -> tuple[bytes | None, str | None]:
-        """An exemplar's ``(code, code_vocab)`` for its catalog row; (None, None) before the
-        library has a vocabulary."""
+    def encode(self, descriptors: np.ndarray, shape=None) -> dict:
+        """An exemplar's index columns for its descriptor set row: ``code`` and
+        ``code_vocab`` (None before the library has a vocabulary) and ``shape_bits``.
+
+        Parameters
+        ----------
+        descriptors : (N, D) float
+        shape : SilhouetteShape or None, the silhouette's shape stored with the descriptors
+        """
         vocab = self.vocabulary()
-        if vocab is None:
-            return None, None
-        return _code_bytes(encode(descriptors, vocab.words)), vocab.hash
+        return {
+            "code": None if vocab is None else _code_bytes(encode(descriptors, vocab.words)),
+            "code_vocab": None if vocab is None else vocab.hash,
+            "shape_bits": shape_bits(shape),
+        }
 
     # -- reading -------------------------------------------------------------------------------
     def snapshot(self) -> Snapshot | None:
@@ -171,11 +193,19 @@ class RetrievalIndex:
         try:
             row_ids = np.load(folder / "row_ids.npy", allow_pickle=False)
             vectors = np.load(folder / "vectors.npy", mmap_mode="r", allow_pickle=False)
+            shapes = np.load(folder / "shapes.npy", mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError):
             return None
-        if row_ids.ndim != 1 or vectors.ndim != 2 or len(vectors) != len(row_ids):
+        if (
+            row_ids.ndim != 1
+            or vectors.ndim != 2
+            or len(vectors) != len(row_ids)
+            or shapes.shape != (len(row_ids), COARSE_BYTES)
+        ):
             return None
-        self._snapshot = Snapshot(name, meta["vocab"], int(meta["max_id"]), row_ids, vectors)
+        self._snapshot = Snapshot(
+            name, meta["vocab"], int(meta["max_id"]), row_ids, vectors, shapes
+        )
         return self._snapshot
 
     def _usable_snapshot(self, vocab: Vocabulary) -> Snapshot | None:
@@ -194,27 +224,29 @@ class RetrievalIndex:
 
     def _catalog_vectors(
         self, row_ids: np.ndarray, after: int, vocab: Vocabulary
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Vectors of the rows added since a snapshot (ids above ``after``), from the catalog:
-        (M,) bool found and (found.sum(), W) float32."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectors and coarse shapes of the rows added since a snapshot (ids above ``after``),
+        from the catalog: (M,) bool found, (found.sum(), W) float32, (found.sum(), 36) uint8."""
         found = np.zeros(len(row_ids), bool)
         out = np.zeros((len(row_ids), len(vocab.words)), np.float32)
+        shapes = np.zeros((len(row_ids), COARSE_BYTES), np.uint8)
         where = {int(r): k for k, r in enumerate(row_ids)}
         with self.db.session() as s:
             rows = s.execute(
-                select(DescriptorSet.id, DescriptorSet.code).where(
+                select(DescriptorSet.id, DescriptorSet.code, DescriptorSet.shape_bits).where(
                     DescriptorSet.id > after,
                     DescriptorSet.param_hash == self.param_hash,
                     DescriptorSet.code_vocab == vocab.hash,
                 )
             ).all()
-        for rid, code in rows:
+        for rid, code, bits in rows:
             k = where.get(int(rid))
             vec = None if k is None or code is None else _code_array(code, len(vocab.words))
             if vec is not None:
                 out[k] = vec
+                shapes[k] = _shape_array(bits)
                 found[k] = True
-        return found, out[found]
+        return found, out[found], shapes[found]
 
     def vectors(self, row_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The vectors of the given descriptor set rows, where the index has them.
@@ -244,21 +276,31 @@ class RetrievalIndex:
             out[k[order]] = snap.vectors[pos[k][order]]
         later = ~found & (row_ids > max_id)
         if later.any():
-            sub_found, vectors = self._catalog_vectors(row_ids[later], max_id, vocab)
+            sub_found, vectors, _ = self._catalog_vectors(row_ids[later], max_id, vocab)
             k = np.flatnonzero(later)[sub_found]
             out[k] = vectors
             found[k] = True
         return found, out[found]
 
-    def scores(self, row_ids: np.ndarray, costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The index score of the given rows: their vectors times ``costs``, without gathering
-        the vectors (at 100,000 exemplars they are 200 MB; the product is one pass over the
-        memory map).
+    def scores(
+        self,
+        row_ids: np.ndarray,
+        costs: np.ndarray,
+        query_shapes: np.ndarray | None = None,
+        shape_weight: float = 0.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The index score of the given rows: their vectors times ``costs``, less
+        ``shape_weight`` times the overlap of their coarse shapes with the query's, without
+        gathering the vectors (at 100,000 exemplars they are 200 MB; the product is one pass
+        over the memory map).
 
         Parameters
         ----------
         row_ids : (M,) int, descriptor set row ids
         costs : (W, S) float32, a cost per word and column (``matching.retrieve.word_costs``)
+        query_shapes : (S, 36) uint8 or None, the query's coarse shape for each column (as
+            seen by the exemplars as stored, and mirrored); None ranks by the vectors alone
+        shape_weight : float
 
         Returns
         -------
@@ -272,17 +314,27 @@ class RetrievalIndex:
         out = np.zeros((len(row_ids), costs.shape[1]), np.float32)
         if vocab is None or len(row_ids) == 0 or costs.shape[0] != len(vocab.words):
             return found, out[found]
+        use_shape = query_shapes is not None and shape_weight != 0.0
+
+        def with_shapes(scores: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+            if use_shape:
+                for col in range(scores.shape[1]):
+                    scores[:, col] -= shape_weight * coarse_overlaps(shapes, query_shapes[col])
+            return scores
+
         snap = self._usable_snapshot(vocab)
         max_id = 0 if snap is None else snap.max_id
         if snap is not None:
             found, pos = self._positions(snap, row_ids)
             if found.any():
-                out[found] = np.asarray(snap.vectors @ costs)[pos[found]]
+                at = pos[found]
+                shapes = np.asarray(snap.shapes[at]) if use_shape else None
+                out[found] = with_shapes(np.asarray(snap.vectors @ costs)[at], shapes)
         later = ~found & (row_ids > max_id)
         if later.any():
-            sub_found, vectors = self._catalog_vectors(row_ids[later], max_id, vocab)
+            sub_found, vectors, shapes = self._catalog_vectors(row_ids[later], max_id, vocab)
             k = np.flatnonzero(later)[sub_found]
-            out[k] = vectors @ costs
+            out[k] = with_shapes(vectors @ costs, shapes)
             found[k] = True
         return found, out[found]
 
@@ -385,10 +437,13 @@ class RetrievalIndex:
         batch: list[dict] = []
         for rid, rel in rows:
             try:
-                desc = descriptor_store.read_features(self.db.root / rel).descriptors
+                feats, shape = descriptor_store.read_exemplar(self.db.root / rel)
             except GbdbError:
                 continue
-            batch.append({"id": rid, "code": _code_bytes(encode(desc, centres)), "vocab": vh})
+            code = _code_bytes(encode(feats.descriptors, centres))
+            batch.append(
+                {"id": rid, "code": code, "code_vocab": vh, "shape_bits": shape_bits(shape)}
+            )
             encoded += 1
             if len(batch) >= 500:
                 self._store_codes(batch)
@@ -406,15 +461,39 @@ class RetrievalIndex:
         return encoded
 
     def _store_codes(self, batch: list[dict]) -> None:
+        """Index columns of many rows: dicts of ``id`` and the columns to set."""
         if not batch:
             return
         with self.db.write() as s:
             for b in batch:
-                s.execute(
-                    update(DescriptorSet)
-                    .where(DescriptorSet.id == b["id"])
-                    .values(code=b["code"], code_vocab=b["vocab"])
-                )
+                values = {k: v for k, v in b.items() if k != "id"}
+                s.execute(update(DescriptorSet).where(DescriptorSet.id == b["id"]).values(**values))
+
+    def complete_shapes(self) -> int:
+        """Store the coarse shape of every row that has none while its descriptor file holds a
+        shape (rows of a catalog from before the index ranked by shape; ``gbdb db upgrade``),
+        then write a snapshot. Under the exclusive files lock. Returns the rows completed."""
+        with self.db.files_lock.exclusive():
+            with self.db.session() as s:
+                rows = s.execute(
+                    select(DescriptorSet.id, DescriptorSet.file).where(
+                        DescriptorSet.param_hash == self.param_hash,
+                        DescriptorSet.shape_bits.is_(None),
+                    )
+                ).all()
+            batch = []
+            for rid, rel in rows:
+                try:
+                    _, shape = descriptor_store.read_exemplar(self.db.root / rel)
+                except GbdbError:
+                    continue
+                if shape is not None:
+                    batch.append({"id": int(rid), "shape_bits": shape_bits(shape)})
+            for k in range(0, len(batch), 500):
+                self._store_codes(batch[k : k + 500])
+            if batch and self.vocabulary() is not None:
+                self._write_snapshot()
+            return len(batch)
 
     def _write_snapshot(self) -> None:
         """Under the exclusive lock: every current row's vector up to the newest id, as one
@@ -425,7 +504,7 @@ class RetrievalIndex:
         width = len(vocab.words)
         with self.db.session() as s:
             rows = s.execute(
-                select(DescriptorSet.id, DescriptorSet.code)
+                select(DescriptorSet.id, DescriptorSet.code, DescriptorSet.shape_bits)
                 .where(
                     DescriptorSet.param_hash == self.param_hash,
                     DescriptorSet.code_vocab == vocab.hash,
@@ -433,12 +512,13 @@ class RetrievalIndex:
                 .order_by(DescriptorSet.id)
             ).all()
             max_id = s.execute(select(func.max(DescriptorSet.id))).scalar_one() or 0
-        ids, vecs = [], []
-        for rid, code in rows:
+        ids, vecs, shapes = [], [], []
+        for rid, code, bits in rows:
             v = None if code is None else _code_array(code, width)
             if v is not None:
                 ids.append(int(rid))
                 vecs.append(v)
+                shapes.append(_shape_array(bits))
         # A name of its own: a compaction after removals has the same max id as the snapshot
         # it replaces, which readers may still have mapped.
         name = f"snapshot-{vocab.hash}-{max_id}-{uuid.uuid4().hex[:8]}"
@@ -449,6 +529,8 @@ class RetrievalIndex:
         write_atomic(tmp / "row_ids.npy", _npy_bytes(np.asarray(ids, np.int64)))
         vectors = np.asarray(vecs, np.float32).reshape(len(ids), width)
         write_atomic(tmp / "vectors.npy", _npy_bytes(vectors))
+        shape_rows = np.asarray(shapes, np.uint8).reshape(len(ids), COARSE_BYTES)
+        write_atomic(tmp / "shapes.npy", _npy_bytes(shape_rows))
         os.replace(tmp, final)
         fsync_dir(self.folder)
         with self.db.write() as s:
@@ -488,9 +570,12 @@ class RetrievalIndex:
         problems = []
         with self.db.session() as s:
             rows = s.execute(
-                select(DescriptorSet.id, DescriptorSet.code, DescriptorSet.code_vocab).where(
-                    DescriptorSet.param_hash == self.param_hash
-                )
+                select(
+                    DescriptorSet.id,
+                    DescriptorSet.code,
+                    DescriptorSet.code_vocab,
+                    DescriptorSet.shape_bits,
+                ).where(DescriptorSet.param_hash == self.param_hash)
             ).all()
         meta = self._meta("vocabulary")
         vocab = self.vocabulary()
@@ -500,7 +585,7 @@ class RetrievalIndex:
             return problems
         if vocab is None:
             return [f"index vocabulary {meta.get('hash')} is missing or damaged"]
-        stale = [r for r, code, vh in rows if code is None or vh != vocab.hash]
+        stale = [r for r, code, vh, _ in rows if code is None or vh != vocab.hash]
         if stale:
             problems.append(f"{len(stale)} exemplars are not in the index")
         snap_meta = self._meta("snapshot")
@@ -509,14 +594,18 @@ class RetrievalIndex:
             if snap is None:
                 problems.append(f"index snapshot {snap_meta.get('name')} is missing or damaged")
             elif snap.vocab == vocab.hash:
-                codes = {int(r): code for r, code, vh in rows if vh == vocab.hash}
+                codes = {int(r): (code, bits) for r, code, vh, bits in rows if vh == vocab.hash}
                 wrong = 0
                 for k, rid in enumerate(snap.row_ids):
-                    code = codes.get(int(rid))
+                    code, bits = codes.get(int(rid), (None, None))
                     if code is None:
                         continue  # removed since: its deletion is the tombstone
                     v = _code_array(code, snap.vectors.shape[1])
-                    if v is None or not np.array_equal(v, snap.vectors[k]):
+                    if (
+                        v is None
+                        or not np.array_equal(v, snap.vectors[k])
+                        or not np.array_equal(_shape_array(bits), snap.shapes[k])
+                    ):
                         wrong += 1
                 if wrong:
                     problems.append(f"the index snapshot disagrees with {wrong} catalog rows")

@@ -591,7 +591,7 @@ class Library:
             _crash_point("descriptors_written")
             # Encoded under the lock, so a vocabulary retrained meanwhile (which takes it alone)
             # is either the one used here or retrains this row too.
-            code, code_vocab = self.index.encode(features.descriptors)
+            index_columns = self.index.encode(features.descriptors, shape)
 
             # 3. The catalog rows: the point of no return.
             try:
@@ -641,8 +641,7 @@ class Library:
                             file=desc_rel,
                             n_points=int(len(features.xy)),
                             point_parts=point_parts.tobytes(),
-                            code=code,
-                            code_vocab=code_vocab,
+                            **index_columns,
                         )
                     ]
                     s.add(ex)
@@ -869,7 +868,7 @@ class Library:
                 self._abs(rel), features, shape=shape, dtype=self.db.descriptor_dtype
             )
             _crash_point("descriptors_replaced")
-            code, code_vocab = self.index.encode(features.descriptors)
+            index_columns = self.index.encode(features.descriptors, shape)
             old_files = []
             with self.db.write() as s:
                 ex = s.get(ExemplarRow, info.id)
@@ -886,8 +885,7 @@ class Library:
                         file=rel,
                         n_points=int(len(features.xy)),
                         point_parts=np.asarray(point_parts, np.int8).tobytes(),
-                        code=code,
-                        code_vocab=code_vocab,
+                        **index_columns,
                     )
                 )
         for f in old_files:

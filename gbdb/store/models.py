@@ -185,5 +185,8 @@ class DescriptorSet(Base):
     code: Mapped[bytes | None] = mapped_column(LargeBinary)
     #: The vocabulary ``code`` was made with (``gbdb.codebook.vocabulary_hash``).
     code_vocab: Mapped[str | None] = mapped_column(String(16))
+    #: The silhouette's coarse shape (``gbdb.silhouette.coarse_shape``, 36 bytes) the index
+    #: ranks by beside the vector; None where the descriptor file holds no shape.
+    shape_bits: Mapped[bytes | None] = mapped_column(LargeBinary)
     created_at: Mapped[timestamp]
     exemplar: Mapped[ExemplarRow] = relationship(back_populates="descriptor_sets")

@@ -17,6 +17,7 @@ from gbdb.imageio import encode_png
 from gbdb.matching.retrieve import index_shortlist, word_costs
 from gbdb.params import override
 from gbdb.pipeline.matcher import Matcher
+from gbdb.silhouette import coarse_shape
 from gbdb.store import index as index_module
 from gbdb.store.models import DescriptorSet
 
@@ -89,6 +90,15 @@ def test_shortlist_is_the_index_ranking_and_keeps_unindexed_exemplars(
         [encode(library.load_features(library.get(i))[0].descriptors, vocab.words) for i in ids]
     )
     scores = hists @ word_costs(query, vocab.words)
+    # Less the weighted overlap of the 24 x 12 coarse shapes, counted here bit by bit.
+    weight = params.match.ranking.index_shape_weight
+    assert weight > 0
+    for r, e in enumerate(ids):
+        code = library.load_ready(library.get(e))[2].code
+        for m, (ex, q) in enumerate([(code, query.shape_code), (code[:, ::-1], query.shape_code)]):
+            a = np.unpackbits(coarse_shape(ex)).astype(bool)
+            b = np.unpackbits(coarse_shape(q)).astype(bool)
+            scores[r, m] -= weight * (a & b).sum() / max((a | b).sum(), 1)
     flat = sorted((scores[r, m], ids[r], bool(m)) for r in range(len(ids)) for m in (0, 1))
     assert [(e, m) for _, e, m in flat[:6]] == short
     # An exemplar the index does not hold yet is prefiltered in full (both sides), never lost.
@@ -251,6 +261,80 @@ def test_prefilter_reads_descriptors_alone_and_full_entries_only_for_matched_sid
             m.source.descriptors(ids[0]),
             library.load_ready(library.get(ids[0]))[0].descriptors,
         )
+
+
+def test_coarse_shapes_pool_and_overlap():
+    from gbdb.silhouette import coarse_overlaps
+
+    code = np.zeros((96, 48), bool)
+    code[:48, :24] = True  # the top-left quarter
+    bits = coarse_shape(code)
+    assert bits.shape == (36,) and bits.dtype == np.uint8
+    cells = np.unpackbits(bits).reshape(24, 12).astype(bool)
+    assert cells[:12, :6].all() and cells.sum() == 72
+    mirrored = coarse_shape(code[:, ::-1])
+    full = coarse_shape(np.ones((96, 48), bool))
+    empty = np.zeros(36, np.uint8)
+    got = coarse_overlaps(np.stack([bits, mirrored, full, empty]), bits)
+    np.testing.assert_allclose(got, [1.0, 0.0, 0.25, 0.0])
+    assert coarse_overlaps(empty[None], empty)[0] == 0.0
+    with pytest.raises(ValueError, match="96 x 48"):
+        coarse_shape(np.zeros((10, 10), bool))
+
+
+def test_snapshot_without_shapes_is_not_used_and_is_rewritten(library, small_index, figures):
+    infos = _add_all(library, figures)
+    params = override(library.params, match__ranking__index_top_k=6)
+    query = _query(library, figures[0])
+    ids = [i.id for i in infos]
+    before = Matcher(library, params).shortlist(query, ids)
+    name = library.index._meta("snapshot")["name"]
+    (library.db.root / "index" / name / "shapes.npy").unlink()
+    library.index._snapshot = None
+    assert library.index.snapshot() is None
+    # Read from the catalog instead: the same shortlist, and the next refresh writes anew.
+    assert Matcher(library, params).shortlist(query, ids) == before
+    assert library.index.needs_refresh() and library.index.refresh() is True
+    assert library.index.snapshot().shapes.shape == (len(ids), 36)
+    assert library.index.check() == []
+
+
+def test_check_finds_a_snapshot_shape_the_catalog_disagrees_with(library, small_index, figures):
+    infos = _add_all(library, figures)
+    assert library.index.check() == []
+    row = library.descriptor_rows()[infos[2].id]
+    with library.db.write() as s:
+        s.execute(update(DescriptorSet).where(DescriptorSet.id == row).values(shape_bits=bytes(36)))
+    assert library.index.check() == ["the index snapshot disagrees with 1 catalog rows"]
+
+
+def test_upgrade_from_vectors_without_shapes_completes_them(tmp_path, small_index, figures, capsys):
+    from alembic import command
+    from conftest import run_cli
+
+    from gbdb.store.database import Database, _migrations_config, init_database
+    from gbdb.store.library import Library
+
+    db = init_database(tmp_path / "db")
+    lib = Library(db)
+    infos = _add_all(lib, figures[:9])
+    query = _query(lib, figures[0])
+    params = override(lib.params, match__ranking__index_top_k=6)
+    ids = [i.id for i in infos]
+    before = Matcher(lib, params).shortlist(query, ids)
+    # As the previous schema left it: vectors, no shapes, a snapshot without them.
+    with db.engine.begin() as conn:
+        command.downgrade(_migrations_config(conn), "0003")
+    for snap in (tmp_path / "db" / "index").glob("snapshot-*"):
+        (snap / "shapes.npy").unlink()
+    db.dispose()
+    code, out, _ = run_cli(capsys, "db", "upgrade", "--db", tmp_path / "db")
+    assert code == 0, out
+    assert "upgraded the catalog from 0003 to 0004" in out and "built the retrieval index" in out
+    lib = Library(Database(tmp_path / "db"))
+    assert lib.index.check() == []
+    assert lib.index.snapshot().shapes.any(axis=1).all()
+    assert Matcher(lib, params).shortlist(query, ids) == before
 
 
 def test_upgrade_stores_shapes_and_builds_the_index(tmp_path, small_index, figures, capsys):
