@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from gbdb.cli.common import (
     DEFAULT_WORKERS,
@@ -197,7 +198,8 @@ def match(
     ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     with Matcher(library, params, workers=workers) as matcher:
-        job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people)
+        rows = np.array([-1 if i.descriptor_row is None else i.descriptor_row for i in infos])
+        job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people, rows)
         if batch:
             queries = (
                 coco_queries(coco, images_dir=images_root)
@@ -302,6 +304,8 @@ class _Job:
     seed: int
     mask_threshold: int | None = None
     max_people: int = 10
+    #: The candidates' descriptor set rows, read with them: the index's keys.
+    rows: object = None
 
     def mask(self, query, shape: tuple[int, ...]):
         """A batch query's silhouette, its mask file read with ``--mask-threshold`` if given."""
@@ -338,6 +342,7 @@ class _Job:
                 name=name,
                 seed=self.seed,
                 progress=bar,
+                index_rows=self.rows,
                 **kw,
             )
         finally:

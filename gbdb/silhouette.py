@@ -89,20 +89,37 @@ def coarse_shape(code: np.ndarray) -> np.ndarray:
     return np.packbits(cells.ravel())
 
 
-def coarse_overlaps(shapes: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Intersection over union of many coarse shapes with one (:func:`coarse_shape`).
+def coarse_overlaps(shapes: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Intersection over union of many coarse shapes (:func:`coarse_shape`) with a few.
 
     Parameters
     ----------
     shapes : (N, 36) uint8
-    query : (36,) uint8
+    queries : (S, 36) uint8, or (36,) for one
 
     Returns
     -------
-    (N,) float32 in [0, 1]; 0 where both are empty
+    (N, S) float32 in [0, 1], or (N,) for one query; 0 where both are empty
     """
     shapes = np.asarray(shapes, np.uint8)
-    query = np.asarray(query, np.uint8)
-    inter = _POPCOUNT[shapes & query].sum(axis=1, dtype=np.int32)
-    union = _POPCOUNT[shapes].sum(axis=1, dtype=np.int32) + int(_POPCOUNT[query].sum()) - inter
-    return (inter / np.maximum(union, 1)).astype(np.float32)
+    queries = np.asarray(queries, np.uint8)
+    one = queries.ndim == 1
+    queries = queries.reshape(-1, shapes.shape[1] if shapes.ndim == 2 else COARSE_BYTES)
+    # 36 bytes are nine 32-bit words: counting bits of words is several times faster.
+    words = np.ascontiguousarray(shapes).view(np.uint32)
+    own = _bit_count(words).sum(axis=1, dtype=np.int32)
+    out = np.empty((len(shapes), len(queries)), np.float32)
+    for col, q in enumerate(queries):
+        qw = np.ascontiguousarray(q).view(np.uint32)
+        inter = _bit_count(words & qw).sum(axis=1, dtype=np.int32)
+        union = own + int(_bit_count(qw).sum()) - inter
+        out[:, col] = inter / np.maximum(union, 1)
+    return out[:, 0] if one else out
+
+
+def _bit_count(words: np.ndarray) -> np.ndarray:
+    """Set bits of each uint32 (numpy's own count where it has one, numpy >= 2)."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words)
+    as_bytes = words.view(np.uint8).reshape(*words.shape, 4)
+    return _POPCOUNT[as_bytes].sum(axis=-1, dtype=np.uint8)

@@ -178,6 +178,7 @@ class Matcher:
         *,
         seed: int = 0,
         progress: Callable[[int, int], None] | None = None,
+        index_rows: np.ndarray | None = None,
     ) -> Ranking:
         """Prefilter, fully match the best sides, rank them and combine the head.
 
@@ -191,8 +192,11 @@ class Matcher:
             shortlisted sides (a step each) and as the full matches finish (a step each);
             ``total`` is their sum, first as expected and then, once the prefilter is done, as
             it turned out
+        index_rows : (M,) int, each candidate's current descriptor set row (-1 for none) as
+            read with the candidates (``ExemplarSummary.descriptor_row``), so the index needs
+            no catalog query of its own (0.1-0.2 s at 100,000); read here when None
         """
-        items = self.shortlist(query, exemplar_ids)
+        items = self.shortlist(query, exemplar_ids, index_rows)
         # The prefilter reads only descriptors, from the files the catalog names now; the
         # catalog entries are read for the few sides matched in full.
         self.source.know_files(self.library.descriptor_files_of(eid for eid, _ in items))
@@ -269,7 +273,9 @@ class Matcher:
         finally:
             cv2.setNumThreads(threads)
 
-    def shortlist(self, query: Query, exemplar_ids: list[int]) -> list[tuple[int, bool]]:
+    def shortlist(
+        self, query: Query, exemplar_ids: list[int], index_rows: np.ndarray | None = None
+    ) -> list[tuple[int, bool]]:
         """The exemplar sides the prefilter scores: every side when there are no more than
         ``index_top_k``, else the index's best ``index_top_k`` plus every side of the
         candidates the index does not hold yet (so an index behind the catalog costs time,
@@ -290,7 +296,11 @@ class Matcher:
         if vocab is None:
             return [(eid, m) for eid in exemplar_ids for m in mirrored]
         ids = np.asarray(exemplar_ids, np.int64)
-        rows = self.library.descriptor_rows_of(ids)
+        rows = (
+            self.library.descriptor_rows_of(ids)
+            if index_rows is None
+            else np.asarray(index_rows, np.int64)
+        )
         found, scores = self.library.index.scores(
             rows,
             word_costs(query, vocab.words),
@@ -345,6 +355,7 @@ def estimate_pose(
     prior=None,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    index_rows: np.ndarray | None = None,
 ) -> MatchRun:
     """A person's pose in an image: the query prepared, the exemplars ranked, the estimate.
 
@@ -360,6 +371,7 @@ def estimate_pose(
         (:func:`gbdb.pipeline.shape_prior`) when only a box is given
     seed : seed of the sampling and the per-exemplar RANSAC seeds
     progress : called with (done, total) as full matches finish
+    index_rows : as in :meth:`Matcher.rank`
 
     Returns
     -------
@@ -383,7 +395,9 @@ def estimate_pose(
         rng=seed,
     )
     t1 = time.perf_counter()
-    ranking = matcher.rank(query, exemplar_ids, skeleton, seed=seed, progress=progress)
+    ranking = matcher.rank(
+        query, exemplar_ids, skeleton, seed=seed, progress=progress, index_rows=index_rows
+    )
     t2 = time.perf_counter()
     return MatchRun(
         name=name,

@@ -144,6 +144,7 @@ def estimate_people(
     threshold: float | None = None,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    index_rows: np.ndarray | None = None,
 ) -> PeopleRun:
     """Every person the detector finds in a photo, each posed from its box.
 
@@ -159,6 +160,7 @@ def estimate_people(
     threshold : detection score to pass (None: the detector's default)
     seed : as in :func:`gbdb.pipeline.estimate_pose`
     progress : called with (done, total) over all the people's full matches
+    index_rows : as in :meth:`Matcher.rank`
 
     Returns
     -------
@@ -190,7 +192,15 @@ def estimate_people(
 
         box = drawn_box(det.box, margin)
         run = estimate_pose(
-            matcher, image, exemplar_ids, skeleton, name=name, bbox=box, seed=seed, progress=step
+            matcher,
+            image,
+            exemplar_ids,
+            skeleton,
+            name=name,
+            bbox=box,
+            seed=seed,
+            progress=step,
+            index_rows=index_rows,
         )
         people.append(PersonPose(det, box, run))
     t3 = time.perf_counter()

@@ -318,8 +318,8 @@ class RetrievalIndex:
 
         def with_shapes(scores: np.ndarray, shapes: np.ndarray) -> np.ndarray:
             if use_shape:
-                for col in range(scores.shape[1]):
-                    scores[:, col] -= shape_weight * coarse_overlaps(shapes, query_shapes[col])
+                cols = scores.shape[1]
+                scores -= shape_weight * coarse_overlaps(shapes, query_shapes[:cols])
             return scores
 
         snap = self._usable_snapshot(vocab)

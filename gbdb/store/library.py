@@ -19,6 +19,7 @@ import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from sqlalchemy import func, select
@@ -147,10 +148,10 @@ class ExemplarInfo:
         }
 
 
-@dataclass(frozen=True, slots=True)
-class ExemplarSummary:
+class ExemplarSummary(NamedTuple):
     """The catalog facts that choose exemplars for a match, read for a whole library at once
-    without loading any exemplar (:meth:`Library.summaries`)."""
+    without loading any exemplar (:meth:`Library.summaries`). A named tuple: 100,000 of them
+    are built in a twentieth of a second, a frozen dataclass's in a third."""
 
     id: int
     template: str
