@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import tempfile
@@ -57,12 +58,20 @@ def main() -> None:
         infos = [i for i in lib.list() if i.labelled]
         step = max(1, len(infos) // args.requests)
         chosen = infos[::step][: args.requests]
-        times = []
+        times, errors = [], []
         for info in chosen:
             t0 = time.perf_counter()
             got = suggest_joints(lib, info.id)
             times.append(time.perf_counter() - t0)
             assert got is not None
+            # How far the suggestion is from the exemplar's own labels (mean over joints).
+            truth = {j.name: (j.x, j.y) for j in info.joints if j.x is not None}
+            off = [
+                math.hypot(v["x"] - truth[n][0], v["y"] - truth[n][1])
+                for n, v in got["joints"].items()
+                if n in truth
+            ]
+            errors.append(statistics.fmean(off))
         print(f"library              {len(infos)} labelled exemplars")
         print(f"first suggestion     {times[0]:.2f} s (exemplars read)")
         warm = times[1:]
@@ -71,6 +80,7 @@ def main() -> None:
                 f"after the first      median {statistics.median(warm):.2f} s, "
                 f"max {max(warm):.2f} s over {len(warm)} requests"
             )
+        print(f"joint error          mean {statistics.fmean(errors):.2f} px over the requests")
         print(f"load average         {os.getloadavg()[0]:.2f}")
 
 

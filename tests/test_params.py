@@ -100,7 +100,12 @@ def test_each_use_states_its_refinement():
     assert settings_for("eval").match.refine.mode == "chains"
     assert settings_for("batch").match.refine.mode == "chains"
     assert settings_for("suggest").match.refine.mode == "none"
-    # a use changes nothing else
-    assert settings_for("suggest").match.ranking == MatchParams().ranking
+    # the suggestions match fewer sides in full; a use changes nothing else
+    assert settings_for("suggest").match.ranking.prefilter_top_k == 12
+    assert settings_for("match").match.ranking == MatchParams().ranking
+    assert override(settings_for("suggest"), match__ranking__prefilter_top_k=20).match.ranking == (
+        MatchParams().ranking
+    )
+    assert settings_for("suggest").match.iqp == MatchParams().iqp
     with pytest.raises(KeyError):
         settings_for("nonsense")  # type: ignore[arg-type]
