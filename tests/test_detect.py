@@ -4,6 +4,8 @@ and the detector's recall on a slice of TUD."""
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -193,3 +195,43 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
         # The detector learnt from the other sequence found the walker: the pose is on them
         # (a pose on the wrong spot is off by half the height and more).
         assert np.nanmean(o.errors) < 0.25 * o.height  # loose: six exemplars, no refinement
+
+
+def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(
+    walker_library, walker_detector, monkeypatch
+):
+    from gbdb.pipeline import people
+    from gbdb.segmentation.detect import detector_bytes, detector_from_bytes
+
+    # The bytes hold the detector whole: the same detections.
+    again = detector_from_bytes(detector_bytes(walker_detector))
+    photo, _ = two_walkers()
+    assert again.detect(photo) == walker_detector.detect(photo)
+    assert detector_from_bytes(b"not an npz") is None
+
+    lib = walker_library
+    ids = [i.id for i in lib.list() if i.labelled]
+    shutil.rmtree(lib.db.root / "derived", ignore_errors=True)  # other tests' detectors
+    people._DETECTORS.clear()
+    first = people.person_detector(lib, ids)
+    stored = sorted((lib.db.root / "derived" / "detector").glob("*.bin"))
+    assert len(stored) == 1
+
+    def refuse(*a, **k):
+        raise AssertionError("the detector was learnt again")
+
+    # A new process (nothing in memory) reads it instead of learning it.
+    people._DETECTORS.clear()
+    monkeypatch.setattr(people, "train_detector", refuse)
+    second = people.person_detector(lib, ids)
+    assert second.detect(photo) == first.detect(photo)
+    # Another candidate set is another detector.
+    with pytest.raises(AssertionError, match="learnt again"):
+        people.person_detector(lib, ids[:-3])
+    # A damaged file is learnt again, not an error.
+    stored[0].write_bytes(b"damaged")
+    people._DETECTORS.clear()
+    monkeypatch.undo()
+    third = people.person_detector(lib, ids)
+    assert third.detect(photo) == first.detect(photo)
+    assert detector_from_bytes(stored[0].read_bytes()) is not None

@@ -8,6 +8,9 @@ library and set of exemplars, since learning it takes tens of seconds.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,7 +19,15 @@ import numpy as np
 
 from gbdb.errors import InputError, NoPersonError
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
-from gbdb.segmentation.detect import Detection, DetectParams, PersonDetector, train_detector
+from gbdb.segmentation.detect import (
+    DETECTOR_FORMAT,
+    Detection,
+    DetectParams,
+    PersonDetector,
+    detector_bytes,
+    detector_from_bytes,
+    train_detector,
+)
 from gbdb.segmentation.prior import drawn_box
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
@@ -68,18 +79,24 @@ class PeopleRun:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def training_exemplars(exemplar_ids: list[int]) -> list[int]:
+    """The exemplars the detector learns from: at most ``MAX_TRAINING_EXEMPLARS`` of these,
+    evenly spaced by id."""
+    ids = sorted(int(e) for e in exemplar_ids)
+    step = max(1, -(-len(ids) // MAX_TRAINING_EXEMPLARS))
+    return ids[::step]
+
+
 def exemplar_boxes(library, exemplar_ids: list[int]):
     """The exemplars' images and person boxes (the given silhouette's box, else the stored
-    box), at most ``MAX_TRAINING_EXEMPLARS`` evenly spaced by id.
+    box), in id order.
 
     Returns
     -------
     images : list of (H, W, 3) uint8
     boxes : list of (x, y, w, h)
     """
-    ids = sorted(exemplar_ids)
-    step = max(1, -(-len(ids) // MAX_TRAINING_EXEMPLARS))
-    infos = library.list(ids=ids[::step])
+    infos = library.list(ids=sorted(exemplar_ids))
     images, boxes = [], []
     for info in infos:
         box = None
@@ -93,22 +110,36 @@ def exemplar_boxes(library, exemplar_ids: list[int]):
 def person_detector(
     library, exemplar_ids: list[int], params: DetectParams = DetectParams()
 ) -> PersonDetector:
-    """The person detector learnt from these exemplars (kept for the next call).
+    """The person detector learnt from these exemplars: kept for the next call in this process
+    and with the database (``derived/detector``) for the next process, since learning it takes
+    tens of seconds.
+
+    The stored detector is named by a hash of what it is learnt from (the training exemplars'
+    ids and current descriptor sets, which change with their silhouettes, the settings and the
+    file format), so editing an exemplar, adding one or excluding a sequence learns a new one.
 
     Raises
     ------
     InputError
         Fewer than two exemplars.
     """
-    # Keyed by the database's folder, not the Library object, so the commands of one process
-    # (a batch, the tests) learn it once; an exemplar's image and box never change under its id.
-    key = (str(library.db.root), library.db.url, tuple(sorted(exemplar_ids)), params)
-    det = _DETECTORS.get(key)
+    chosen = training_exemplars(exemplar_ids)
+    rows = library.descriptor_rows_of(np.asarray(chosen, np.int64)).tolist()
+    what = json.dumps(
+        [DETECTOR_FORMAT, chosen, rows, dataclasses.asdict(params)], separators=(",", ":")
+    )
+    key = hashlib.sha256(what.encode()).hexdigest()[:32]
+    memo = (str(library.db.root), library.db.url, key)
+    det = _DETECTORS.get(memo)
     if det is None:
-        images, boxes = exemplar_boxes(library, exemplar_ids)
-        det = train_detector(images, boxes, params)
+        data = library.derived.read("detector", key)
+        det = None if data is None else detector_from_bytes(data)
+        if det is None:
+            images, boxes = exemplar_boxes(library, chosen)
+            det = train_detector(images, boxes, params)
+            library.derived.write("detector", key, detector_bytes(det))
         _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up
-        _DETECTORS[key] = det
+        _DETECTORS[memo] = det
     return det
 
 

@@ -25,6 +25,10 @@ discriminatively trained part-based models. PAMI 2010.
 
 from __future__ import annotations
 
+import dataclasses
+import io
+import json
+import zipfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -144,6 +148,47 @@ class PersonDetector:
         t = self.params.threshold if threshold is None else float(threshold)
         found = scan(image, self.models, self.params, t)
         return non_maximum_suppression(found, self.params.overlap)
+
+
+#: Version of :func:`detector_bytes`' layout; a stored detector of another is learnt again.
+DETECTOR_FORMAT = 1
+
+
+def detector_bytes(detector: PersonDetector) -> bytes:
+    """A detector as the bytes of one ``.npz`` (its models' weights, shapes and biases, its
+    settings), to be kept with the database and read back by :func:`detector_from_bytes`."""
+    arrays = {
+        "format": np.array(DETECTOR_FORMAT),
+        "params": np.array(json.dumps(dataclasses.asdict(detector.params))),
+    }
+    for k, m in enumerate(detector.models):
+        arrays[f"weights{k}"] = np.asarray(m.weights, np.float32)
+        arrays[f"shape{k}"] = np.array([m.cells[0], m.cells[1], m.aspect, m.bias], np.float64)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def detector_from_bytes(data: bytes) -> PersonDetector | None:
+    """The detector :func:`detector_bytes` wrote, or None for bytes of another format or
+    damaged ones (the caller learns it again)."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as f:
+            if int(f["format"]) != DETECTOR_FORMAT:
+                return None
+            params = DetectParams(**json.loads(str(f["params"])))
+            models = []
+            k = 0
+            while f"weights{k}" in f.files:
+                cols, rows, aspect, bias = (float(v) for v in f[f"shape{k}"])
+                weights = np.asarray(f[f"weights{k}"], np.float32)
+                if weights.shape != (int(rows) - 1, int(cols) - 1, 4 * BINS):
+                    return None
+                models.append(WindowModel((int(cols), int(rows)), aspect, weights, bias))
+                k += 1
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile):
+        return None
+    return PersonDetector(tuple(models), params) if models else None
 
 
 # -- features --------------------------------------------------------------------------------

@@ -42,6 +42,7 @@ from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import DESCRIPTORS_DIR, IMAGES_DIR, Database
+from gbdb.store.derived import DerivedFiles
 from gbdb.store.index import RetrievalIndex
 from gbdb.store.models import (
     DescriptorSet,
@@ -219,6 +220,7 @@ class Library:
         self.params = params
         self.param_hash = descriptor_hash(params.descriptor, params.sampling)
         self.index = RetrievalIndex(db, self.param_hash)
+        self.derived = DerivedFiles(db.root)
 
     # -- paths -------------------------------------------------------------------------------
     def _abs(self, rel: str) -> Path:
