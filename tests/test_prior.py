@@ -248,3 +248,25 @@ def test_the_legs_get_a_grabcut_of_their_own_and_both_are_kept():
     assert (legs & truth).sum() / (legs | truth).sum() > 0.95
     # A box too short to split is left as it was.
     assert (_legs_pass(image, (34.0, 150.0, 52.0, 6.0), placed, whole, None) == whole).all()
+
+
+def test_a_box_grabcut_leaves_empty_is_searched_whole(walkers, monkeypatch):
+    """A person in the scene's colours can leave GrabCut with nothing and no prior: the query
+    is then the person's box, without a shape to rank by, instead of no answer."""
+    from gbdb.params import DEFAULT
+    from gbdb.pipeline import prepare_query
+    from gbdb.segmentation import foreground
+
+    fig, _, box = _box_query_inputs(walkers)
+
+    def nothing(image, bbox, prior, params):
+        return np.zeros(image.shape[:2], bool), None
+
+    monkeypatch.setattr(foreground, "estimate_person", nothing)
+    query = prepare_query(fig.image, bbox=box, prior=None, params=DEFAULT)
+    x, y, w, h = person_box(box)
+    inside = np.zeros(fig.image.shape[:2], bool)
+    inside[int(y) : int(np.ceil(y + h)), int(x) : int(np.ceil(x + w))] = True
+    np.testing.assert_array_equal(query.mask, inside)
+    assert query.shape_code is None and query.foreground == "box"
+    assert len(query.features.xy) > 0

@@ -99,6 +99,12 @@ def query_foreground(
             # the likely region of the prior that guided it (shaped like the box and facing the
             # person's way) keeps their edges in the search area.
             search = search | (placed > qp.likely_prior)
+        if not search.any():
+            # GrabCut found nothing and no prior says where the person is likely (a person in
+            # the colours of the scene): the person's box itself is searched, so that every
+            # box gets an answer; without a silhouette the shape does not rank.
+            search = box_mask(person_box(bbox, sp.box_margin), (h, w))
+            code, outline = None, search
     else:
         search, how, code, outline = None, "none", None, None
     if search is not None and not search.any():
