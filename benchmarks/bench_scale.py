@@ -309,7 +309,8 @@ def query_photo(index: int) -> tuple[Path, Path, str]:
 
 
 def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 5) -> dict:
-    """``Matcher.shortlist`` in this process: cold (fresh library object), then warm; and the
+    """``Matcher.shortlist`` in this process, handed the candidates' descriptor rows from
+    their summaries as ``gbdb match`` does: cold (fresh library object), then warm; and the
     catalog read of the candidates apart."""
     from gbdb import imageio
     from gbdb.pipeline import Matcher, prepare_query, settings_for
@@ -321,7 +322,9 @@ def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 
     t = time.perf_counter()
     summaries = lib.summaries()
     t_summ = time.perf_counter() - t
-    ids = [s.id for s in summaries if s.labelled and s.sequence != sequence]
+    chosen = [s for s in summaries if s.labelled and s.sequence != sequence]
+    ids = [s.id for s in chosen]
+    rows = np.array([-1 if s.descriptor_row is None else s.descriptor_row for s in chosen])
     image = imageio.load_image(photo)
     m = imageio.load_mask(mask, image.shape[:2])
     query = prepare_query(image, params=params, mask=m)
@@ -329,7 +332,7 @@ def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 
     times = []
     for _ in range(1 + warm):
         t = time.perf_counter()
-        short = matcher.shortlist(query, ids)
+        short = matcher.shortlist(query, ids, rows)
         times.append(time.perf_counter() - t)
     snap = lib.index.snapshot()
     lib.db.dispose()
