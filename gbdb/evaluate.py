@@ -270,23 +270,32 @@ def person_height(info, mask: np.ndarray) -> float:
     return float(info.bbox[3])
 
 
-def evaluate(
-    library,
-    cfg: EvalConfig,
-    params: Params | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> EvalReport:
-    """Run the protocol over the database's labelled exemplars.
+@dataclass(frozen=True)
+class EvalPlan:
+    """What an evaluation runs, decided before any query: the same wherever the queries run.
 
-    ``params`` default to the evaluation's (:func:`gbdb.pipeline.settings_for`), which match
-    what ``gbdb match`` does.
+    Attributes
+    ----------
+    cfg : EvalConfig, with ``side_swap`` decided
+    skeleton : the template evaluated
+    infos : every labelled exemplar of it (the candidates), ExemplarInfo in id order
+    queries : the ExemplarInfo of each query, in the order they are reported
+    """
+
+    cfg: EvalConfig
+    skeleton: Skeleton
+    infos: tuple
+    queries: tuple
+
+
+def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
+    """The queries and candidates of the protocol over the database's labelled exemplars.
 
     Raises
     ------
     InputError
         If the database has no labelled exemplars of one template, or no query is selected.
     """
-    params = settings_for("eval") if params is None else params
     infos = [i for i in library.list() if i.labelled]
     if not infos:
         raise InputError("the database has no labelled exemplars to evaluate")
@@ -299,9 +308,6 @@ def evaluate(
             )
         infos = [i for i in infos if i.template == cfg.template]
         templates = [cfg.template]
-    byid = {i.id: i for i in infos}
-    normalised: dict[int, tuple | None] = {}  # exemplars' normalised silhouettes, read once
-    detectors: dict[str, object] = {}  # --foreground detect: one per query sequence
     if len(templates) > 1:
         raise InputError(
             f"exemplars of several templates ({', '.join(templates)}); evaluate one "
@@ -321,81 +327,139 @@ def evaluate(
         queries = [q for q in queries if q.id in ids]
     if cfg.max_queries is not None:
         queries = queries[: cfg.max_queries]
+    return EvalPlan(cfg=cfg, skeleton=skel, infos=tuple(infos), queries=tuple(queries))
+
+
+def evaluate_query(
+    library, matcher: Matcher, plan: EvalPlan, k: int, caches: dict, params: Params
+) -> QueryOutcome:
+    """The protocol's outcome for query ``k`` of the plan.
+
+    The exemplar draw's seed is the query's (``(cfg.seed, query id)``) and the matching's is
+    ``cfg.seed``, so an outcome does not depend on which process computes it or after which
+    other queries.
+
+    Parameters
+    ----------
+    library, matcher : the library and a Matcher of it with ``params``
+    plan : EvalPlan
+    k : the query's place in ``plan.queries``
+    caches : kept between the queries of one process: the exemplars' normalised silhouettes
+        (box queries' priors) and the person detectors (one per query sequence)
+    params : the matcher's settings
+    """
+    cfg, skel, infos, q = plan.cfg, plan.skeleton, plan.infos, plan.queries[k]
+    normalised = caches.setdefault("normalised", {})
+    detectors = caches.setdefault("detectors", {})
+    byid = caches.get("byid")
+    if byid is None:
+        byid = caches["byid"] = {i.id: i for i in infos}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([cfg.seed, q.id])
+    ex_ids = select_exemplars(q, infos, cfg, rng)
+    image = library.load_image(q)
+    mask = library.load_mask(q)
+    truth, vis = joints_array(q.joints, skel)
+    truth = np.where((vis > 0)[:, None], truth, np.nan)
+    height = person_height(q, mask)
+    reason = ""
+    try:
+        if cfg.foreground == "mask":
+            query = prepare_query(image, mask=mask, params=params)
+        elif cfg.foreground == "detect":
+            box = mask_bbox(mask) if not q.mask_estimated else q.bbox
+            key = seq_key(q)
+            if key not in detectors:
+                others = [c.id for c in infos if seq_key(c) != key]
+                detectors[key] = person_detector(library, others)
+            det = detected_person(detectors[key], image, box)
+            box = drawn_box(det.box, params.segmentation.box_margin)
+            # As for a box query: the prior of this query's exemplars, never itself.
+            for e in ex_ids:
+                if e not in normalised:
+                    normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
+            prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
+            query = prepare_query(image, bbox=box, params=params, prior=prior)
+        elif cfg.foreground == "box":
+            box = mask_bbox(mask) if not q.mask_estimated else q.bbox
+            # The shape prior comes from this query's exemplars only, never itself.
+            for e in ex_ids:
+                if e not in normalised:
+                    normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
+            prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
+            box = drawn_box(box, params.segmentation.box_margin)
+            query = prepare_query(image, bbox=box, params=params, prior=prior)
+        else:
+            query = prepare_query(image, params=params)
+        ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
+        best, estimate = ranking.best, ranking.estimate
+    except InputError as exc:
+        best, reason = None, str(exc)
+    if best is None:
+        errors = np.full(len(skel.joints), np.nan)
+        conf = np.zeros(len(skel.joints))
+        swapped = False
+        reason = reason or "no exemplar matched"
+    else:
+        errors, swapped = score_joints(estimate.joints, truth, skel, cfg.side_swap)
+        conf = estimate.confidence
+    return QueryOutcome(
+        query_id=q.id,
+        exemplar_ids=ex_ids,
+        best_exemplar=best.exemplar_id if best else None,
+        errors=errors,
+        confidence=conf,
+        height=height,
+        swapped=swapped,
+        seconds=time.perf_counter() - t0,
+        reason=reason,
+        joints=None if best is None else estimate.joints,
+    )
+
+
+#: ``run_queries(plan, params, progress)``: every query's outcome of a plan, in its order,
+#: computed elsewhere (``gbdb.batch``: on a Dask cluster).
+QueryRunner = Callable[[EvalPlan, Params, Callable[[int, int], None] | None], list]
+
+
+def evaluate(
+    library,
+    cfg: EvalConfig,
+    params: Params | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    run_queries: QueryRunner | None = None,
+) -> EvalReport:
+    """Run the protocol over the database's labelled exemplars.
+
+    ``params`` default to the evaluation's (:func:`gbdb.pipeline.settings_for`), which match
+    what ``gbdb match`` does. ``run_queries`` computes the queries' outcomes elsewhere (a
+    cluster); by default they are computed here, with ``cfg.workers`` processes for the full
+    matches.
+
+    Raises
+    ------
+    InputError
+        If the database has no labelled exemplars of one template, or no query is selected.
+    """
+    params = settings_for("eval") if params is None else params
+    plan = plan_evaluation(library, cfg)
     report = EvalReport(
-        joints=list(skel.joints),
+        joints=list(plan.skeleton.joints),
         outcomes=[],
-        config=cfg,
-        groups=joint_groups(skel),
+        config=plan.cfg,
+        groups=joint_groups(plan.skeleton),
         refinement=params.match.refine.mode,
     )
     t_all = time.perf_counter()
-    with Matcher(library, params, workers=cfg.workers) as matcher:
-        for k, q in enumerate(queries):
-            t0 = time.perf_counter()
-            rng = np.random.default_rng([cfg.seed, q.id])
-            ex_ids = select_exemplars(q, infos, cfg, rng)
-            image = library.load_image(q)
-            mask = library.load_mask(q)
-            truth, vis = joints_array(q.joints, skel)
-            truth = np.where((vis > 0)[:, None], truth, np.nan)
-            height = person_height(q, mask)
-            reason = ""
-            try:
-                if cfg.foreground == "mask":
-                    query = prepare_query(image, mask=mask, params=params)
-                elif cfg.foreground == "detect":
-                    box = mask_bbox(mask) if not q.mask_estimated else q.bbox
-                    key = seq_key(q)
-                    if key not in detectors:
-                        others = [c.id for c in infos if seq_key(c) != key]
-                        detectors[key] = person_detector(library, others)
-                    det = detected_person(detectors[key], image, box)
-                    box = drawn_box(det.box, params.segmentation.box_margin)
-                    # As for a box query: the prior of this query's exemplars, never itself.
-                    for e in ex_ids:
-                        if e not in normalised:
-                            normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
-                    prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-                    query = prepare_query(image, bbox=box, params=params, prior=prior)
-                elif cfg.foreground == "box":
-                    box = mask_bbox(mask) if not q.mask_estimated else q.bbox
-                    # The shape prior comes from this query's exemplars only, never itself.
-                    for e in ex_ids:
-                        if e not in normalised:
-                            normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
-                    prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-                    box = drawn_box(box, params.segmentation.box_margin)
-                    query = prepare_query(image, bbox=box, params=params, prior=prior)
-                else:
-                    query = prepare_query(image, params=params)
-                ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
-                best, estimate = ranking.best, ranking.estimate
-            except InputError as exc:
-                best, reason = None, str(exc)
-            if best is None:
-                errors = np.full(len(skel.joints), np.nan)
-                conf = np.zeros(len(skel.joints))
-                swapped = False
-                reason = reason or "no exemplar matched"
-            else:
-                errors, swapped = score_joints(estimate.joints, truth, skel, side_swap)
-                conf = estimate.confidence
-            report.outcomes.append(
-                QueryOutcome(
-                    query_id=q.id,
-                    exemplar_ids=ex_ids,
-                    best_exemplar=best.exemplar_id if best else None,
-                    errors=errors,
-                    confidence=conf,
-                    height=height,
-                    swapped=swapped,
-                    seconds=time.perf_counter() - t0,
-                    reason=reason,
-                    joints=None if best is None else estimate.joints,
-                )
-            )
-            if progress:
-                progress(k + 1, len(queries))
+    if run_queries is not None:
+        report.outcomes = list(run_queries(plan, params, progress))
+    else:
+        caches: dict = {}
+        with Matcher(library, params, workers=cfg.workers) as matcher:
+            for k in range(len(plan.queries)):
+                report.outcomes.append(evaluate_query(library, matcher, plan, k, caches, params))
+                if progress:
+                    progress(k + 1, len(plan.queries))
     report.seconds = time.perf_counter() - t_all
     return report
 
@@ -406,6 +470,7 @@ def evaluate_draws(
     params: Params | None = None,
     draws: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    run_queries: QueryRunner | None = None,
 ) -> EvalReport:
     """The protocol under several exemplar draws, pooled into one report.
 
@@ -417,6 +482,7 @@ def evaluate_draws(
     cfg : EvalConfig
         Draw k uses seed ``cfg.seed + k``.
     draws : int, at least 1
+    run_queries : as in :func:`evaluate`
 
     Returns
     -------
@@ -439,7 +505,9 @@ def evaluate_draws(
             def step(done: int, total: int, k: int = k) -> None:
                 progress(k * total + done, draws * total)
 
-        reports.append(evaluate(library, replace(cfg, seed=cfg.seed + k), params, step))
+        reports.append(
+            evaluate(library, replace(cfg, seed=cfg.seed + k), params, step, run_queries)
+        )
     first = reports[0]
     return EvalReport(
         joints=first.joints,

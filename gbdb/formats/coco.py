@@ -29,7 +29,7 @@ import numpy as np
 from gbdb import imageio, rle
 from gbdb.errors import DuplicateError, GbdbError, InputError
 from gbdb.joints import JointLabel
-from gbdb.pipeline import add_exemplar, part_masks
+from gbdb.pipeline import add_exemplar, part_masks, prepare_exemplar, store_prepared
 from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template
 from gbdb.store.library import ExemplarInfo, Library
 
@@ -447,6 +447,7 @@ def import_coco(
     images_dir: str | os.PathLike | None = None,
     progress: Callable[[int, int], None] | None = None,
     mask_threshold: int | None = None,
+    prepare_many: Callable | None = None,
 ) -> ImportReport:
     """Import a COCO keypoint file, one exemplar per person annotation.
 
@@ -464,6 +465,12 @@ def import_coco(
     A malformed field (a wrong type, a non-finite number, an image id given twice) refuses its
     annotation with one line naming the field; every field is checked and every mask decoded
     before the exemplar is stored, so a refused annotation leaves nothing behind.
+
+    ``prepare_many`` prepares exemplars elsewhere (``gbdb.batch``: on a cluster's workers): a
+    function of an iterable of :func:`gbdb.pipeline.prepare_exemplar` keyword arguments (the
+    image's bytes as ``image``) that yields each one's PreparedExemplar, or the GbdbError that
+    refused it, in their order. This process still commits every exemplar, in the file's
+    order, through the library's one add, so the catalog is the one a local import makes.
 
     Raises
     ------
@@ -485,6 +492,43 @@ def import_coco(
     skel, notes = choose_template(cat, template, cat_anns)
     report = ImportReport(notes=notes, template=skel.name)
     images, problems = _index_images(data["images"], report, path)
+    staged = _stage(cat_anns, images, problems, skel, base, path, mask_threshold)
+    n = len(cat_anns)
+    if prepare_many is None:
+        for k, person in enumerate(staged):
+            _commit(
+                library, report, person, lambda p: add_exemplar(library, **p.inputs, **p.catalog)
+            )
+            if progress:
+                progress(k + 1, n)
+        return report
+    for k, (person, prepared) in enumerate(_prepared_in_order(library, staged, prepare_many)):
+        _commit(library, report, person, lambda p, r=prepared: _store(library, p, r))
+        if progress:
+            progress(k + 1, n)
+    return report
+
+
+@dataclass
+class _Staged:
+    """One annotation read and checked: ``add_exemplar``'s inputs and catalog fields, or the
+    error that refuses it."""
+
+    what: str
+    inputs: dict | None = None
+    catalog: dict | None = None
+    error: GbdbError | None = None
+
+    @property
+    def elsewhere(self) -> bool:
+        """Whether another process may prepare it: not when GrabCut would estimate its
+        silhouette with the library's shape prior, which the exemplars committed before it
+        change (so it is prepared here, in the file's order, as a local import does)."""
+        return self.inputs["mask"] is not None or self.inputs["bbox"] is None
+
+
+def _stage(cat_anns, images, problems, skel, base: Path, path: Path, mask_threshold):
+    """Each annotation's :class:`_Staged`, read lazily (one image decoded at a time)."""
     decoded: dict[object, np.ndarray] = {}
     for k, ann in enumerate(cat_anns):
         what = f"annotation {_label(ann.get('id', k))}"
@@ -515,29 +559,83 @@ def import_coco(
             }
             if person.mask_file is not None:
                 extra["mask_file"] = ann["mask_file"]
-            info = add_exemplar(
-                library,
-                data_bytes,
-                decoded=pixels,
-                mask=mask,
-                bbox=person.bbox,
-                joints=person.joints,
-                part_masks=part_masks or None,
-                template=skel,
-                sequence=person.sequence,
-                source=f"{path.name}#{ann.get('id', k)}",
-                external_id=str(ann["id"]) if "id" in ann else None,
-                extra=extra,
-                original_name=im["file_name"],
-            )
-            report.added.append(info)
-        except DuplicateError as exc:
-            report.existing.append((what, str(exc)))
         except GbdbError as exc:
-            report.refused.append((what, str(exc)))
-        if progress:
-            progress(k + 1, len(cat_anns))
-    return report
+            yield _Staged(what, error=exc)
+            continue
+        inputs = {
+            "image": data_bytes,
+            "decoded": pixels,
+            "mask": mask,
+            "bbox": person.bbox,
+            "joints": person.joints,
+            "part_masks": part_masks or None,
+            "template": skel,
+        }
+        catalog = {
+            "sequence": person.sequence,
+            "source": f"{path.name}#{ann.get('id', k)}",
+            "external_id": str(ann["id"]) if "id" in ann else None,
+            "extra": extra,
+            "original_name": im["file_name"],
+        }
+        yield _Staged(what, inputs, catalog)
+
+
+def _prepared_in_order(library: Library, staged, prepare_many):
+    """(staged, PreparedExemplar or the error that refused it) in the file's order, those
+    another process may prepare (:attr:`_Staged.elsewhere`) through ``prepare_many`` while
+    this process reads the next ones, the others here when their turn comes."""
+    from collections import deque
+
+    queue: deque = deque()
+
+    def sent():
+        for person in staged:
+            queue.append(person)
+            if person.error is None and person.elsewhere:
+                # The worker decodes the bytes itself: the pixels would double what is sent.
+                inputs = {k: v for k, v in person.inputs.items() if k != "decoded"}
+                yield inputs | {"original_name": person.catalog["original_name"]}
+
+    results = iter(prepare_many(sent()))
+    ahead = None  # a result pulled while the queue was empty: the first remote one's
+    while True:
+        if not queue:
+            try:
+                ahead = next(results)
+            except StopIteration:
+                if not queue:
+                    return
+        person = queue.popleft()
+        if person.error is not None:
+            yield person, person.error
+        elif person.elsewhere:
+            got, ahead = (ahead, None) if ahead is not None else (next(results), None)
+            yield person, got
+        else:
+            try:
+                inputs = person.inputs | {"original_name": person.catalog["original_name"]}
+                yield person, prepare_exemplar(library, inputs.pop("image"), **inputs)
+            except GbdbError as exc:
+                yield person, exc
+
+
+def _store(library: Library, person: _Staged, prepared) -> ExemplarInfo:
+    if isinstance(prepared, BaseException):
+        raise prepared
+    return store_prepared(library, prepared, **person.catalog, what=person.catalog["original_name"])
+
+
+def _commit(library: Library, report: ImportReport, person: _Staged, store) -> None:
+    """Store one staged person (``store(person)``) and note the outcome in the report."""
+    try:
+        if person.error is not None:
+            raise person.error
+        report.added.append(store(person))
+    except DuplicateError as exc:
+        report.existing.append((person.what, str(exc)))
+    except GbdbError as exc:
+        report.refused.append((person.what, str(exc)))
 
 
 class _OutputNames:

@@ -22,6 +22,7 @@ from gbdb.pipeline.library import (
     set_labels,
     set_part_masks,
     shape_prior,
+    store_prepared,
     store_shapes,
 )
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
@@ -48,6 +49,7 @@ __all__ = [
     "set_part_masks",
     "settings_for",
     "shape_prior",
+    "store_prepared",
     "store_shapes",
     "suggest_joints",
 ]

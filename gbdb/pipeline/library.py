@@ -269,6 +269,49 @@ def add_exemplar(
         original_name=original_name,
         decoded=decoded,
     )
+    return store_prepared(
+        library,
+        prepared,
+        sequence=sequence,
+        source=source,
+        external_id=external_id,
+        extra=extra,
+        original_name=original_name,
+        what=what,
+    )
+
+
+def store_prepared(
+    library: Library,
+    prepared: PreparedExemplar,
+    *,
+    sequence: str | None = None,
+    source: str | None = None,
+    external_id: str | None = None,
+    extra: dict | None = None,
+    original_name: str | None = None,
+    what: str | None = None,
+) -> ExemplarInfo:
+    """Store an exemplar :func:`prepare_exemplar` made, possibly in another process (a
+    cluster's worker): files first, the catalog row last, as every add.
+
+    Parameters
+    ----------
+    library : Library
+    prepared : PreparedExemplar
+    sequence, source, external_id, extra, original_name, what : as in
+        :meth:`gbdb.store.library.Library.add_exemplar`
+
+    Returns
+    -------
+    ExemplarInfo, as stored
+
+    Raises
+    ------
+    InputError, DuplicateError, ParameterMismatchError
+        Before anything is written (a duplicate that was committed since the preparation
+        among them).
+    """
     return library.add_exemplar(
         prepared.data,
         size=prepared.size,
