@@ -6,6 +6,7 @@ import json
 from typing import Annotated
 
 import typer
+from gbdb.cli.cluster import SchedulerOption, cluster_client
 from gbdb.cli.common import (
     DEFAULT_WORKERS,
     AllExemplarsOption,
@@ -83,6 +84,7 @@ def evaluate_command(
     ] = None,
     no_mirror: NoMirrorOption = False,
     refine: RefineOption = None,
+    scheduler: SchedulerOption = None,
 ) -> None:
     """Run the paper's evaluation protocol (Chen et al.) and print the error table.
 
@@ -132,11 +134,21 @@ def evaluate_command(
     if not labelled:
         raise InputError("the database has no labelled exemplars to evaluate")
     one_template(labelled, "labelled exemplars")
-    bar = StderrProgress("evaluating")
-    try:
-        report = evaluate_draws(library, cfg, params, draws, progress=bar)
-    finally:
-        bar.close()
+    with cluster_client(scheduler, library) as client:
+        run_queries = None
+        if client is not None:
+            from pathlib import Path
+
+            from gbdb.batch.driver import eval_runner
+
+            run_queries = eval_runner(client, str(Path(library.db.root).absolute()), library.db.url)
+        bar = StderrProgress("evaluating")
+        try:
+            report = evaluate_draws(
+                library, cfg, params, draws, progress=bar, run_queries=run_queries
+            )
+        finally:
+            bar.close()
     if as_json:
         typer.echo(json.dumps(report.to_dict(), indent=2))
         return

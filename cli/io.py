@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from gbdb.cli.cluster import SchedulerOption, cluster_client
 from gbdb.cli.common import (
     DbOption,
     MaskThresholdOption,
@@ -62,8 +63,10 @@ def import_coco_cmd(
             "file's folder); names that leave it are refused.",
         ),
     ] = None,
+    scheduler: SchedulerOption = None,
 ) -> None:
-    """Import a COCO keypoint file: one exemplar per person annotation.
+    """Import a COCO keypoint file: one exemplar per person annotation. With --scheduler the
+    descriptors are computed on a Dask cluster's workers and this process stores each exemplar.
 
     \b
     Example: gbdb import coco ../shared/data/tud/tud-arms.json --template tud13
@@ -72,18 +75,26 @@ def import_coco_cmd(
     from gbdb.formats.coco import import_coco
 
     lib = open_library(db)
-    bar = Progress("importing")
-    try:
-        report = import_coco(
-            lib,
-            file,
-            template=template,
-            images_dir=images,
-            progress=bar,
-            mask_threshold=mask_threshold,
-        )
-    finally:
-        bar.close()
+    with cluster_client(scheduler, lib) as client:
+        prepare_many = None
+        if client is not None:
+            from gbdb.batch.driver import prepare_runner
+
+            root = str(Path(lib.db.root).absolute())
+            prepare_many = prepare_runner(client, root, lib.db.url, lib.params)
+        bar = Progress("importing")
+        try:
+            report = import_coco(
+                lib,
+                file,
+                template=template,
+                images_dir=images,
+                progress=bar,
+                mask_threshold=mask_threshold,
+                prepare_many=prepare_many,
+            )
+        finally:
+            bar.close()
     for note in report.notes:
         typer.echo(note)
     for what, reason in report.refused:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from gbdb.cli.cluster import SchedulerOption, cluster_client
 from gbdb.cli.common import (
     DEFAULT_WORKERS,
     AllExemplarsOption,
@@ -30,7 +31,7 @@ from gbdb.cli.common import (
     split_names,
 )
 
-from gbdb.errors import GbdbError, InputError, NoPersonError, NotFoundError
+from gbdb.errors import InputError, NoPersonError
 
 
 def register(app: typer.Typer) -> None:
@@ -139,6 +140,15 @@ def match(
             "in the photo: pose at most this many, best detections first.",
         ),
     ] = 10,
+    scheduler: SchedulerOption = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="With --results: keep the queries an interrupted run of the same batch "
+            "finished (OUT.partial.jsonl) and match only the rest.",
+        ),
+    ] = False,
 ) -> None:
     """Estimate the pose of the person in an image by matching the database's exemplars.
 
@@ -172,6 +182,11 @@ def match(
         raise typer.BadParameter("give a query image (or --coco FILE --results OUT)")
     if batch and results is None:
         raise typer.BadParameter("several queries (or --coco) need --results FILE")
+    if not batch and (scheduler or resume):
+        raise typer.BadParameter(
+            "runs a batch: give --results FILE",
+            param_hint="--scheduler" if scheduler else "--resume",
+        )
     if batch and (out is not None or explain is not None):
         raise typer.BadParameter("--out and --explain draw one query; not with --results")
     if mask is not None and (len(images) != 1 or coco is not None):
@@ -205,7 +220,7 @@ def match(
                 else image_queries(images, bbox=box)
             )
             note_self_matches(infos, [q.image_file for q in queries])
-            _batch(job, queries, results, background, as_json)
+            _batch(job, queries, results, background, as_json, scheduler, resume)
         else:
             note_self_matches(infos, images)
             _single(job, images[0], mask, background, box, runners_up, as_json, out, explain)
@@ -302,14 +317,6 @@ class _Job:
     seed: int
     mask_threshold: int | None = None
     max_people: int = 10
-
-    def mask(self, query, shape: tuple[int, ...]):
-        """A batch query's silhouette, its mask file read with ``--mask-threshold`` if given."""
-        from gbdb import imageio
-
-        if self.mask_threshold is not None and query.mask_file is not None:
-            return imageio.load_mask(query.mask_file, shape[:2], self.mask_threshold)
-        return query.mask(shape)
 
     def run(self, image, name, progress: bool = False, **foreground):
         """The pose of one query; with ``progress`` a bar on stderr (a terminal only) over the
@@ -411,74 +418,56 @@ def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain
         typer.echo(f"wrote {explain}" if first.run.best is not None else "nothing to explain")
 
 
-def _batch(job: _Job, queries, results: Path, background, as_json: bool) -> None:
+def _batch(
+    job: _Job, queries, results: Path, background, as_json: bool, scheduler, resume: bool
+) -> None:
     from gbdb import imageio
-    from gbdb.formats.match_document import (
-        coco_people_results,
-        coco_result,
-        match_document,
-        no_person_document,
-        people_document,
-    )
+    from gbdb.batch.driver import match_batch, new_run
+    from gbdb.batch.partial import PartialResults
+    from gbdb.batch.records import MatchJob
 
     plate = imageio.load_image(background) if background is not None else None
-    entries, docs, skipped = [], [], []
-    bar = StderrProgress("matching")
-    bar(0, len(queries))  # shown from the start: the first query, reading the exemplars, is slow
-    try:
-        for n, q in enumerate(queries):
-            try:
-                image = imageio.load_image(q.image_file)
-                alone = q.bbox is None and q.mask_file is None and q.segmentation is None
-                if alone and (plate is None or not q.uses_plate):
-                    # Nothing says where the person is: the detector finds everyone.
-                    try:
-                        people = job.people(image, q.name)
-                    except NoPersonError:
-                        skipped.append((q.name, "no person found"))
-                        if as_json:
-                            size = (image.shape[1], image.shape[0])
-                            docs.append(no_person_document(q.name, size, job.skeleton.name))
-                        bar(n + 1, len(queries))
-                        continue
-                    entries += coco_people_results(people, q.image_id)
-                    if as_json:
-                        docs.append(people_document(people, top_n=0))
-                    bar(n + 1, len(queries))
-                    continue
-                run = job.run(
-                    image,
-                    q.name,
-                    mask=job.mask(q, image.shape),
-                    background=plate if q.uses_plate else None,
-                    bbox=q.bbox,
-                )
-            except (InputError, NotFoundError) as exc:
-                # One bad image must not lose the others' results: note it and go on.
-                skipped.append((q.name, str(exc)))
-                bar(n + 1, len(queries))
-                continue
-            entry = coco_result(run, q.image_id)
-            if entry is None:
-                skipped.append((q.name, "no exemplar matched"))
-            else:
-                entries.append(entry)
-            if as_json:
-                docs.append(match_document(run, top_n=0))
-            bar(n + 1, len(queries))
-    finally:
-        bar.close()
-    from gbdb.fileio import write_atomic
-
-    try:
-        write_atomic(results, (json.dumps(entries, indent=1) + "\n").encode())
-    except OSError as exc:
-        raise GbdbError(f"{results}: cannot write ({exc.strerror})") from None
+    db = job.matcher.library.db
+    spec = MatchJob(
+        db_root=str(Path(db.root).absolute()),
+        db_url=db.url,
+        params=job.matcher.params,
+        ids=tuple(job.ids),
+        template=job.skeleton.name,
+        seed=job.seed,
+        mask_threshold=job.mask_threshold,
+        max_people=job.max_people,
+        background=None if background is None else str(Path(background).absolute()),
+        with_docs=as_json,
+        run=new_run(),
+    )
+    with cluster_client(scheduler, job.matcher.library) as client:
+        partial = PartialResults(results, spec.key(queries), resume=resume)
+        bar = StderrProgress("matching")
+        try:
+            records = match_batch(
+                spec,
+                queries,
+                partial,
+                client=client,
+                matcher=job.matcher,
+                skeleton=job.skeleton,
+                plate=plate,
+                progress=bar,
+            )
+        except BaseException:
+            partial.close()  # kept: --resume goes on from what it holds
+            raise
+        finally:
+            bar.close()
+    entries = [e for r in records for e in r["entries"]]
+    partial.finish(results, (json.dumps(entries, indent=1) + "\n").encode())
     if as_json:
-        typer.echo(json.dumps(docs, indent=2))
+        typer.echo(json.dumps([r["doc"] for r in records if r["doc"] is not None], indent=2))
         return
-    for name, reason in skipped:
-        typer.echo(f"skipped {name}: {reason}")
+    for r in records:
+        if r["skipped"] is not None:
+            typer.echo(f"skipped {r['name']}: {r['skipped']}")
     typer.echo(
         f"wrote {len(entries)} keypoint results for {len(queries)} queries to {results} "
         f"(template {job.skeleton.name}: {', '.join(job.skeleton.joints)})"

@@ -32,6 +32,7 @@ CORE = {
 ALLOWED = {
     "cli": {
         "cli",
+        "batch",
         "pipeline",
         "evaluate",
         "label",
@@ -43,6 +44,16 @@ ALLOWED = {
         "store",
         "draw",
         "migrations",
+    },
+    "batch": {
+        "pipeline",
+        "evaluate",
+        "formats",
+        "matching",
+        "segmentation",
+        "features",
+        "store",
+        "draw",
     },
     "pipeline": {"matching", "segmentation", "features", "store", "draw"},
     "evaluate": {"pipeline", "matching", "segmentation", "features", "store", "draw"},
@@ -139,9 +150,14 @@ def test_only_the_pipeline_of_its_peers_is_imported_by_the_top():
         if layer_of(module_name(path)) != "pipeline":
             continue
         for line, target in gbdb_imports(path):
-            assert layer_of(target) not in ("evaluate", "label", "formats", "demo", "cli"), (
-                f"{path.relative_to(ROOT)}:{line} imports {target}"
-            )
+            assert layer_of(target) not in (
+                "batch",
+                "evaluate",
+                "label",
+                "formats",
+                "demo",
+                "cli",
+            ), f"{path.relative_to(ROOT)}:{line} imports {target}"
 
 
 @pytest.mark.parametrize(
@@ -154,6 +170,9 @@ def test_only_the_pipeline_of_its_peers_is_imported_by_the_top():
         ("gbdb.pipeline.matcher", "gbdb.formats.coco", False),
         ("gbdb.formats.coco", "gbdb.pipeline", True),
         ("gbdb.params", "gbdb.matching", False),
+        ("gbdb.batch.worker", "gbdb.evaluate", True),
+        ("gbdb.evaluate", "gbdb.batch.worker", False),
+        ("gbdb.pipeline.matcher", "gbdb.batch.cluster", False),
     ],
 )
 def test_the_table_itself(module, target, ok):
