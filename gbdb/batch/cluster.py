@@ -29,6 +29,7 @@ def scheduler_host(address: str) -> tuple[str, str]:
     proto, sep, rest = address.strip().partition("://")
     if not sep:
         proto, rest = "tcp", address.strip()
+    rest = rest.partition("/")[0]  # inproc://host/pid/n
     if rest.startswith("["):  # [IPv6]:port
         return proto, rest[1:].partition("]")[0]
     if rest.count(":") > 1:  # a bare IPv6 address, no port
