@@ -114,7 +114,8 @@ def eval_chunk(task, chunk: list[int]) -> list:
 
     state = warm(task.db_root, task.db_url, task.params)
     state.start(task.run)
-    caches = state.memo.setdefault(("eval", task.plan.cfg), {})
+    # Kept for the run (one exemplar draw), as the local evaluation keeps them for its loop.
+    caches = state.memo.setdefault("eval", {})
     return [
         evaluate_query(state.library, state.matcher, task.plan, k, caches, params=task.params)
         for k in chunk

@@ -148,7 +148,9 @@ def test_one_worker_in_this_process_gives_the_same(capsys, lib_root, tmp_path):
 
 
 def test_eval_on_the_cluster_is_the_local_pools(capsys, lib_root, cluster):
-    args = ["eval", "--db", lib_root / "db", "--json", "--max-queries", "6", "--per-sequence", "4"]
+    # Queries of one sequence, two exemplar draws: every part of the plan travels.
+    args = ["eval", "--db", lib_root / "db", "--json", "--max-queries", "3", "--draws", "2"]
+    args += ["--per-sequence", "4", "--sequence", "walker-0"]
     code, out, err = run(capsys, *args, "--workers", "2", *FAST)
     assert code == 0, err
     want = json.loads(out)
@@ -159,7 +161,7 @@ def test_eval_on_the_cluster_is_the_local_pools(capsys, lib_root, cluster):
         doc.pop("seconds")
         for q in doc["per_query"]:
             q.pop("seconds")
-    assert len(got["per_query"]) == 6
+    assert len(got["per_query"]) == 6 and len(got["draws"]) == 2
     assert all(q["best_exemplar"] is not None for q in got["per_query"])
     assert_same(got, want)
 
