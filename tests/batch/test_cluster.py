@@ -11,7 +11,7 @@ import sys
 
 import pytest
 from batch_support import FAST, assert_same, write_people, write_queries
-from conftest import REPO, snapshot
+from conftest import REPO, skip_or_fail, snapshot
 from conftest import run_cli as run
 
 from gbdb.batch.cluster import is_local_scheduler, scheduler_host
@@ -44,6 +44,15 @@ def test_which_schedulers_are_on_this_machine(address, host, local):
     assert is_local_scheduler(address) is local
 
 
+def needs_dask():
+    """The distributed package, or a skip (a failure under GBDB_STRICT=1)."""
+    try:
+        import distributed
+    except ImportError:
+        skip_or_fail("Dask's distributed is not installed (pip install '.[cluster]')")
+    return distributed
+
+
 @pytest.fixture(scope="module")
 def lib_root(tmp_path_factory):
     """24 labelled walkers (enough for the person detector) in a SQLite catalog."""
@@ -56,7 +65,7 @@ def lib_root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def cluster():
     """Two worker processes of one thread each on loopback."""
-    distributed = pytest.importorskip("distributed", reason="pip install '.[cluster]'")
+    distributed = needs_dask()
     with distributed.LocalCluster(
         n_workers=2,
         threads_per_worker=1,
@@ -128,7 +137,7 @@ def test_batch_match_on_the_cluster_is_the_local_pools(capsys, lib_root, cluster
 
 
 def test_one_worker_in_this_process_gives_the_same(capsys, lib_root, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    distributed = needs_dask()
     queries = write_queries(tmp_path / "q", 3)
     db = ["--db", lib_root / "db", *FAST]
     local, remote = tmp_path / "local.json", tmp_path / "remote.json"

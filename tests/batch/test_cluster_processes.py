@@ -156,7 +156,10 @@ class Example:
 
 @pytest.fixture(scope="module")
 def example(tmp_path_factory, postgres_server):
-    pytest.importorskip("distributed", reason="pip install '.[cluster]'")
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        skip_or_fail("Dask's distributed is not installed (pip install '.[cluster]')")
     root = tmp_path_factory.mktemp("worked-example")
     url = postgres_server.new_database(f"gbdb_worked_example_{os.getpid()}")
     ex = Example(root, url)
