@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from gbdb.cli.cluster import SchedulerOption, cluster_client
 from gbdb.cli.common import (
@@ -212,7 +213,8 @@ def match(
     ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     with Matcher(library, params, workers=workers) as matcher:
-        job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people)
+        rows = np.array([-1 if i.descriptor_row is None else i.descriptor_row for i in infos])
+        job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people, rows)
         if batch:
             queries = (
                 coco_queries(coco, images_dir=images_root)
@@ -317,6 +319,8 @@ class _Job:
     seed: int
     mask_threshold: int | None = None
     max_people: int = 10
+    #: The candidates' descriptor set rows, read with them: the index's keys.
+    rows: object = None
 
     def run(self, image, name, progress: bool = False, **foreground):
         """The pose of one query; with ``progress`` a bar on stderr (a terminal only) over the
@@ -345,6 +349,7 @@ class _Job:
                 name=name,
                 seed=self.seed,
                 progress=bar,
+                index_rows=self.rows,
                 **kw,
             )
         finally:
@@ -439,6 +444,7 @@ def _batch(
         max_people=job.max_people,
         background=None if background is None else str(Path(background).absolute()),
         with_docs=as_json,
+        rows=None if job.rows is None else tuple(int(r) for r in job.rows),
         run=new_run(),
     )
     with cluster_client(scheduler, job.matcher.library) as client:

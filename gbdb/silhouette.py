@@ -67,3 +67,59 @@ def shape_overlap(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two shape codes (:func:`shape_code`), in [0, 1]."""
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 0.0
+
+
+#: The retrieval index's coarse shape: the shape code pooled over 4 x 4 cells (24 rows x 12
+#: columns, 36 bytes packed), which ranks exemplars as well as the full code and costs a
+#: sixteenth of it to store and compare at 100,000 exemplars.
+COARSE_POOL = 4
+COARSE_BYTES = (SHAPE_SIZE[0] // COARSE_POOL) * (SHAPE_SIZE[1] // COARSE_POOL) // 8
+_POPCOUNT = np.array([bin(v).count("1") for v in range(256)], np.uint8)
+
+
+def coarse_shape(code: np.ndarray) -> np.ndarray:
+    """A shape code (:func:`shape_code`, (96, 48) bool) pooled by majority over 4 x 4 cells and
+    packed: (36,) uint8."""
+    code = np.asarray(code, bool)
+    rows, cols = SHAPE_SIZE[1], SHAPE_SIZE[0]
+    if code.shape != (rows, cols):
+        raise ValueError(f"a shape code is {rows} x {cols}, got {code.shape}")
+    f = COARSE_POOL
+    cells = code.reshape(rows // f, f, cols // f, f).mean(axis=(1, 3)) >= 0.5
+    return np.packbits(cells.ravel())
+
+
+def coarse_overlaps(shapes: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Intersection over union of many coarse shapes (:func:`coarse_shape`) with a few.
+
+    Parameters
+    ----------
+    shapes : (N, 36) uint8
+    queries : (S, 36) uint8, or (36,) for one
+
+    Returns
+    -------
+    (N, S) float32 in [0, 1], or (N,) for one query; 0 where both are empty
+    """
+    shapes = np.asarray(shapes, np.uint8)
+    queries = np.asarray(queries, np.uint8)
+    one = queries.ndim == 1
+    queries = queries.reshape(-1, shapes.shape[1] if shapes.ndim == 2 else COARSE_BYTES)
+    # 36 bytes are nine 32-bit words: counting bits of words is several times faster.
+    words = np.ascontiguousarray(shapes).view(np.uint32)
+    own = _bit_count(words).sum(axis=1, dtype=np.int32)
+    out = np.empty((len(shapes), len(queries)), np.float32)
+    for col, q in enumerate(queries):
+        qw = np.ascontiguousarray(q).view(np.uint32)
+        inter = _bit_count(words & qw).sum(axis=1, dtype=np.int32)
+        union = own + int(_bit_count(qw).sum()) - inter
+        out[:, col] = inter / np.maximum(union, 1)
+    return out[:, 0] if one else out
+
+
+def _bit_count(words: np.ndarray) -> np.ndarray:
+    """Set bits of each uint32 (numpy's own count where it has one, numpy >= 2)."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words)
+    as_bytes = words.view(np.uint8).reshape(*words.shape, 4)
+    return _POPCOUNT[as_bytes].sum(axis=-1, dtype=np.uint8)

@@ -36,6 +36,8 @@ class MatchJob:
     max_people : people posed at most per photo alone
     background : a background plate's path, or None
     with_docs : also keep each query's match document (``--json``)
+    rows : each candidate's descriptor set row (-1 for none), the retrieval index's keys, as
+        read with the candidates (None: the matcher reads them)
     run : names this run of the command, so a worker's cache checks the catalog once per run
     """
 
@@ -49,7 +51,12 @@ class MatchJob:
     max_people: int = 10
     background: str | None = None
     with_docs: bool = False
+    rows: tuple[int, ...] | None = None
     run: str = ""
+
+    def index_rows(self) -> np.ndarray | None:
+        """:attr:`rows` as the matcher takes them, (M,) int64."""
+        return None if self.rows is None else np.asarray(self.rows, np.int64)
 
     def key(self, queries) -> str:
         """The batch's name for its partial file: everything that decides its results."""
@@ -137,6 +144,7 @@ def match_query(matcher, skeleton, job: MatchJob, index: int, query, plate) -> d
                     name=query.name,
                     seed=job.seed,
                     max_people=job.max_people,
+                    index_rows=job.index_rows(),
                 )
             except NoPersonError:
                 record["skipped"] = "no person found"
@@ -158,6 +166,7 @@ def match_query(matcher, skeleton, job: MatchJob, index: int, query, plate) -> d
             background=plate if query.uses_plate else None,
             bbox=query.bbox,
             seed=job.seed,
+            index_rows=job.index_rows(),
         )
     except (InputError, NotFoundError) as exc:
         record["skipped"] = str(exc)

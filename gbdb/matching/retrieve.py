@@ -21,12 +21,18 @@ from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
 from gbdb.params import Params
+from gbdb.silhouette import coarse_shape
 
 
 class ExemplarProvider(Protocol):
-    """Anything that hands the matcher exemplars by id and side."""
+    """Anything that hands the matcher exemplars by id and side, and the prefilter their
+    descriptors alone."""
 
     def get(self, exemplar_id: int, mirrored: bool = False) -> Exemplar: ...
+
+    def descriptors(self, exemplar_id: int) -> np.ndarray:
+        """(N, D) float32: the exemplar's descriptors as stored."""
+        ...
 
 
 @dataclass
@@ -164,10 +170,10 @@ def score_items(
         for n, (eid, mirrored_sides) in enumerate(wanted.items()):
             if progress is not None:
                 progress(n)
-            ex = source.get(eid, False)
-            if ex.features.empty:
+            desc = source.descriptors(eid)
+            if not len(desc):
                 continue
-            sims = unit_rows(ex.features.descriptors) @ both.T
+            sims = unit_rows(desc) @ both.T
             for mirrored in mirrored_sides:
                 part = sims[:, n_q:] if mirrored else sims[:, :n_q]
                 scored.append((eid, mirrored, float(unit_costs(part.max(axis=1)).mean())))
@@ -197,6 +203,21 @@ def word_costs(query: Query, vocabulary: np.ndarray) -> np.ndarray:
     return np.stack(
         [unit_costs((words @ q.T).max(axis=1)), unit_costs((words @ qm.T).max(axis=1))], axis=1
     ).astype(np.float32)
+
+
+def query_coarse_shapes(query: Query) -> np.ndarray | None:
+    """The query's coarse shape as the index compares it (``gbdb.silhouette.coarse_shape``),
+    for the exemplars as stored and mirrored: an exemplar mirrored overlaps the query as the
+    exemplar overlaps the mirrored query.
+
+    Returns
+    -------
+    (2, 36) uint8, or None for a query without a measured silhouette
+    """
+    if query.shape_code is None:
+        return None
+    code = np.asarray(query.shape_code, bool)
+    return np.stack([coarse_shape(code), coarse_shape(code[:, ::-1])])
 
 
 def index_shortlist(

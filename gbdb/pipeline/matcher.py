@@ -24,6 +24,7 @@ from gbdb.matching.retrieve import (
     best_scored,
     index_shortlist,
     match_items,
+    query_coarse_shapes,
     rank_results,
     score_items,
     sides,
@@ -89,8 +90,9 @@ def _match_chunk(
     return match_items(_WORKER["source"], query, items, _WORKER["params"], seed)
 
 
-def _score_chunk(query: Query, items: list[tuple[int, bool]], infos: list) -> list:
-    _WORKER["source"].adopt(infos)
+def _score_chunk(query: Query, items: list[tuple[int, bool]], files: dict) -> list:
+    # The parent's reading of the current descriptor files: the worker reads no catalog.
+    _WORKER["source"].know_files(files)
     return score_items(query, _WORKER["source"], items)
 
 
@@ -176,6 +178,7 @@ class Matcher:
         *,
         seed: int = 0,
         progress: Callable[[int, int], None] | None = None,
+        index_rows: np.ndarray | None = None,
     ) -> Ranking:
         """Prefilter, fully match the best sides, rank them and combine the head.
 
@@ -189,15 +192,21 @@ class Matcher:
             shortlisted sides (a step each) and as the full matches finish (a step each);
             ``total`` is their sum, first as expected and then, once the prefilter is done, as
             it turned out
+        index_rows : (M,) int, each candidate's current descriptor set row (-1 for none) as
+            read with the candidates (``ExemplarSummary.descriptor_row``), so the index needs
+            no catalog query of its own (0.1-0.2 s at 100,000); read here when None
         """
-        items = self.shortlist(query, exemplar_ids)
-        self.source.preload(eid for eid, _ in items)
+        items = self.shortlist(query, exemplar_ids, index_rows)
+        # The prefilter reads only descriptors, from the files the catalog names now; the
+        # catalog entries are read for the few sides matched in full.
+        self.source.know_files(self.library.descriptor_files_of(eid for eid, _ in items))
         top_k = self.params.match.ranking.prefilter_top_k
         n_pre = len({eid for eid, _ in items})
         expected = n_pre + (len(items) if top_k is None else min(top_k, len(items)))
         step = None if progress is None else (lambda n: progress(n, expected))
         pre = best_scored(self._score(query, items, n_pre, step), self.params)
         items = [(eid, mir) for eid, mir, _ in pre]
+        self.source.preload(eid for eid, _ in items)
         total = n_pre + len(items)
         if progress is not None:
             progress(n_pre, total)
@@ -219,7 +228,7 @@ class Matcher:
         n_chunks = self.workers * 2
         chunks = [[it for e in ids[k::n_chunks] for it in by_id[e]] for k in range(n_chunks)]
         scored, done = [], 0
-        for chunk, got in self._in_pool(_score_chunk, query, chunks):
+        for chunk, got in self._in_pool(_score_chunk, query, chunks, handover=self.source.files):
             scored += got
             done += len({e for e, _ in chunk})
             if step is not None:
@@ -240,10 +249,12 @@ class Matcher:
                 step(len(got))
         return [got[it] for it in items]
 
-    def _in_pool(self, task, query: Query, chunks: list[list], *extra):
-        """``task(query, chunk, *extra, infos)`` for each chunk in the pool, with the catalog
-        entries of the chunk's exemplars; yields (chunk, result) in chunk order."""
-        args = [(query, c, *extra, self.source.infos({e for e, _ in c})) for c in chunks]
+    def _in_pool(self, task, query: Query, chunks: list[list], *extra, handover=None):
+        """``task(query, chunk, *extra, handed)`` for each chunk in the pool, ``handed`` being
+        ``handover(exemplar ids)`` (by default the catalog entries of the chunk's exemplars);
+        yields (chunk, result) in chunk order."""
+        handover = handover or self.source.infos
+        args = [(query, c, *extra, handover({e for e, _ in c})) for c in chunks]
         futures = self._submit(self._get_pool(), args, task)
         for chunk, fut in zip(chunks, futures, strict=True):
             yield chunk, fut.result()
@@ -262,7 +273,9 @@ class Matcher:
         finally:
             cv2.setNumThreads(threads)
 
-    def shortlist(self, query: Query, exemplar_ids: list[int]) -> list[tuple[int, bool]]:
+    def shortlist(
+        self, query: Query, exemplar_ids: list[int], index_rows: np.ndarray | None = None
+    ) -> list[tuple[int, bool]]:
         """The exemplar sides the prefilter scores: every side when there are no more than
         ``index_top_k``, else the index's best ``index_top_k`` plus every side of the
         candidates the index does not hold yet (so an index behind the catalog costs time,
@@ -274,16 +287,26 @@ class Matcher:
         """
         ranking = self.params.match.ranking
         mirrored = sides(self.params)
-        every = [(eid, m) for eid in exemplar_ids for m in mirrored]
         k = ranking.index_top_k
-        if k is None or len(every) <= k:
-            return every
-        vocab = self.library.index.vocabulary()
+        vocab = (
+            None
+            if k is None or len(exemplar_ids) * len(mirrored) <= k
+            else self.library.index.vocabulary()
+        )
         if vocab is None:
-            return every
+            return [(eid, m) for eid in exemplar_ids for m in mirrored]
         ids = np.asarray(exemplar_ids, np.int64)
-        rows = self.library.descriptor_rows_of(ids)
-        found, scores = self.library.index.scores(rows, word_costs(query, vocab.words))
+        rows = (
+            self.library.descriptor_rows_of(ids)
+            if index_rows is None
+            else np.asarray(index_rows, np.int64)
+        )
+        found, scores = self.library.index.scores(
+            rows,
+            word_costs(query, vocab.words),
+            query_coarse_shapes(query),
+            ranking.index_shape_weight,
+        )
         short = index_shortlist(ids[found], scores, self.params)
         missing = [(int(e), m) for e in ids[~found] for m in mirrored]
         return short + missing
@@ -332,6 +355,7 @@ def estimate_pose(
     prior=None,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    index_rows: np.ndarray | None = None,
 ) -> MatchRun:
     """A person's pose in an image: the query prepared, the exemplars ranked, the estimate.
 
@@ -347,6 +371,7 @@ def estimate_pose(
         (:func:`gbdb.pipeline.shape_prior`) when only a box is given
     seed : seed of the sampling and the per-exemplar RANSAC seeds
     progress : called with (done, total) as full matches finish
+    index_rows : as in :meth:`Matcher.rank`
 
     Returns
     -------
@@ -370,7 +395,9 @@ def estimate_pose(
         rng=seed,
     )
     t1 = time.perf_counter()
-    ranking = matcher.rank(query, exemplar_ids, skeleton, seed=seed, progress=progress)
+    ranking = matcher.rank(
+        query, exemplar_ids, skeleton, seed=seed, progress=progress, index_rows=index_rows
+    )
     t2 = time.perf_counter()
     return MatchRun(
         name=name,

@@ -19,6 +19,7 @@ import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from sqlalchemy import func, select
@@ -41,6 +42,7 @@ from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton, load_template, skeleton_from_dict
 from gbdb.store import descriptors as descriptor_store
 from gbdb.store.database import DESCRIPTORS_DIR, IMAGES_DIR, Database
+from gbdb.store.derived import DerivedFiles
 from gbdb.store.index import RetrievalIndex
 from gbdb.store.models import (
     DescriptorSet,
@@ -147,10 +149,10 @@ class ExemplarInfo:
         }
 
 
-@dataclass(frozen=True, slots=True)
-class ExemplarSummary:
+class ExemplarSummary(NamedTuple):
     """The catalog facts that choose exemplars for a match, read for a whole library at once
-    without loading any exemplar (:meth:`Library.summaries`)."""
+    without loading any exemplar (:meth:`Library.summaries`). A named tuple: 100,000 of them
+    are built in a twentieth of a second, a frozen dataclass's in a third."""
 
     id: int
     template: str
@@ -218,6 +220,7 @@ class Library:
         self.params = params
         self.param_hash = descriptor_hash(params.descriptor, params.sampling)
         self.index = RetrievalIndex(db, self.param_hash)
+        self.derived = DerivedFiles(db.root)
 
     # -- paths -------------------------------------------------------------------------------
     def _abs(self, rel: str) -> Path:
@@ -414,6 +417,20 @@ class Library:
         pos = np.searchsorted(keys, ids).clip(0, len(keys) - 1)
         return np.where(keys[pos] == ids, rows[pos], -1)
 
+    def descriptor_files_of(self, exemplar_ids: Iterable[int]) -> dict[int, Path]:
+        """Exemplar id -> its current descriptor file, for those of ``exemplar_ids`` that have
+        one: a single plain query. A file is written once and never changed (a new one takes
+        its place), so its path also names its content."""
+        ids = sorted({int(e) for e in exemplar_ids})
+        if not ids:
+            return {}
+        pairs = self._raw_rows(
+            select(DescriptorSet.exemplar_id, DescriptorSet.file).where(
+                DescriptorSet.param_hash == self.param_hash, DescriptorSet.exemplar_id.in_(ids)
+            )
+        )
+        return {int(e): self._abs(f) for e, f in pairs}
+
     def templates(self) -> list[str]:
         """Names of the templates the database's exemplars use, sorted."""
         with self.db.session() as s:
@@ -577,7 +594,7 @@ class Library:
             _crash_point("descriptors_written")
             # Encoded under the lock, so a vocabulary retrained meanwhile (which takes it alone)
             # is either the one used here or retrains this row too.
-            code, code_vocab = self.index.encode(features.descriptors)
+            index_columns = self.index.encode(features.descriptors, shape)
 
             # 3. The catalog rows: the point of no return.
             try:
@@ -627,8 +644,7 @@ class Library:
                             file=desc_rel,
                             n_points=int(len(features.xy)),
                             point_parts=point_parts.tobytes(),
-                            code=code,
-                            code_vocab=code_vocab,
+                            **index_columns,
                         )
                     ]
                     s.add(ex)
@@ -810,6 +826,17 @@ class Library:
         )
         return feats, parts, shape
 
+    def load_descriptors(self, path: Path) -> np.ndarray:
+        """(N, D) float32: the descriptors of one descriptor file of this library's parameters
+        (:meth:`descriptor_files_of`), without the rest of the file.
+
+        Raises
+        ------
+        ParameterMismatchError
+            The file holds descriptors of other parameters.
+        """
+        return descriptor_store.read_descriptors(path, expected_hash=self.param_hash)
+
     def needs_descriptors(self, force: bool = False) -> list[ExemplarInfo]:
         """Exemplars without descriptors for the library's parameters (all with ``force``)."""
         return [e for e in self.list() if force or self.param_hash not in e.descriptor_hashes]
@@ -844,7 +871,7 @@ class Library:
                 self._abs(rel), features, shape=shape, dtype=self.db.descriptor_dtype
             )
             _crash_point("descriptors_replaced")
-            code, code_vocab = self.index.encode(features.descriptors)
+            index_columns = self.index.encode(features.descriptors, shape)
             old_files = []
             with self.db.write() as s:
                 ex = s.get(ExemplarRow, info.id)
@@ -861,8 +888,7 @@ class Library:
                         file=rel,
                         n_points=int(len(features.xy)),
                         point_parts=np.asarray(point_parts, np.int8).tobytes(),
-                        code=code,
-                        code_vocab=code_vocab,
+                        **index_columns,
                     )
                 )
         for f in old_files:

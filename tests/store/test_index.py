@@ -4,6 +4,7 @@ never come back, and check / repair / upgrade that find and mend what is wrong."
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -16,6 +17,7 @@ from gbdb.imageio import encode_png
 from gbdb.matching.retrieve import index_shortlist, word_costs
 from gbdb.params import override
 from gbdb.pipeline.matcher import Matcher
+from gbdb.silhouette import coarse_shape
 from gbdb.store import index as index_module
 from gbdb.store.models import DescriptorSet
 
@@ -88,6 +90,15 @@ def test_shortlist_is_the_index_ranking_and_keeps_unindexed_exemplars(
         [encode(library.load_features(library.get(i))[0].descriptors, vocab.words) for i in ids]
     )
     scores = hists @ word_costs(query, vocab.words)
+    # Less the weighted overlap of the 24 x 12 coarse shapes, counted here bit by bit.
+    weight = params.match.ranking.index_shape_weight
+    assert weight > 0
+    for r, e in enumerate(ids):
+        code = library.load_ready(library.get(e))[2].code
+        for m, (ex, q) in enumerate([(code, query.shape_code), (code[:, ::-1], query.shape_code)]):
+            a = np.unpackbits(coarse_shape(ex)).astype(bool)
+            b = np.unpackbits(coarse_shape(q)).astype(bool)
+            scores[r, m] -= weight * (a & b).sum() / max((a | b).sum(), 1)
     flat = sorted((scores[r, m], ids[r], bool(m)) for r in range(len(ids)) for m in (0, 1))
     assert [(e, m) for _, e, m in flat[:6]] == short
     # An exemplar the index does not hold yet is prefiltered in full (both sides), never lost.
@@ -203,6 +214,127 @@ def test_matching_decodes_no_exemplar_mask(library, small_index, figures, monkey
     with Matcher(library, params) as m:
         ranking = m.rank(query, [i.id for i in infos], library.skeleton(infos[0].template))
     assert ranking.best is not None
+
+
+def test_prefilter_reads_descriptors_alone_and_full_entries_only_for_matched_sides(
+    library, small_index, figures, monkeypatch
+):
+    from gbdb.store.library import Library
+
+    infos = _add_all(library, figures[:8])
+    params = override(library.params, match__refine__mode="none", match__ranking__prefilter_top_k=3)
+    full_reads, listed = [], []
+    read_ready, list_entries = Library.load_ready, Library.list
+
+    def counting_ready(self, info):
+        full_reads.append(info.id)
+        return read_ready(self, info)
+
+    def counting_list(self, ids=None, **kw):
+        listed.append(sorted(ids) if ids is not None else None)
+        return list_entries(self, ids=ids, **kw)
+
+    monkeypatch.setattr(Library, "load_ready", counting_ready)
+    monkeypatch.setattr(Library, "list", counting_list)
+    query = _query(library, figures[0])
+    ids = [i.id for i in infos]
+    with Matcher(library, params) as m:
+        ranking = m.rank(query, ids, library.skeleton(infos[0].template))
+        matched = {e for e, _ in ranking.fully_matched}
+        # Every side was prefiltered (a library this small is not shortlisted by the
+        # index), but only the exemplars of the 3 best sides were read in full.
+        assert len(ranking.prefilter) == 3
+        assert set(full_reads) == matched and len(matched) <= 3
+        assert listed == [sorted(matched)]
+        # The prefilter's arrays are those of the files, kept by path.
+        for e in ids:
+            stored = library.load_ready(library.get(e))[0].descriptors
+            np.testing.assert_array_equal(m.source.descriptors(e), stored)
+        # New descriptors are a new file: a source told of it reads the new file.
+        fresh = library.get(ids[0])
+        feats, parts, shape = library.load_ready(fresh)
+        flipped = dataclasses.replace(feats, descriptors=feats.descriptors[::-1].copy())
+        library.replace_descriptors(fresh, flipped, parts, shape)
+        m.source.forget(ids[0])
+        m.source.know_files(library.descriptor_files_of([ids[0]]))
+        np.testing.assert_array_equal(
+            m.source.descriptors(ids[0]),
+            library.load_ready(library.get(ids[0]))[0].descriptors,
+        )
+
+
+def test_coarse_shapes_pool_and_overlap():
+    from gbdb.silhouette import coarse_overlaps
+
+    code = np.zeros((96, 48), bool)
+    code[:48, :24] = True  # the top-left quarter
+    bits = coarse_shape(code)
+    assert bits.shape == (36,) and bits.dtype == np.uint8
+    cells = np.unpackbits(bits).reshape(24, 12).astype(bool)
+    assert cells[:12, :6].all() and cells.sum() == 72
+    mirrored = coarse_shape(code[:, ::-1])
+    full = coarse_shape(np.ones((96, 48), bool))
+    empty = np.zeros(36, np.uint8)
+    got = coarse_overlaps(np.stack([bits, mirrored, full, empty]), bits)
+    np.testing.assert_allclose(got, [1.0, 0.0, 0.25, 0.0])
+    assert coarse_overlaps(empty[None], empty)[0] == 0.0
+    with pytest.raises(ValueError, match="96 x 48"):
+        coarse_shape(np.zeros((10, 10), bool))
+
+
+def test_snapshot_without_shapes_is_not_used_and_is_rewritten(library, small_index, figures):
+    infos = _add_all(library, figures)
+    params = override(library.params, match__ranking__index_top_k=6)
+    query = _query(library, figures[0])
+    ids = [i.id for i in infos]
+    before = Matcher(library, params).shortlist(query, ids)
+    name = library.index._meta("snapshot")["name"]
+    (library.db.root / "index" / name / "shapes.npy").unlink()
+    library.index._snapshot = None
+    assert library.index.snapshot() is None
+    # Read from the catalog instead: the same shortlist, and the next refresh writes anew.
+    assert Matcher(library, params).shortlist(query, ids) == before
+    assert library.index.needs_refresh() and library.index.refresh() is True
+    assert library.index.snapshot().shapes.shape == (len(ids), 36)
+    assert library.index.check() == []
+
+
+def test_check_finds_a_snapshot_shape_the_catalog_disagrees_with(library, small_index, figures):
+    infos = _add_all(library, figures)
+    assert library.index.check() == []
+    row = library.descriptor_rows()[infos[2].id]
+    with library.db.write() as s:
+        s.execute(update(DescriptorSet).where(DescriptorSet.id == row).values(shape_bits=bytes(36)))
+    assert library.index.check() == ["the index snapshot disagrees with 1 catalog rows"]
+
+
+def test_upgrade_from_vectors_without_shapes_completes_them(tmp_path, small_index, figures, capsys):
+    from alembic import command
+    from conftest import run_cli
+
+    from gbdb.store.database import Database, _migrations_config, init_database
+    from gbdb.store.library import Library
+
+    db = init_database(tmp_path / "db")
+    lib = Library(db)
+    infos = _add_all(lib, figures[:9])
+    query = _query(lib, figures[0])
+    params = override(lib.params, match__ranking__index_top_k=6)
+    ids = [i.id for i in infos]
+    before = Matcher(lib, params).shortlist(query, ids)
+    # As the previous schema left it: vectors, no shapes, a snapshot without them.
+    with db.engine.begin() as conn:
+        command.downgrade(_migrations_config(conn), "0003")
+    for snap in (tmp_path / "db" / "index").glob("snapshot-*"):
+        (snap / "shapes.npy").unlink()
+    db.dispose()
+    code, out, _ = run_cli(capsys, "db", "upgrade", "--db", tmp_path / "db")
+    assert code == 0, out
+    assert "upgraded the catalog from 0003 to 0004" in out and "built the retrieval index" in out
+    lib = Library(Database(tmp_path / "db"))
+    assert lib.index.check() == []
+    assert lib.index.snapshot().shapes.any(axis=1).all()
+    assert Matcher(lib, params).shortlist(query, ids) == before
 
 
 def test_upgrade_stores_shapes_and_builds_the_index(tmp_path, small_index, figures, capsys):
