@@ -26,14 +26,15 @@ SchedulerOption = Annotated[
 def cluster_client(address: str | None, library):
     """A Dask client of ``address`` for a command on ``library``, or None without one.
 
-    The catalog is checked before the scheduler is asked, so a SQLite catalog with a remote
-    scheduler is one line and nothing else happens.
+    The address and the catalog are checked before the scheduler is asked, so a malformed
+    address or a SQLite catalog with a remote scheduler is one line and nothing else happens.
     """
     if not address:
         yield None
         return
     from gbdb.batch import cluster
 
+    cluster.check_address(address)
     cluster.check_catalog(address, library.db.url)
     client = cluster.connect(address)
     try:

@@ -37,6 +37,35 @@ def scheduler_host(address: str) -> tuple[str, str]:
     return proto, rest.partition(":")[0]
 
 
+#: The protocols of Dask's communication layer a scheduler address may name.
+PROTOCOLS = ("tcp", "tls", "inproc", "ws", "wss", "ucx")
+
+
+def check_address(address: str) -> None:
+    """Refuse an address Dask could not parse, before a client is made of it (a client made of
+    a malformed address fails, then waits at exit to close what it never opened).
+
+    Raises
+    ------
+    InputError
+        An unknown protocol, no host, or a port that is not a number.
+    """
+    proto, host = scheduler_host(address)
+    text = address.strip()
+    rest = (text.partition("://")[2] if "://" in text else text).partition("/")[0]
+    if rest.startswith("["):  # [IPv6]:port
+        port = rest.partition("]")[2].removeprefix(":")
+    elif rest.count(":") == 1:  # host:port (a bare IPv6 address has no port)
+        port = rest.partition(":")[2]
+    else:
+        port = ""
+    bad = proto not in PROTOCOLS or (not host and proto != "inproc")
+    if bad or (port and not port.isdigit()):
+        raise InputError(
+            f"--scheduler: {address!r} is not a scheduler address like tcp://HOST:8786"
+        )
+
+
 def is_local_scheduler(address: str) -> bool:
     """Whether every worker of this scheduler runs on this machine: an in-process scheduler or
     one on a loopback address (127.x, ``localhost``, ``::1``), as a ``LocalCluster`` is."""

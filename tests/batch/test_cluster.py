@@ -40,6 +40,7 @@ def test_the_command_line_does_not_import_dask():
     ],
 )
 def test_which_schedulers_are_on_this_machine(address, host, local):
+    assert not check_address_refuses(address)
     assert scheduler_host(address)[1] == host
     assert is_local_scheduler(address) is local
 
@@ -101,6 +102,28 @@ def test_a_remote_scheduler_with_sqlite_is_one_line_and_changes_nothing(
     )
     assert code == 1 and "SQLite catalog" in err
     assert snapshot(lib_root / "db") == before
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:notaport", "udp://head:8786", "tcp://:1"])
+def test_a_malformed_address_is_one_line(capsys, lib_root, tmp_path, address):
+    queries = write_queries(tmp_path / "q", 1)
+    code, _, err = run(
+        capsys, "match", "--coco", queries, "--results", tmp_path / "o.json",
+        "--db", lib_root / "db", "--scheduler", address,
+    )  # fmt: skip
+    assert code == 1 and err.count("\n") == 1 and "is not a scheduler address" in err
+    assert check_address_refuses(address)
+
+
+def check_address_refuses(address: str) -> bool:
+    from gbdb.batch.cluster import check_address
+    from gbdb.errors import InputError
+
+    try:
+        check_address(address)
+    except InputError:
+        return True
+    return False
 
 
 def test_an_unreachable_scheduler_is_one_line(capsys, lib_root, tmp_path, monkeypatch):
