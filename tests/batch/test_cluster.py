@@ -137,7 +137,7 @@ def test_an_unreachable_scheduler_is_one_line(capsys, lib_root, tmp_path, monkey
     assert err.count("\n") == 1
 
 
-@pytest.mark.slow  # about 35 s: the person detector is learnt in both runs
+@pytest.mark.slow  # 15-60 s: two batches, one with a photo whose detector may need learning
 def test_batch_match_on_the_cluster_is_the_local_pools(capsys, lib_root, cluster, tmp_path):
     queries = write_queries(tmp_path / "q", 3, photo=True)
     db = ["--db", lib_root / "db", *FAST]
