@@ -12,6 +12,8 @@ the worker's, so a chunk rerun elsewhere after its worker died gives the same re
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 
 from gbdb.errors import GbdbError
@@ -29,6 +31,7 @@ class _Warm:
         from gbdb.store.library import Library
 
         _one_thread()
+        _heap_for_arrays()
         self.library = Library(Database(_path(db_root), db_url), params)
         # Matches run in this thread: the worker process is the unit of parallelism.
         self.matcher = Matcher(self.library, params, workers=1)
@@ -47,6 +50,32 @@ def _path(root: str):
     from pathlib import Path
 
     return Path(root)
+
+
+#: glibc's ``mallopt`` parameters, and the values its heap grows to by itself on 64 bits.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD = 32 * 1024 * 1024
+_TRIM_THRESHOLD = 2 * _MMAP_THRESHOLD
+
+
+def _heap_for_arrays() -> None:
+    """Undo the heap setting Dask's nanny starts its workers with.
+
+    The nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` so that workers hand memory back to the
+    system. With it glibc also stops raising its mmap threshold above 128 kB, so every
+    temporary array larger than that is mapped afresh and faulted in page by page: the matcher,
+    which makes many such arrays per match, ran at half speed in a Dask worker (6 queries against
+    12 exemplars: 30.9 s, and 16.0 s with the setting left out). The thresholds are set here to
+    what glibc reaches on its own; elsewhere than glibc this does nothing.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
+        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD)
+    except (OSError, AttributeError):
+        return
 
 
 def _one_thread() -> None:
