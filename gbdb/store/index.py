@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import func, select, update
+from sqlalchemy import case, func, select, update
 
 from gbdb.codebook import DEFAULT_WORDS, encode, train_vocabulary, vocabulary_hash
 from gbdb.errors import GbdbError
@@ -60,6 +60,9 @@ RETRAIN_GROWTH = 4
 SNAPSHOT_MIN_NEW = 256
 #: ... and at least this share of the snapshot's rows.
 SNAPSHOT_GROWTH = 0.125
+
+#: A method's default for "read the catalog entry here" (None is an entry that is not there).
+_READ_HERE = object()
 
 
 @dataclass(frozen=True)
@@ -143,11 +146,25 @@ class RetrievalIndex:
         except ValueError:
             return None
 
+    def _metas(self) -> dict[str, dict | None]:
+        """The vocabulary's and the snapshot's catalog entries, in one query."""
+        keys = {self._meta_key(w): w for w in ("vocabulary", "snapshot")}
+        out: dict[str, dict | None] = {"vocabulary": None, "snapshot": None}
+        with self.db.session() as s:
+            rows = s.execute(select(Meta.key, Meta.value).where(Meta.key.in_(keys))).all()
+        for key, value in rows:
+            try:
+                out[keys[key]] = json.loads(value)
+            except ValueError:
+                pass
+        return out
+
     # -- the vocabulary ------------------------------------------------------------------------
-    def vocabulary(self) -> Vocabulary | None:
+    def vocabulary(self, meta=_READ_HERE) -> Vocabulary | None:
         """The current vocabulary, or None before the library has one (or if its file is
-        unreadable: the rows then wait for ``rebuild``)."""
-        meta = self._meta("vocabulary")
+        unreadable: the rows then wait for ``rebuild``). ``meta``: its catalog entry if the
+        caller has just read it (:meth:`_metas`)."""
+        meta = self._meta("vocabulary") if meta is _READ_HERE else meta
         if meta is None:
             return None
         if self._vocab is not None and self._vocab.hash == meta.get("hash"):
@@ -179,10 +196,10 @@ class RetrievalIndex:
         }
 
     # -- reading -------------------------------------------------------------------------------
-    def snapshot(self) -> Snapshot | None:
+    def snapshot(self, meta=_READ_HERE) -> Snapshot | None:
         """The snapshot the catalog names, memory-mapped; None if there is none or it is
-        unreadable."""
-        meta = self._meta("snapshot")
+        unreadable. ``meta``: its catalog entry if the caller has just read it."""
+        meta = self._meta("snapshot") if meta is _READ_HERE else meta
         if meta is None:
             return None
         name = meta.get("name", "")
@@ -361,16 +378,25 @@ class RetrievalIndex:
         return vocab is None or vocab.trained_on * RETRAIN_GROWTH <= min(n, VOCAB_EXEMPLARS)
 
     def needs_refresh(self) -> bool:
-        """Whether :meth:`refresh` has work: a vocabulary to train, or a snapshot to write."""
+        """Whether :meth:`refresh` has work: a vocabulary to train, or a snapshot to write.
+
+        Asked after every add, so it reads the catalog twice: both index entries at once, then
+        both counts at once."""
+        metas = self._metas()
+        vocab = self.vocabulary(metas["vocabulary"])
+        snap = None if vocab is None else self.snapshot(metas["snapshot"])
+        max_id = snap.max_id if snap is not None and snap.vocab == vocab.hash else 0
         with self.db.session() as s:
-            n = self._count(s)
-            vocab = self.vocabulary()
-            if self._training_due(vocab, n):
-                return n >= MIN_TRAIN_EXEMPLARS
-            snap = self.snapshot()
-            max_id = snap.max_id if snap is not None and snap.vocab == vocab.hash else 0
-            held = len(snap.row_ids) if snap is not None and max_id else 0
-            new = self._count(s, max_id)
+            n, new = s.execute(
+                select(
+                    func.count(DescriptorSet.id),
+                    func.coalesce(func.sum(case((DescriptorSet.id > max_id, 1), else_=0)), 0),
+                ).where(DescriptorSet.param_hash == self.param_hash)
+            ).one()
+        n, new = int(n), int(new)
+        if self._training_due(vocab, n):
+            return n >= MIN_TRAIN_EXEMPLARS
+        held = len(snap.row_ids) if snap is not None and max_id else 0
         # Rows removed since the snapshot are dead weight in it; rows added are read from the
         # catalog on every query. Either, past an eighth of the snapshot, pays for a rewrite.
         dead = held - (n - new) if held else 0
