@@ -315,7 +315,7 @@ def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 
     from gbdb import imageio
     from gbdb.pipeline import Matcher, prepare_query, settings_for
     from gbdb.store.database import open_database
-    from gbdb.store.library import Library
+    from gbdb.store.library import Library, summary_rows
 
     params = settings_for("match")
     lib = Library(open_database(root), params)
@@ -324,7 +324,7 @@ def index_query(root: Path, photo: Path, mask: Path, sequence: str, warm: int = 
     t_summ = time.perf_counter() - t
     chosen = [s for s in summaries if s.labelled and s.sequence != sequence]
     ids = [s.id for s in chosen]
-    rows = np.array([-1 if s.descriptor_row is None else s.descriptor_row for s in chosen])
+    rows = summary_rows(chosen)
     image = imageio.load_image(photo)
     m = imageio.load_mask(mask, image.shape[:2])
     query = prepare_query(image, params=params, mask=m)

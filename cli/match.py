@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from gbdb.cli.cluster import SchedulerOption, cluster_client
 from gbdb.cli.common import (
@@ -213,7 +212,9 @@ def match(
     ids = [i.id for i in infos]
     skeleton = library.skeleton(tpl)
     with Matcher(library, params, workers=workers) as matcher:
-        rows = np.array([-1 if i.descriptor_row is None else i.descriptor_row for i in infos])
+        from gbdb.store.library import summary_rows
+
+        rows = summary_rows(infos)
         job = _Job(matcher, ids, skeleton, seed, mask_threshold, max_people, rows)
         if batch:
             queries = (

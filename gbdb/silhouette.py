@@ -104,7 +104,7 @@ def coarse_overlaps(shapes: np.ndarray, queries: np.ndarray) -> np.ndarray:
     shapes = np.asarray(shapes, np.uint8)
     queries = np.asarray(queries, np.uint8)
     one = queries.ndim == 1
-    queries = queries.reshape(-1, shapes.shape[1] if shapes.ndim == 2 else COARSE_BYTES)
+    queries = queries.reshape(-1, COARSE_BYTES)
     # 36 bytes are nine 32-bit words: counting bits of words is several times faster.
     words = np.ascontiguousarray(shapes).view(np.uint32)
     own = _bit_count(words).sum(axis=1, dtype=np.int32)

@@ -115,7 +115,7 @@ def person_detector(
     tens of seconds.
 
     The stored detector is named by a hash of what it is learnt from (the training exemplars'
-    ids and current descriptor sets, which change with their silhouettes, the settings and the
+    ids and current descriptor files, which change with their silhouettes, the settings and the
     file format), so editing an exemplar, adding one or excluding a sequence learns a new one.
 
     Raises
@@ -124,9 +124,12 @@ def person_detector(
         Fewer than two exemplars.
     """
     chosen = training_exemplars(exemplar_ids)
-    rows = library.descriptor_rows_of(np.asarray(chosen, np.int64)).tolist()
+    # The descriptor files' names change with every new silhouette (a file is never rewritten),
+    # and reading them is one query for the chosen few, not the whole library's rows.
+    files = library.descriptor_files_of(chosen)
+    names = [files[e].name if e in files else None for e in chosen]
     what = json.dumps(
-        [DETECTOR_FORMAT, chosen, rows, dataclasses.asdict(params)], separators=(",", ":")
+        [DETECTOR_FORMAT, chosen, names, dataclasses.asdict(params)], separators=(",", ":")
     )
     key = hashlib.sha256(what.encode()).hexdigest()[:32]
     memo = (str(library.db.root), library.db.url, key)

@@ -366,12 +366,10 @@ class RetrievalIndex:
             ).all()
         ]
 
-    def _count(self, session, after: int = 0) -> int:
-        """Current rows of these parameters, of ids above ``after``."""
+    def _count(self, session) -> int:
+        """Current rows of these parameters."""
         return session.execute(
-            select(func.count(DescriptorSet.id)).where(
-                DescriptorSet.param_hash == self.param_hash, DescriptorSet.id > after
-            )
+            select(func.count(DescriptorSet.id)).where(DescriptorSet.param_hash == self.param_hash)
         ).scalar_one()
 
     def _training_due(self, vocab: Vocabulary | None, n: int) -> bool:
@@ -447,7 +445,7 @@ class RetrievalIndex:
         descs = []
         for _, rel in sample:
             try:
-                descs.append(descriptor_store.read_features(self.db.root / rel).descriptors)
+                descs.append(descriptor_store.read_descriptors(self.db.root / rel))
             except GbdbError:
                 continue  # a damaged file is `check`'s to report; train on the others
         stacked = np.concatenate(descs) if descs else np.zeros((0, 1), np.float32)

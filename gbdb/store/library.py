@@ -167,6 +167,15 @@ class ExemplarSummary(NamedTuple):
     updated_at: dt.datetime
 
 
+def summary_rows(summaries) -> np.ndarray:
+    """(M,) int64: each summary's ``descriptor_row``, -1 where it has none: the retrieval
+    index's keys of candidates read with :meth:`Library.summaries` (``Matcher.rank``'s
+    ``index_rows``)."""
+    return np.array(
+        [-1 if s.descriptor_row is None else s.descriptor_row for s in summaries], np.int64
+    )
+
+
 @dataclass
 class CheckReport:
     """What ``check`` found. ``ok`` when nothing is damaged and nothing is orphaned."""
