@@ -14,6 +14,7 @@ from typer.core import TyperCommand
 
 from gbdb.errors import InputError, NotFoundError
 from gbdb.params import DEFAULT, Params, override
+from gbdb.sequences import expand_sequences
 from gbdb.store.database import Database, open_database, resolve_db_path
 from gbdb.store.library import ExemplarInfo, Library
 
@@ -138,15 +139,19 @@ TemplateOption = Annotated[
 ]
 SequenceOption = Annotated[
     list[str] | None,
-    _names_option("--sequence", "Only exemplars of this sequence (repeat, or comma-separated)."),
+    _names_option(
+        "--sequence",
+        "Only exemplars of this sequence (repeat, or comma-separated; FIRST..LAST for the "
+        "names sorted between).",
+    ),
 ]
 #: ``gbdb eval``'s: there every exemplar is a query in turn, matched against other sequences.
 QuerySequenceOption = Annotated[
     list[str] | None,
     _names_option(
         "--sequence",
-        "Only queries of this sequence (repeat, or comma-separated); the exemplars still come "
-        "from all other sequences.",
+        "Only queries of this sequence (repeat, or comma-separated; FIRST..LAST for the names "
+        "sorted between); the exemplars still come from all other sequences.",
     ),
 ]
 
@@ -317,6 +322,7 @@ def chosen_exemplars(
         infos = [i for i in infos if i.template == template]
     if sequences:
         held = sorted({i.sequence for i in infos if i.sequence is not None})
+        sequences = expand_sequences(sequences, held)
         unknown = [s for s in sequences if s not in held]
         if strict and unknown:
             names = ", ".join(repr(s) for s in unknown)

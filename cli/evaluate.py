@@ -46,6 +46,15 @@ def evaluate_command(
     ] = False,
     template: TemplateOption = None,
     sequence: QuerySequenceOption = None,
+    exemplar_sequence: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--exemplar-sequence",
+            metavar="NAME",
+            help="Match only against exemplars of this sequence (repeat, comma-separated or "
+            "FIRST..LAST): a smaller library, as for a learning curve.",
+        ),
+    ] = None,
     seed: Annotated[
         int, typer.Option(metavar="N", help="Seed of the exemplar draw and the matching.")
     ] = 0,
@@ -122,6 +131,7 @@ def evaluate_command(
         sequences=sequences,
         all_others=all_others,
         queries=split_names(sequence),
+        exemplar_sequences=split_names(exemplar_sequence),
         template=template,
         seed=seed,
         side_swap=side_swap,
@@ -201,7 +211,9 @@ def format_report(report) -> str:
         )
     lines.append("")
     lines.append(format_table(report))
-    lines.append("(errors in pixels; % H: of the person's height; PCK: share within 0.05 / 0.1 H)")
+    lines.append("(errors in pixels; % H: of the person's height; PCK: share within 0.05 / 0.1 H;")
+    lines.append(" PCK.2T: within 0.2 of the torso, left shoulder to right hip; strict: the mean")
+    lines.append(" with the sides as labelled)")
     for o in failed:
         lines.append(f"query {o.query_id}: not scored ({o.reason})")
     return "\n".join(lines)

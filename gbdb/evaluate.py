@@ -6,8 +6,10 @@ subjects); images without a sequence are each their own, and ``all_others`` make
 image an exemplar. Errors are pixel distances between estimated and labelled joints, reported per
 joint group as mean and standard deviation (the paper's Table 1), as a percentage of the person's
 height (the silhouette's box, else the annotation's box), as PCK at 0.05 and 0.1 of that height,
-with bootstrap 95 % intervals of the mean. For templates whose sides are only consistent within a
-data set (TUD's ``_a``/``_b``) every image is scored under the better of its two side assignments.
+with bootstrap 95 % intervals of the mean, and as PCK at 0.2 of the torso (the labelled left
+shoulder to right hip, the usual measure on Leeds Sports Pose). For templates whose sides are
+only consistent within a data set (TUD's ``_a``/``_b``) every image is scored under the better of
+its two side assignments; the strict errors (sides as labelled) are kept beside them.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from gbdb.pipeline import Matcher, prepare_query, settings_for
 from gbdb.pipeline.people import person_detector
 from gbdb.segmentation.detect import box_iou
 from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect
+from gbdb.sequences import expand_sequences
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
@@ -46,8 +49,9 @@ class EvalConfig:
     ----------
     per_sequence, sequences : frames of each of so many other sequences are a query's exemplars
     all_others : every other image is an exemplar instead
-    queries : sequence names whose exemplars are the queries (None: all); the exemplars each
-        is matched against are still drawn from every other sequence
+    queries : sequence names (or ``FIRST..LAST`` ranges, :mod:`gbdb.sequences`) whose
+        exemplars are the queries (None: all); the exemplars each is matched against are still
+        drawn from every other sequence
     template : the labelled exemplars evaluated (needed when the database holds several)
     seed : the exemplar draw
     side_swap : score under the better side assignment (None: when the template's sides are
@@ -56,6 +60,8 @@ class EvalConfig:
     workers : processes for the full matches
     max_queries : stop after this many queries
     query_ids : only these exemplars are queries
+    exemplar_sequences : sequence names (or ranges) whose exemplars alone are matched against
+        (None: every labelled exemplar), as for a learning curve over growing libraries
     """
 
     per_sequence: int = 8
@@ -69,6 +75,7 @@ class EvalConfig:
     workers: int = 1
     max_queries: int | None = None
     query_ids: list[int] | None = None
+    exemplar_sequences: list[str] | None = None
 
     def __post_init__(self) -> None:
         if self.foreground not in FOREGROUNDS:
@@ -92,6 +99,10 @@ class QueryOutcome:
     reason: str = ""
     #: (J, 2) the estimated joints in template order (NaN where none), None when nothing matched
     joints: np.ndarray | None = None
+    #: (J,) px with the sides as labelled (equal to ``errors`` without side-swap scoring)
+    strict_errors: np.ndarray | None = None
+    #: the labelled torso's length (:func:`torso_length`), NaN where it cannot be measured
+    torso: float = float("nan")
 
 
 @dataclass
@@ -116,18 +127,31 @@ class EvalReport:
     def heights(self) -> np.ndarray:
         return np.array([o.height for o in self.outcomes])
 
-    def mean_error(self) -> float:
-        e = self.errors
+    @property
+    def strict_errors(self) -> np.ndarray:
+        """(Q, J) pixel errors with the sides as labelled."""
+        rows = [o.errors if o.strict_errors is None else o.strict_errors for o in self.outcomes]
+        return np.array(rows).reshape(len(self.outcomes), -1)
+
+    @property
+    def torsos(self) -> np.ndarray:
+        return np.array([o.torso for o in self.outcomes], dtype=float)
+
+    def mean_error(self, strict: bool = False) -> float:
+        e = self.strict_errors if strict else self.errors
         return float(np.nanmean(e)) if np.isfinite(e).any() else float("nan")
 
     def table(self, n_boot: int = 1000, seed: int = 0) -> list[dict]:
         """One row per joint group and a final 'mean' row.
 
         Each row: group, n, mean, std, ci95 (low, high), pct (mean as % of height),
-        pck05, pck10 (fractions).
+        pck05, pck10 (fractions of the height), pck_torso (fraction within 0.2 of the torso,
+        NaN where no query's torso was measured), strict (mean with the sides as labelled).
         """
         e = self.errors
         rel = e / self.heights[:, None]
+        strict = self.strict_errors
+        torso_rel = e / self.torsos[:, None]
         rng = np.random.default_rng(seed)
         rows = []
         items = list(self.groups.items()) + [("mean", list(range(len(self.joints))))]
@@ -138,6 +162,8 @@ class EvalReport:
             if not ok.any():
                 continue
             flat, rflat = v[ok], r[ok]
+            t = torso_rel[:, cols][ok]
+            t = t[np.isfinite(t)]
             # Bootstrap over queries (the unit that was sampled), not over single joints.
             per_q_sum = np.where(ok, v, 0).sum(axis=1)
             per_q_n = ok.sum(axis=1)
@@ -153,6 +179,8 @@ class EvalReport:
                     "pct": float(100 * rflat.mean()),
                     "pck05": float((rflat <= 0.05).mean()),
                     "pck10": float((rflat <= 0.1).mean()),
+                    "pck_torso": float((t <= TORSO_PCK).mean()) if t.size else float("nan"),
+                    "strict": float(np.nanmean(strict[:, cols][ok])),
                 }
             )
         return rows
@@ -168,7 +196,13 @@ class EvalReport:
             "seconds": self.seconds,
             "foreground": self.config.foreground,
             "side_swap": self.config.side_swap,
-            "table": self.table(),
+            "table": [
+                {
+                    k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                    for k, v in row.items()
+                }
+                for row in self.table()
+            ],
             "draws": [{"seed": seed, "mean": round(mean, 4)} for seed, mean in self.draws],
             "per_query": [
                 {
@@ -178,6 +212,11 @@ class EvalReport:
                     "errors": [
                         None if not math.isfinite(x) else round(float(x), 3) for x in o.errors
                     ],
+                    "strict_errors": [
+                        None if not math.isfinite(x) else round(float(x), 3)
+                        for x in (o.errors if o.strict_errors is None else o.strict_errors)
+                    ],
+                    "torso": None if not math.isfinite(o.torso) else round(o.torso, 3),
                     "swapped": o.swapped,
                     "seconds": round(o.seconds, 3),
                     "reason": o.reason,
@@ -196,6 +235,41 @@ def joint_groups(skeleton: Skeleton) -> dict[str, list[int]]:
     for k, name in enumerate(skeleton.joints):
         groups.setdefault(_SIDE.sub("", name), []).append(k)
     return groups
+
+
+#: PCK's threshold as a fraction of the torso (Johnson and Everingham's Leeds Sports Pose
+#: measure, as most later work on LSP reports it).
+TORSO_PCK = 0.2
+
+
+def torso_joints(skeleton: Skeleton) -> tuple[int, int] | None:
+    """The joints whose distance is the torso's length: the left shoulder and the right hip
+    (for sides named ``_a``/``_b``, the first shoulder and the other hip); None when the
+    template has no paired shoulders and hips."""
+    names = list(skeleton.joints)
+    if "left_shoulder" in names and "right_hip" in names:
+        return names.index("left_shoulder"), names.index("right_hip")
+    groups = joint_groups(skeleton)
+    shoulders, hips = groups.get("shoulder", []), groups.get("hip", [])
+    if len(shoulders) != 2 or len(hips) != 2:
+        return None
+    perm = skeleton.mirror_permutation()
+    other_hip = int(perm[hips[0]])
+    return shoulders[0], other_hip if other_hip != hips[0] else hips[1]
+
+
+def torso_length(truth: np.ndarray, skeleton: Skeleton) -> float:
+    """The labelled torso's length in pixels (NaN without both joints or a torso pair).
+
+    Parameters
+    ----------
+    truth : (J, 2) float, NaN where not labelled
+    """
+    pair = torso_joints(skeleton)
+    if pair is None:
+        return float("nan")
+    d = float(np.linalg.norm(truth[pair[0]] - truth[pair[1]]))
+    return d if math.isfinite(d) and d > 0 else float("nan")
 
 
 def select_exemplars(query, candidates, cfg: EvalConfig, rng: np.random.Generator) -> list[int]:
@@ -280,12 +354,14 @@ class EvalPlan:
     skeleton : the template evaluated
     infos : every labelled exemplar of it (the candidates), ExemplarInfo in id order
     queries : the ExemplarInfo of each query, in the order they are reported
+    library_ids : the candidates' ids when ``cfg.exemplar_sequences`` narrows them, else None
     """
 
     cfg: EvalConfig
     skeleton: Skeleton
     infos: tuple
     queries: tuple
+    library_ids: frozenset | None = None
 
 
 def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
@@ -318,7 +394,8 @@ def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
     cfg = replace(cfg, side_swap=side_swap)
     queries = infos
     if cfg.queries:
-        wanted = set(cfg.queries)
+        held = {i.sequence for i in infos if i.sequence is not None}
+        wanted = set(expand_sequences(cfg.queries, held))
         queries = [q for q in infos if q.sequence in wanted]
         if not queries:
             raise InputError(f"no labelled exemplar in sequence(s) {', '.join(sorted(wanted))}")
@@ -327,7 +404,22 @@ def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
         queries = [q for q in queries if q.id in ids]
     if cfg.max_queries is not None:
         queries = queries[: cfg.max_queries]
-    return EvalPlan(cfg=cfg, skeleton=skel, infos=tuple(infos), queries=tuple(queries))
+    library_ids = None
+    if cfg.exemplar_sequences:
+        held = {i.sequence for i in infos if i.sequence is not None}
+        names = expand_sequences(cfg.exemplar_sequences, held)
+        unknown = sorted(set(names) - held)
+        if unknown:
+            raise InputError(f"no labelled exemplar in sequence(s) {', '.join(unknown)}")
+        wanted = set(names)
+        library_ids = frozenset(i.id for i in infos if i.sequence in wanted)
+    return EvalPlan(
+        cfg=cfg,
+        skeleton=skel,
+        infos=tuple(infos),
+        queries=tuple(queries),
+        library_ids=library_ids,
+    )
 
 
 def evaluate_query(
@@ -356,7 +448,10 @@ def evaluate_query(
         byid = caches["byid"] = {i.id: i for i in infos}
     t0 = time.perf_counter()
     rng = np.random.default_rng([cfg.seed, q.id])
-    ex_ids = select_exemplars(q, infos, cfg, rng)
+    candidates = infos
+    if plan.library_ids is not None:
+        candidates = [c for c in infos if c.id in plan.library_ids]
+    ex_ids = select_exemplars(q, candidates, cfg, rng)
     image = library.load_image(q)
     mask = library.load_mask(q)
     truth, vis = joints_array(q.joints, skel)
@@ -397,11 +492,13 @@ def evaluate_query(
         best, reason = None, str(exc)
     if best is None:
         errors = np.full(len(skel.joints), np.nan)
+        strict = errors
         conf = np.zeros(len(skel.joints))
         swapped = False
         reason = reason or "no exemplar matched"
     else:
         errors, swapped = score_joints(estimate.joints, truth, skel, cfg.side_swap)
+        strict = score_joints(estimate.joints, truth, skel, False)[0]
         conf = estimate.confidence
     return QueryOutcome(
         query_id=q.id,
@@ -414,6 +511,8 @@ def evaluate_query(
         seconds=time.perf_counter() - t0,
         reason=reason,
         joints=None if best is None else estimate.joints,
+        strict_errors=strict,
+        torso=torso_length(truth, skel),
     )
 
 
@@ -524,13 +623,13 @@ def format_table(report: EvalReport) -> str:
     """The error table as text (pixels, % of height, PCK, bootstrap interval)."""
     lines = [
         f"{'joint':<12} {'n':>5} {'mean px':>8} {'std':>6} {'95% CI':>13} {'% H':>6} "
-        f"{'PCK.05':>7} {'PCK.1':>6}"
+        f"{'PCK.05':>7} {'PCK.1':>6} {'PCK.2T':>7} {'strict':>7}"
     ]
     for row in report.table():
         lo, hi = row["ci95"]
         lines.append(
             f"{row['group']:<12} {row['n']:>5} {row['mean']:>8.2f} {row['std']:>6.2f} "
             f"{f'{lo:.1f}-{hi:.1f}':>13} {row['pct']:>6.2f} {row['pck05']:>7.2f} "
-            f"{row['pck10']:>6.2f}"
+            f"{row['pck10']:>6.2f} {row['pck_torso']:>7.2f} {row['strict']:>7.2f}"
         )
     return "\n".join(lines)

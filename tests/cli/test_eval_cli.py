@@ -29,7 +29,7 @@ def test_eval_prints_exemplar_count_and_the_table(capsys, db):
     assert "exemplars per query, as drawn: mean 2.0" in out
     for group in ("head", "wrist", "ankle", "mean"):
         assert any(line.startswith(group) for line in out.splitlines()), group
-    assert "PCK.05" in out and "95% CI" in out
+    assert "PCK.05" in out and "95% CI" in out and "PCK.2T" in out and "strict" in out
     # default14 names true sides: no side-swap scoring unless asked.
     assert "side-swap" not in out
 
@@ -58,6 +58,55 @@ def test_eval_queries_of_named_sequences(capsys, db):
     assert code == 1 and "nowhere" in err
     # The old name is gone rather than kept beside the shared one.
     assert run(capsys, "eval", "--db", db, "--queries", "walker-1", *FAST)[0] == 2
+
+
+def test_eval_queries_of_a_sequence_range_and_strict_and_torso_scores(capsys, db):
+    code, out, err = run(
+        capsys,
+        "eval",
+        "--db",
+        db,
+        "--sequence",
+        "walker-0..walker-1",
+        "--side-swap",
+        "--json",
+        *FAST,
+    )
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["queries"] == 2
+    rows = {r["group"]: r for r in report["table"]}
+    # Strict scoring never beats the better of the two side assignments.
+    assert rows["mean"]["strict"] >= rows["mean"]["mean"] - 1e-9
+    assert 0.0 <= rows["mean"]["pck_torso"] <= 1.0
+    for q in report["per_query"]:
+        assert q["torso"] > 0
+        pairs = [
+            (e, s) for e, s in zip(q["errors"], q["strict_errors"], strict=True) if e is not None
+        ]
+        assert pairs and sum(e for e, _ in pairs) <= sum(s for _, s in pairs) + 1e-6
+    code, _, err = run(capsys, "eval", "--db", db, "--sequence", "walker-0..walker-7", *FAST)
+    assert code == 1 and "no sequence 'walker-7'" in err
+
+
+def test_eval_against_a_smaller_library(capsys, db):
+    code, out, err = run(
+        capsys, "eval", "--db", db, "--all", "--sequence", "walker-1",
+        "--exemplar-sequence", "walker-0", "--json", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["mean_exemplars"] == 3.0  # walker-0's three, as with --all alone
+    code, out, err = run(
+        capsys, "eval", "--db", db, "--all", "--exemplar-sequence", "walker-0", "--json", *FAST
+    )
+    # walker-0's own queries have no exemplar left in the library: scored as unanswered.
+    per_query = json.loads(out)["per_query"]
+    assert {q["exemplars"] for q in per_query} <= {0, 3} and 0 in {
+        q["exemplars"] for q in per_query
+    }
+    code, _, err = run(capsys, "eval", "--db", db, "--exemplar-sequence", "walker-9", *FAST)
+    assert code == 1 and "walker-9" in err
 
 
 def test_eval_usage_errors(capsys, db):

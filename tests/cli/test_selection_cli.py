@@ -60,6 +60,12 @@ def test_list_by_template_and_sequence(capsys, mixed):
     got = listed(capsys, db, "--sequence", "walker-0", "--sequence", "tud-a")
     assert sorted({e["sequence"] for e in got}) == ["tud-a", "walker-0"] and len(got) == 5
     assert len(listed(capsys, db, "--sequence", "walker-0,walker-1")) == 6
+    # A range FIRST..LAST holds the names sorted between its ends.
+    assert len(listed(capsys, db, "--sequence", "walker-0..walker-1")) == 6
+    assert {e["sequence"] for e in listed(capsys, db, "--sequence", "tud-a..walker-0")} == {
+        "tud-a",
+        "walker-0",
+    }
     both = listed(capsys, db, "--sequence", "tud-a", "--template", "tud13", "--unlabeled")
     assert len(both) == 1
     # A listing may be empty; it is not an error.
