@@ -347,8 +347,19 @@ class ConsensusParams(_Checked):
     #: Spread (median distance of the members' joints to the median, a fraction of the person's
     #: height) at which a joint's agreement factor is one half.
     spread_scale: float = 0.03
+    #: A box query (its silhouette estimated) also takes the poses of the exemplar sides whose
+    #: boxes look most like its own (gbdb.pipeline.appearance), this many, placed in its box...
+    appearance_k: int = 10
+    #: ... and voting together this multiple of the matches' total vote (0: not at all).
+    appearance_weight: float = 1.0
 
-    _RANGES = {"k": (1, None, True), "decay": (0.0, 1.0, False), "spread_scale": (0.0, None, False)}
+    _RANGES = {
+        "k": (1, None, True),
+        "decay": (0.0, 1.0, False),
+        "spread_scale": (0.0, None, False),
+        "appearance_k": (1, None, True),
+        "appearance_weight": (0.0, None, True),
+    }
 
 
 @dataclass(frozen=True)

@@ -15,14 +15,21 @@ A given silhouette bounds the estimate: a joint the members put outside it is mo
 nearest silhouette pixel (``keep_inside``): the members overshoot a swinging foot or wrist
 past the outline more often than they fall short of it.
 
-Exemplars whose left and right are only consistent within a data set (TUD's ``_a``/``_b``)
-may disagree with the best match about which side is which; for such skeletons each member's
-joints are first put in the side assignment closer to the best match's.
+Members may disagree with the best match about which side is which: a silhouette or an edge
+map looks much the same from the front and from the back, and some data sets' sides are only
+consistent within themselves (TUD's ``_a``/``_b``). Each member's joints are first put in the
+side assignment closer to the best match's, so that the median of a wrist is taken over
+wrists on one side of the body, never half way between the two (on the tuning half of Leeds
+Sports Pose, whose sides are the person's own, this alone took 0.7 px off the mean error).
+
+A box query may also bring members of another kind (``extra``): exemplars whose boxes look
+like the query's, their joints placed in its box (``gbdb.pipeline.appearance``); they vote
+beside the matches, never as the best.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,8 +49,10 @@ class PoseEstimate:
         members' agreement on it
     spread : (J,) float, weighted median distance in pixels of the members' joints to the
         estimate
-    members : (exemplar id, mirrored) of the matches combined, best first
+    members : (exemplar id, mirrored) of the matches combined, best first, then the extra
+        members
     weights : (len(members),) float, their votes
+    sources : (len(members),) "match" for a full match, "appearance" for an extra member
     moved_inside : (J,) bool, joints moved into the query's silhouette (``keep_inside``)
     """
 
@@ -53,6 +62,7 @@ class PoseEstimate:
     members: list[tuple[int, bool]]
     weights: np.ndarray
     moved_inside: np.ndarray
+    sources: list[str] = field(default_factory=list)
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -143,6 +153,7 @@ def combine(
     height: float,
     decay: float = 1.0,
     spread_scale: float = ConsensusParams.spread_scale,
+    extra: tuple[list[tuple[int, bool]], np.ndarray, float] | None = None,
 ) -> PoseEstimate | None:
     """The per-joint weighted geometric median of the first ``k`` successful results (best first).
 
@@ -155,6 +166,8 @@ def combine(
     decay : the result at rank r (0 for the best) weighs ``decay ** r``; 1 for a plain median
     spread_scale : the members' spread, a fraction of ``height``, at which a joint's agreement
         factor is one half
+    extra : (members, joints, weight): more members, their (K, J, 2) joints, and their total
+        vote as a multiple of the results' total (shared equally among them)
 
     Returns
     -------
@@ -164,14 +177,18 @@ def combine(
     if not ok:
         return None
     best = ok[0]
-    if skeleton.true_sides:
-        # Real left and right: a member that disagrees about the side is outvoted, not turned.
-        stack = np.stack([r.joints for r in ok])
-    else:
-        stack = np.stack(
-            [best.joints] + [align_sides(best.joints, r.joints, skeleton) for r in ok[1:]]
-        )
+    others = [r.joints for r in ok[1:]]
     weights = float(decay) ** np.arange(len(ok), dtype=np.float64)
+    members = [(int(r.exemplar_id), bool(r.mirrored)) for r in ok]
+    sources = ["match"] * len(ok)
+    if extra is not None and len(extra[0]) and extra[2] > 0:
+        more, more_joints, share = extra
+        others += list(np.asarray(more_joints, np.float64))
+        each = float(share) * weights.sum() / len(more)
+        weights = np.concatenate([weights, np.full(len(more), each)])
+        members += [(int(e), bool(m)) for e, m in more]
+        sources += ["appearance"] * len(more)
+    stack = np.stack([best.joints] + [align_sides(best.joints, j, skeleton) for j in others])
     placed = np.isfinite(stack).all(axis=2)
     n_joints = stack.shape[1]
     joints = np.full((n_joints, 2), np.nan)
@@ -191,9 +208,10 @@ def combine(
         joints=joints,
         confidence=confidence,
         spread=spread,
-        members=[(int(r.exemplar_id), bool(r.mirrored)) for r in ok],
+        members=members,
         weights=weights,
         moved_inside=np.zeros(n_joints, bool),
+        sources=sources,
     )
 
 

@@ -298,6 +298,7 @@ def rank_results(
     *,
     considered: int,
     prefiltered: list[tuple[int, bool, float]],
+    extra: tuple[list[tuple[int, bool]], np.ndarray] | None = None,
 ) -> Ranking:
     """Sort full matches by score and combine the head of the ranking into the estimate.
 
@@ -309,13 +310,21 @@ def rank_results(
     params : Params
     considered : how many exemplars were candidates
     prefiltered : the prefilter's list the results belong to
+    extra : (members, (K, J, 2) joints) that vote beside the matches with
+        ``ConsensusParams.appearance_weight`` (a box query's appearance neighbours)
     """
     results = sorted(results, key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
     estimate = None
     if results and results[0].ok:
         cp = params.match.consensus
         estimate = combine(
-            results, skeleton, cp.k, query.height, decay=cp.decay, spread_scale=cp.spread_scale
+            results,
+            skeleton,
+            cp.k,
+            query.height,
+            decay=cp.decay,
+            spread_scale=cp.spread_scale,
+            extra=None if extra is None else (extra[0], extra[1], cp.appearance_weight),
         )
         if estimate is not None and query.foreground == "mask":
             # Only a given silhouette bounds the joints: an estimated one (GrabCut, background

@@ -31,6 +31,7 @@ from gbdb.matching.retrieve import (
     word_costs,
 )
 from gbdb.params import Params
+from gbdb.pipeline.appearance import appearance_members
 from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import shape_prior
 from gbdb.pipeline.query import prepare_query
@@ -212,8 +213,37 @@ class Matcher:
             progress(n_pre, total)
         step = None if progress is None else (lambda k: progress(n_pre + k, total))
         results = self._match(query, items, seed, step)
+        extra = self._appearance(query, exemplar_ids, skeleton, index_rows)
         return rank_results(
-            query, results, skeleton, self.params, considered=len(exemplar_ids), prefiltered=pre
+            query,
+            results,
+            skeleton,
+            self.params,
+            considered=len(exemplar_ids),
+            prefiltered=pre,
+            extra=None if extra is None else (extra.members, extra.joints),
+        )
+
+    def _appearance(self, query: Query, exemplar_ids, skeleton: Skeleton, index_rows):
+        """A box query's appearance neighbours (``gbdb.pipeline.appearance``), or None for
+        other queries or when they have no vote."""
+        cp = self.params.match.consensus
+        if query.foreground != "box" or cp.appearance_weight <= 0 or not len(exemplar_ids):
+            return None
+        ids = np.asarray(list(exemplar_ids), np.int64)
+        rows = (
+            self.library.descriptor_rows_of(ids)
+            if index_rows is None
+            else np.asarray(index_rows, np.int64)
+        )
+        return appearance_members(
+            self.library,
+            query,
+            ids,
+            rows,
+            skeleton,
+            cp.appearance_k,
+            self.params.segmentation.box_margin,
         )
 
     def _score(self, query: Query, items, n_exemplars: int, step) -> list:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gbdb.errors import InputError, NoPersonError
+from gbdb.pipeline.appearance import exemplar_boxes
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.segmentation.detect import (
     DETECTOR_FORMAT,
@@ -29,7 +30,6 @@ from gbdb.segmentation.detect import (
     train_detector,
 )
 from gbdb.segmentation.prior import drawn_box
-from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
 #: The people posed in one photo unless the caller says otherwise (``gbdb match --max-people``).
@@ -87,26 +87,6 @@ def training_exemplars(exemplar_ids: list[int]) -> list[int]:
     return ids[::step]
 
 
-def exemplar_boxes(library, exemplar_ids: list[int]):
-    """The exemplars' images and person boxes (the given silhouette's box, else the stored
-    box), in id order.
-
-    Returns
-    -------
-    images : list of (H, W, 3) uint8
-    boxes : list of (x, y, w, h)
-    """
-    infos = library.list(ids=sorted(exemplar_ids))
-    images, boxes = [], []
-    for info in infos:
-        box = None
-        if not info.mask_estimated:
-            box = mask_bbox(library.load_mask(info))
-        images.append(library.load_image(info))
-        boxes.append(tuple(float(v) for v in (box if box is not None else info.bbox)))
-    return images, boxes
-
-
 def person_detector(
     library, exemplar_ids: list[int], params: DetectParams = DetectParams()
 ) -> PersonDetector:
@@ -138,7 +118,7 @@ def person_detector(
         data = library.derived.read("detector", key)
         det = None if data is None else detector_from_bytes(data)
         if det is None:
-            images, boxes = exemplar_boxes(library, chosen)
+            images, boxes = exemplar_boxes(library, library.list(ids=chosen))
             det = train_detector(images, boxes, params)
             library.derived.write("detector", key, detector_bytes(det))
         _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up

@@ -137,6 +137,30 @@ def test_empty_database_says_there_is_nothing_to_match(capsys, demo_db, tmp_path
     assert code == 1 and "no labelled exemplars" in err
 
 
+def test_a_box_query_lists_its_appearance_members(capsys, demo_db):
+    root, held = demo_db
+    x, y, w, h = held.bbox
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--bbox", f"{x - 5},{y - 5},{w + 10},{h + 10}",
+        "--db", root / "db", "--json", *FAST,
+    )  # fmt: skip
+    assert code == 0, err
+    members = json.loads(out)["best"]["consensus_of"]
+    by = [m["by"] for m in members]
+    # The matches first, then the exemplars whose boxes look most like the query's.
+    assert by[0] == "match" and "appearance" in by
+    assert by == sorted(by, key=lambda b: b != "match")
+    share = sum(m["weight"] for m in members if m["by"] == "appearance")
+    total = sum(m["weight"] for m in members if m["by"] == "match")
+    assert share == pytest.approx(total, rel=0.02)  # ConsensusParams.appearance_weight = 1
+    # A given silhouette needs no such help.
+    code, out, err = run(
+        capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
+        "--json", *FAST,
+    )  # fmt: skip
+    assert {m["by"] for m in json.loads(out)["best"]["consensus_of"]} == {"match"}
+
+
 def test_batch_of_images_writes_coco_results(capsys, demo_db, tmp_path):
     root, held = demo_db
     a, b = tmp_path / "000017.png", tmp_path / "other.png"

@@ -184,3 +184,33 @@ def test_a_ranking_keeps_its_estimate_inside_a_given_silhouette(tmp_path):
     assert est.moved_inside.tolist() == outside.tolist()
     np.testing.assert_allclose(est.joints[~outside], free.joints[~outside])
     lib.db.dispose()
+
+
+def test_members_are_turned_to_the_best_match_sides_whatever_the_template():
+    """A member that took the person's left wrist for the right (a silhouette looks the same
+    from the front and the back) is turned, so the median is taken over one side's joints."""
+    perm = SKELETON.mirror_permutation()
+    assert SKELETON.true_sides
+    best = pose(0.0) * (1.0, 0.0) + np.array([0.0, 1.0]) * np.arange(N_JOINTS)[:, None]
+    swapped = best[perm] + 0.5
+    est = combine([result(best, 1), result(swapped, 2), result(swapped, 3)], SKELETON, 3, 100.0)
+    # Turned back, the two swapped members lie 0.5 px off the best on every joint.
+    assert np.abs(est.joints - best).max() <= 0.75
+
+
+def test_extra_members_vote_beside_the_matches_with_their_share():
+    matches = [result(pose(0.0), 1), result(pose(0.0), 2)]
+    far = np.stack([pose(40.0)] * 4)
+    extra = ([(7, False), (8, True), (9, False), (10, False)], far, 1.0)
+    est = combine(matches, SKELETON, 2, 100.0, decay=1.0, extra=extra)
+    assert est.sources == ["match", "match"] + ["appearance"] * 4
+    assert est.members[2:] == extra[0]
+    # Together the extra members weigh what the matches weigh, shared equally.
+    np.testing.assert_allclose(est.weights, [1.0, 1.0, 0.5, 0.5, 0.5, 0.5])
+    # Half the vote at each place: the estimate lies at one of them or between, not beyond.
+    assert np.all((est.joints[:, 0] >= -1e-6) & (est.joints[:, 0] <= pose(40.0)[:, 0] + 1e-6))
+    heavier = combine(matches, SKELETON, 2, 100.0, decay=1.0, extra=(extra[0], far, 3.0))
+    np.testing.assert_allclose(heavier.joints, pose(40.0), atol=1e-3)
+    none = combine(matches, SKELETON, 2, 100.0, decay=1.0, extra=(extra[0], far, 0.0))
+    np.testing.assert_allclose(none.joints, pose(0.0))
+    assert none.sources == ["match", "match"]
