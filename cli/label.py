@@ -97,6 +97,24 @@ def _to_label(lib, ids, template, sequences, unlabeled) -> list[int]:
     return [i.id for i in infos]
 
 
+def _least_confident(lib, ids: list[int], n: int) -> tuple[list[int], dict]:
+    """The ``n`` of ``ids`` least confidently estimated, least first, printed with their
+    confidence; and their suggestions, for the page."""
+    from gbdb.cli.match import StderrProgress
+
+    from gbdb.pipeline import least_confident
+
+    bar = StderrProgress("estimating")
+    try:
+        found = least_confident(lib, ids, n, progress=bar)
+    finally:
+        bar.close()
+    typer.echo(f"the {len(found)} least confident of {len(ids)} unlabelled exemplars:")
+    for eid, confidence, _ in found:
+        typer.echo(f"  {eid:>6}  confidence {confidence:.3f}")
+    return [eid for eid, _, _ in found], {eid: got for eid, _, got in found}
+
+
 def _open_browser(url: str) -> bool:
     """Open ``url`` if this machine has a graphical browser to open it in.
 
@@ -147,6 +165,15 @@ def label(
             metavar="FILE", help="Set joints and part masks from a labels JSON file (gbdb-labels)."
         ),
     ] = None,
+    next_n: Annotated[
+        int | None,
+        typer.Option(
+            "--next",
+            metavar="N",
+            help="The N unlabelled exemplars (of the selection) whose estimated poses are "
+            "least confident, least first: where a label teaches the library most.",
+        ),
+    ] = None,
     host: Annotated[
         str,
         typer.Option(
@@ -170,9 +197,14 @@ def label(
 
     \b
     Example: gbdb label --unlabeled
+    Example: gbdb label --next 20
     Example: gbdb label 3 --joint head=120,44 --joint left_knee=101,230,occluded
     """
     lib = open_library(db)
+    if next_n is not None and next_n < 1:
+        raise typer.BadParameter("must be at least 1", param_hint="--next")
+    if next_n is not None and (joint or labels is not None):
+        raise typer.BadParameter("--next chooses exemplars for the page; not with --joint/--labels")
     if joint or labels is not None:
         if joint and labels is not None:
             raise typer.BadParameter("give --joint or --labels, not both")
@@ -188,8 +220,11 @@ def label(
     from gbdb.label.api import LabelSession
     from gbdb.label.server import LabelServer, is_loopback
 
-    chosen = _to_label(lib, ids, template, split_names(sequence), unlabeled)
-    session = LabelSession(lib, chosen)
+    chosen = _to_label(lib, ids, template, split_names(sequence), unlabeled or next_n is not None)
+    known = None
+    if next_n is not None:
+        chosen, known = _least_confident(lib, chosen, next_n)
+    session = LabelSession(lib, chosen, known=known)
     log = (lambda line: typer.echo(line, err=True)) if verbose else None
     try:
         server = LabelServer(session, host, port, log=log)

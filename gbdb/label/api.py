@@ -117,9 +117,18 @@ class LabelSession:
     ids : the exemplar ids shown, in page order (see :func:`exemplars_to_label`).
     suggest : ``suggest(library, exemplar_id) -> dict | None``; the pipeline's by default. Tests
         pass their own.
+    known : suggestions already made (exemplar id -> the answer of ``suggest``), as
+        ``gbdb label --next`` makes them to choose its exemplars; kept for the exemplars'
+        current versions
     """
 
-    def __init__(self, library: Library, ids: list[int], suggest: Suggest | None = None):
+    def __init__(
+        self,
+        library: Library,
+        ids: list[int],
+        suggest: Suggest | None = None,
+        known: dict[int, dict | None] | None = None,
+    ):
         if not ids:
             raise NotFoundError("no exemplars to label")
         self.library = library
@@ -130,6 +139,12 @@ class LabelSession:
         self.save_lock = threading.Lock()
         self._suggestions: dict[tuple[int, int], dict | None] = {}
         self._suggest_lock = threading.Lock()
+        if known:
+            for info in library.list(ids=[e for e in known if e in set(self.ids)]):
+                raw = known[info.id]
+                self._suggestions[(info.id, info.version)] = (
+                    None if raw is None else self._clean(raw, info)
+                )
 
     def _info(self, exemplar_id: int) -> ExemplarInfo:
         # Only the exemplars of this run are reachable: the page is no window on the database.
@@ -139,8 +154,9 @@ class LabelSession:
 
     # -- reading -------------------------------------------------------------------------------
     def listing(self) -> dict:
-        """The run's exemplars in order, with how many are labelled."""
-        infos = self.library.list(ids=self.ids)
+        """The run's exemplars in page order, with how many are labelled."""
+        place = {e: k for k, e in enumerate(self.ids)}
+        infos = sorted(self.library.list(ids=self.ids), key=lambda i: place[i.id])
         items = [
             {
                 "id": i.id,

@@ -27,7 +27,7 @@ from gbdb.pipeline.library import (
 )
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.pipeline.query import prepare_query
-from gbdb.pipeline.suggest import suggest_joints
+from gbdb.pipeline.suggest import least_confident, suggest_joints
 from gbdb.pipeline.uses import settings_for
 
 __all__ = [
@@ -51,5 +51,6 @@ __all__ = [
     "shape_prior",
     "store_prepared",
     "store_shapes",
+    "least_confident",
     "suggest_joints",
 ]

@@ -91,6 +91,54 @@ def suggest_joints(
     }
 
 
+def least_confident(
+    library,
+    exemplar_ids: list[int],
+    n: int,
+    *,
+    params: Params | None = None,
+    seed: int = 0,
+    progress=None,
+) -> list[tuple[int, float, dict | None]]:
+    """The ``n`` exemplars whose estimated poses are least confident: where a label teaches
+    the library most.
+
+    Each exemplar is matched against the labelled ones as for its suggestion; the estimate's
+    mean joint confidence (the best match's own times the members' agreement) says how sure
+    the library already is of that pose. An exemplar the library cannot estimate at all (no
+    labelled exemplar of its template, no edges, nothing matched) is the least confident of
+    all, at 0.
+
+    Parameters
+    ----------
+    library : Library
+    exemplar_ids : the exemplars to choose among (the unlabelled ones, typically)
+    n : how many to return
+    params, seed : as for :func:`suggest_joints`
+    progress : called as ``progress(done, total)`` after each estimate
+
+    Returns
+    -------
+    list of (exemplar id, confidence, suggestion or None)
+        Least confident first; equal confidences in id order. The suggestions are those
+        :func:`suggest_joints` gives, so the label page can offer them at once.
+    """
+    from gbdb.errors import InputError
+
+    ids = sorted({int(e) for e in exemplar_ids})
+    scored = []
+    for k, eid in enumerate(ids):
+        try:
+            got = suggest_joints(library, eid, params=params, seed=seed)
+        except InputError:
+            got = None
+        scored.append((eid, 0.0 if got is None else float(got["confidence"]), got))
+        if progress is not None:
+            progress(k + 1, len(ids))
+    scored.sort(key=lambda t: (t[1], t[0]))
+    return scored[: max(0, int(n))]
+
+
 def _ranking(library, exemplar_id, params, seed):
     info = library.get(exemplar_id)
     infos = library.summaries()

@@ -203,8 +203,14 @@ def start(
         if sigint_ignored
         else None,
     )
-    line = proc.stdout.readline()
-    match = re.search(r"(http://\S+/\?token=\S+)", line)
+    # Lines before the address (``--next`` prints what it chose) are skipped.
+    match, line, proc.head = None, "", []
+    for _ in range(50):
+        line = proc.stdout.readline()
+        proc.head.append(line)
+        match = re.search(r"(http://\S+/\?token=\S+)", line)
+        if match or not line:
+            break
     if not match:
         proc.kill()
         out, err = proc.communicate()
