@@ -15,12 +15,14 @@ A given silhouette bounds the estimate: a joint the members put outside it is mo
 nearest silhouette pixel (``keep_inside``): the members overshoot a swinging foot or wrist
 past the outline more often than they fall short of it.
 
-Members may disagree with the best match about which side is which: a silhouette or an edge
-map looks much the same from the front and from the back, and some data sets' sides are only
-consistent within themselves (TUD's ``_a``/``_b``). Each member's joints are first put in the
-side assignment closer to the best match's, so that the median of a wrist is taken over
-wrists on one side of the body, never half way between the two (on the tuning half of Leeds
-Sports Pose, whose sides are the person's own, this alone took 0.7 px off the mean error).
+Members may disagree about which side is which: a silhouette or an edge map looks much the
+same from the front and from the back, and some data sets' sides are only consistent within
+themselves (TUD's ``_a``/``_b``). Each member's joints are first put in the side assignment
+closer to a reference, so that the median of a wrist is taken over wrists on one side of the
+body, never half way between the two (on the tuning half of Leeds Sports Pose this took
+0.6 px off the side-swap invariant error). The reference is the best match where sides are
+only a data set's convention, and the members' own per-joint median where they are the
+person's left and right.
 
 A box query may also bring members of another kind (``extra``): exemplars whose boxes look
 like the query's, their joints placed in its box (``gbdb.pipeline.appearance``); they vote
@@ -188,17 +190,17 @@ def combine(
         weights = np.concatenate([weights, np.full(len(more), each)])
         members += [(int(e), bool(m)) for e, m in more]
         sources += ["appearance"] * len(more)
-    stack = np.stack([best.joints] + [align_sides(best.joints, j, skeleton) for j in others])
-    placed = np.isfinite(stack).all(axis=2)
+    if skeleton.true_sides:
+        # Sides the exemplars' labels mean: the members' own vote, joint by joint, says which
+        # side is which better than the best match alone (on the LSP tuning half the strict
+        # error was 18.6 px against 19.1), and each member is then turned to agree with it.
+        raw = np.stack([best.joints] + others)
+        reference = _medians(raw, weights)[0]
+        stack = np.stack([align_sides(reference, j, skeleton) for j in raw])
+    else:
+        stack = np.stack([best.joints] + [align_sides(best.joints, j, skeleton) for j in others])
+    joints, spread = _medians(stack, weights)
     n_joints = stack.shape[1]
-    joints = np.full((n_joints, 2), np.nan)
-    spread = np.full(n_joints, np.nan)
-    for j in range(n_joints):
-        pts, w = stack[placed[:, j], j], weights[placed[:, j]]
-        if len(pts) == 0:
-            continue
-        joints[j] = weighted_geometric_median(pts, w)
-        spread[j] = weighted_median(np.linalg.norm(pts - joints[j], axis=1), w)
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
     scale = spread_scale * max(float(height), 1.0)
     # One member has spread 0 and so agreement 1: its own confidence stands.
@@ -213,6 +215,33 @@ def combine(
         moved_inside=np.zeros(n_joints, bool),
         sources=sources,
     )
+
+
+def _medians(stack: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint's weighted geometric median over the members that placed it, and the weighted
+    median distance of those members to it.
+
+    Parameters
+    ----------
+    stack : (M, J, 2) float, NaN where a member did not place a joint
+    weights : (M,) float
+
+    Returns
+    -------
+    joints : (J, 2) float, NaN where no member placed the joint
+    spread : (J,) float, NaN likewise
+    """
+    placed = np.isfinite(stack).all(axis=2)
+    n_joints = stack.shape[1]
+    joints = np.full((n_joints, 2), np.nan)
+    spread = np.full(n_joints, np.nan)
+    for j in range(n_joints):
+        pts, w = stack[placed[:, j], j], weights[placed[:, j]]
+        if len(pts) == 0:
+            continue
+        joints[j] = weighted_geometric_median(pts, w)
+        spread[j] = weighted_median(np.linalg.norm(pts - joints[j], axis=1), w)
+    return joints, spread
 
 
 def keep_inside(joints: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

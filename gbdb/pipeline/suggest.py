@@ -40,7 +40,12 @@ _LOCK = threading.Lock()
 
 
 def suggest_joints(
-    library, exemplar_id: int, *, params: Params | None = None, seed: int = 0
+    library,
+    exemplar_id: int,
+    *,
+    params: Params | None = None,
+    seed: int = 0,
+    among: list[int] | None = None,
 ) -> dict | None:
     """Joints for an exemplar, estimated from the best matches among the other labelled ones.
 
@@ -50,6 +55,8 @@ def suggest_joints(
     exemplar_id : the exemplar to suggest joints for (labelled or not)
     params : settings; None for the suggestions' own (:func:`gbdb.pipeline.settings_for`)
     seed : base seed of the sampling and RANSAC (equal seeds give equal suggestions)
+    among : match only against these exemplars (those labelled, of its template, not itself);
+        None for every labelled exemplar of its template
 
     Returns
     -------
@@ -68,7 +75,7 @@ def suggest_joints(
     """
     params = settings_for("suggest") if params is None else params
     with _LOCK:
-        ranking, skel = _ranking(library, exemplar_id, params, seed)
+        ranking, skel = _ranking(library, exemplar_id, params, seed, among)
     best = None if ranking is None else ranking.best
     if best is None:
         return None
@@ -99,6 +106,7 @@ def least_confident(
     params: Params | None = None,
     seed: int = 0,
     progress=None,
+    among: list[int] | None = None,
 ) -> list[tuple[int, float, dict | None]]:
     """The ``n`` exemplars whose estimated poses are least confident: where a label teaches
     the library most.
@@ -114,7 +122,7 @@ def least_confident(
     library : Library
     exemplar_ids : the exemplars to choose among (the unlabelled ones, typically)
     n : how many to return
-    params, seed : as for :func:`suggest_joints`
+    params, seed, among : as for :func:`suggest_joints`
     progress : called as ``progress(done, total)`` after each estimate
 
     Returns
@@ -129,7 +137,7 @@ def least_confident(
     scored = []
     for k, eid in enumerate(ids):
         try:
-            got = suggest_joints(library, eid, params=params, seed=seed)
+            got = suggest_joints(library, eid, params=params, seed=seed, among=among)
         except InputError:
             got = None
         scored.append((eid, 0.0 if got is None else float(got["confidence"]), got))
@@ -139,10 +147,18 @@ def least_confident(
     return scored[: max(0, int(n))]
 
 
-def _ranking(library, exemplar_id, params, seed):
+def _ranking(library, exemplar_id, params, seed, among=None):
     info = library.get(exemplar_id)
     infos = library.summaries()
-    others = [i.id for i in infos if i.labelled and i.template == info.template and i.id != info.id]
+    allowed = None if among is None else {int(e) for e in among}
+    others = [
+        i.id
+        for i in infos
+        if i.labelled
+        and i.template == info.template
+        and i.id != info.id
+        and (allowed is None or i.id in allowed)
+    ]
     if not others:
         return None, None
     skel = library.skeleton(info.template)

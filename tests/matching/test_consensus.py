@@ -186,16 +186,32 @@ def test_a_ranking_keeps_its_estimate_inside_a_given_silhouette(tmp_path):
     lib.db.dispose()
 
 
-def test_members_are_turned_to_the_best_match_sides_whatever_the_template():
+def test_members_are_turned_to_agree_on_the_sides_before_the_median():
     """A member that took the person's left wrist for the right (a silhouette looks the same
-    from the front and the back) is turned, so the median is taken over one side's joints."""
+    from the front and the back) is turned, so each median is taken over one side's joints."""
     perm = SKELETON.mirror_permutation()
     assert SKELETON.true_sides
-    best = pose(0.0) * (1.0, 0.0) + np.array([0.0, 1.0]) * np.arange(N_JOINTS)[:, None]
-    swapped = best[perm] + 0.5
-    est = combine([result(best, 1), result(swapped, 2), result(swapped, 3)], SKELETON, 3, 100.0)
-    # Turned back, the two swapped members lie 0.5 px off the best on every joint.
-    assert np.abs(est.joints - best).max() <= 0.75
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(0, 100, (N_JOINTS, 2))
+    swapped = truth[perm]
+    # Real sides: the members' own majority decides, even against the best match.
+    members = [result(swapped, 1), result(truth, 2), result(truth + 0.5, 3), result(swapped, 4)]
+    members.append(result(truth - 0.5, 5))
+    est = combine(members, SKELETON, 5, 100.0)
+    assert np.abs(est.joints - truth).max() <= 0.75
+    # Without the turn, the median of a joint would mix both sides' positions.
+    tud = load_template("tud13")
+    assert not tud.true_sides
+    n = len(tud.joints)
+    base = rng.uniform(0, 100, (n, 2))
+    other = base[tud.mirror_permutation()]
+
+    def tud_result(j, eid):
+        return MatchResult(exemplar_id=eid, ok=True, joints=j, confidence=np.full(n, 0.5))
+
+    # A data set's convention: the best match's sides stand.
+    est = combine([tud_result(base, 1), tud_result(other, 2), tud_result(other, 3)], tud, 3, 100.0)
+    np.testing.assert_allclose(est.joints, base, atol=1e-6)
 
 
 def test_extra_members_vote_beside_the_matches_with_their_share():
