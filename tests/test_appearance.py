@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from gbdb.demo import build_demo_database, figure_labels
-from gbdb.features import appearance as features
 from gbdb.joints import joints_array
 from gbdb.matching.match import Query
 from gbdb.pipeline import add_exemplar
 from gbdb.pipeline import appearance as table_module
 from gbdb.pipeline.appearance import KIND, TABLE_KEY, AppearanceTable, appearance_members
+from gbdb.segmentation import appearance as features
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import load_template
 

@@ -26,6 +26,7 @@ CORE = {
     "gbdb.rle",
     "gbdb.labels_json",
     "gbdb.codebook",
+    "gbdb.sequences",
 }
 
 #: Layer -> the layers it may import (itself and the core always).

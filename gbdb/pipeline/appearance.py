@@ -1,6 +1,6 @@
 """The exemplars whose boxes look most like a box query's, and their poses placed in its box.
 
-Every labelled exemplar's box appearance (:mod:`gbdb.features.appearance`) is kept in one
+Every labelled exemplar's box appearance (:mod:`gbdb.segmentation.appearance`) is kept in one
 derived file of the database (``derived/appearance``), a row per exemplar and descriptor set:
 a new silhouette is a new descriptor set and so a new row, and the first query after exemplars
 were added computes only theirs (an image read and a HOG each, about 4 ms) and writes the table
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gbdb.features.appearance import DIM, appearance_distances, box_appearance, box_placed
 from gbdb.joints import joints_array
 from gbdb.matching.match import Query
+from gbdb.segmentation.appearance import DIM, appearance_distances, box_appearance, box_placed
 from gbdb.silhouette import mask_bbox
 from gbdb.skeleton import Skeleton
 
