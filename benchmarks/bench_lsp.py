@@ -60,16 +60,18 @@ def name(k: int) -> str:
 
 
 def labelled_poses():
-    """(1000, 14, 2) joints in image order, the joint names, and each joint's mirror."""
+    """(1000, 14, 2) joints in image order, the joint names, and each joint's mirror (the
+    file's keypoints are the parse14 template's joints, in its order, as the import finds)."""
+    from gbdb.skeleton import load_template
+
     doc = json.loads(LSP.read_text())
     names = doc["categories"][0]["keypoints"]
+    skeleton = load_template("parse14")
+    if list(skeleton.joints) != names:
+        sys.exit("bench_lsp: the file's keypoints are not parse14's joints")
     anns = sorted(doc["annotations"], key=lambda a: a["image_id"])
     poses = np.array([np.reshape(a["keypoints"], (-1, 3))[:, :2] for a in anns], float)
-
-    def other(n: str) -> str:
-        return n.replace("left", "#").replace("right", "left").replace("#", "right")
-
-    return poses, names, np.array([names.index(other(n)) for n in names])
+    return poses, names, skeleton.mirror_permutation()
 
 
 def side_swap_errors(pred: np.ndarray, truth: np.ndarray, mirror: np.ndarray) -> np.ndarray:
@@ -126,9 +128,10 @@ def settings(changes: list[str]):
 
 
 def query_names(selection: str, step: int) -> list[str]:
-    first, _, last = selection.partition("..")
-    lo, hi = int(first.split("-")[1]), int((last or first).split("-")[1])
-    return [name(k) for k in range(lo, hi + 1, step)]
+    """Every ``step``-th sequence of a selection (a name or ``FIRST..LAST``) of LSP's."""
+    from gbdb.sequences import expand_sequences
+
+    return expand_sequences([selection], [name(k) for k in range(1, 1001)])[::step]
 
 
 def run_protocol(lib, params, queries, workers: int, library=None):

@@ -155,6 +155,15 @@ QuerySequenceOption = Annotated[
     ),
 ]
 
+#: ``gbdb eval``'s library: the exemplars the queries are matched against.
+ExemplarSequenceOption = Annotated[
+    list[str] | None,
+    _names_option(
+        "--exemplar-sequence",
+        "Match only against exemplars of this sequence (repeat, comma-separated or "
+        "FIRST..LAST): a smaller library, as for a learning curve.",
+    ),
+]
 
 # Options shared by the commands that run the matcher (match, eval, demo).
 #: Two processes suit a laptop's cores; the Matcher keeps a handful of full matches in this

@@ -11,6 +11,7 @@ from gbdb.cli.common import (
     DEFAULT_WORKERS,
     AllExemplarsOption,
     DbOption,
+    ExemplarSequenceOption,
     NoMirrorOption,
     QuerySequenceOption,
     RefineOption,
@@ -46,15 +47,7 @@ def evaluate_command(
     ] = False,
     template: TemplateOption = None,
     sequence: QuerySequenceOption = None,
-    exemplar_sequence: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--exemplar-sequence",
-            metavar="NAME",
-            help="Match only against exemplars of this sequence (repeat, comma-separated or "
-            "FIRST..LAST): a smaller library, as for a learning curve.",
-        ),
-    ] = None,
+    exemplar_sequence: ExemplarSequenceOption = None,
     seed: Annotated[
         int, typer.Option(metavar="N", help="Seed of the exemplar draw and the matching.")
     ] = 0,

@@ -104,6 +104,11 @@ class QueryOutcome:
     #: the labelled torso's length (:func:`torso_length`), NaN where it cannot be measured
     torso: float = float("nan")
 
+    @property
+    def errors_as_labelled(self) -> np.ndarray:
+        """(J,) px with the sides as labelled (``errors`` when none were kept apart)."""
+        return self.errors if self.strict_errors is None else self.strict_errors
+
 
 @dataclass
 class EvalReport:
@@ -130,7 +135,7 @@ class EvalReport:
     @property
     def strict_errors(self) -> np.ndarray:
         """(Q, J) pixel errors with the sides as labelled."""
-        rows = [o.errors if o.strict_errors is None else o.strict_errors for o in self.outcomes]
+        rows = [o.errors_as_labelled for o in self.outcomes]
         return np.array(rows).reshape(len(self.outcomes), -1)
 
     @property
@@ -214,7 +219,7 @@ class EvalReport:
                     ],
                     "strict_errors": [
                         None if not math.isfinite(x) else round(float(x), 3)
-                        for x in (o.errors if o.strict_errors is None else o.strict_errors)
+                        for x in o.errors_as_labelled
                     ],
                     "torso": None if not math.isfinite(o.torso) else round(o.torso, 3),
                     "swapped": o.swapped,
@@ -394,9 +399,7 @@ def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
     cfg = replace(cfg, side_swap=side_swap)
     queries = infos
     if cfg.queries:
-        held = {i.sequence for i in infos if i.sequence is not None}
-        wanted = set(expand_sequences(cfg.queries, held))
-        queries = [q for q in infos if q.sequence in wanted]
+        queries, wanted = _in_sequences(infos, cfg.queries)
         if not queries:
             raise InputError(f"no labelled exemplar in sequence(s) {', '.join(sorted(wanted))}")
     if cfg.query_ids is not None:
@@ -406,13 +409,11 @@ def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
         queries = queries[: cfg.max_queries]
     library_ids = None
     if cfg.exemplar_sequences:
-        held = {i.sequence for i in infos if i.sequence is not None}
-        names = expand_sequences(cfg.exemplar_sequences, held)
-        unknown = sorted(set(names) - held)
+        chosen, wanted = _in_sequences(infos, cfg.exemplar_sequences)
+        unknown = sorted(wanted - {i.sequence for i in chosen})
         if unknown:
             raise InputError(f"no labelled exemplar in sequence(s) {', '.join(unknown)}")
-        wanted = set(names)
-        library_ids = frozenset(i.id for i in infos if i.sequence in wanted)
+        library_ids = frozenset(i.id for i in chosen)
     return EvalPlan(
         cfg=cfg,
         skeleton=skel,
@@ -420,6 +421,14 @@ def plan_evaluation(library, cfg: EvalConfig) -> EvalPlan:
         queries=tuple(queries),
         library_ids=library_ids,
     )
+
+
+def _in_sequences(infos, selection: list[str]) -> tuple[list, set[str]]:
+    """The exemplars of a selection of sequences (names and ``FIRST..LAST`` ranges), and the
+    names it stands for."""
+    held = {i.sequence for i in infos if i.sequence is not None}
+    wanted = set(expand_sequences(selection, held))
+    return [i for i in infos if i.sequence in wanted], wanted
 
 
 def evaluate_query(

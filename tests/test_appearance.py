@@ -88,9 +88,9 @@ def test_the_table_is_kept_with_the_database_and_grows_by_the_new_rows(demo, mon
     computed = []
     real = table_module.box_appearance
 
-    def counting(image, box, margin):
+    def counting(image, box, margin, mirrored=True):
         computed.append(box)
-        return real(image, box, margin)
+        return real(image, box, margin, mirrored)
 
     monkeypatch.setattr(table_module, "box_appearance", counting)
     ids = np.array([i.id for i in lib.list()])

@@ -76,10 +76,9 @@ def best_dict(run: MatchRun) -> dict:
     out = result_dict(best, run.skeleton)
     out["exemplar_joints"] = out.pop("joints")
     out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
-    sources = estimate.sources or ["match"] * len(estimate.members)
     out["consensus_of"] = [
         {"exemplar": e, "mirrored": m, "weight": _num(w), "by": by}
-        for (e, m), w, by in zip(estimate.members, estimate.weights, sources, strict=True)
+        for (e, m), w, by in zip(estimate.members, estimate.weights, estimate.sources, strict=True)
     ]
     out["moved_inside"] = [
         n for n, f in zip(run.skeleton.joints, estimate.moved_inside, strict=True) if f

@@ -140,7 +140,8 @@ class LabelSession:
         self._suggestions: dict[tuple[int, int], dict | None] = {}
         self._suggest_lock = threading.Lock()
         if known:
-            for info in library.list(ids=[e for e in known if e in set(self.ids)]):
+            shown = set(self.ids)
+            for info in library.list(ids=[e for e in known if e in shown]):
                 raw = known[info.id]
                 self._suggestions[(info.id, info.version)] = (
                     None if raw is None else self._clean(raw, info)

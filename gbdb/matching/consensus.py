@@ -31,7 +31,7 @@ beside the matches, never as the best.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,7 +64,7 @@ class PoseEstimate:
     members: list[tuple[int, bool]]
     weights: np.ndarray
     moved_inside: np.ndarray
-    sources: list[str] = field(default_factory=list)
+    sources: list[str]
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:

@@ -32,7 +32,8 @@ class AppearanceTable:
 
     Attributes
     ----------
-    keys : (N,) int64, ``exemplar id << 32 | descriptor set row``
+    keys : (N,) int64, ``exemplar id << 32 | descriptor set row``, ascending (a lookup is a
+        binary search)
     boxes : (N, 4) float64, each exemplar's person box (x, y, w, h)
     vectors : (N, DIM) uint8, each box's plain vector
     """
@@ -60,7 +61,26 @@ class AppearanceTable:
         n = len(keys)
         if boxes.shape != (n, 4) or vectors.shape != (n, DIM) or vectors.dtype != np.uint8:
             return None
+        if n > 1 and not (np.diff(keys) > 0).all():
+            return None
         return cls(keys.astype(np.int64), boxes.astype(np.float64), vectors)
+
+    def with_rows(self, keys: np.ndarray, boxes: np.ndarray, vectors: np.ndarray):
+        """This table with more rows (keys it does not hold), kept in key order."""
+        all_keys = np.concatenate([self.keys, keys])
+        order = np.argsort(all_keys, kind="stable")
+        return AppearanceTable(
+            all_keys[order],
+            np.concatenate([self.boxes, boxes])[order],
+            np.concatenate([self.vectors, vectors])[order],
+        )
+
+    def positions(self, wanted: np.ndarray) -> np.ndarray:
+        """Each wanted key's row in the table, -1 where absent."""
+        if not len(self.keys):
+            return np.full(len(wanted), -1, np.int64)
+        pos = np.searchsorted(self.keys, wanted).clip(0, len(self.keys) - 1)
+        return np.where(self.keys[pos] == wanted, pos, -1)
 
 
 EMPTY = AppearanceTable(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, DIM), np.uint8))
@@ -116,14 +136,14 @@ def appearance_table(
     table = _TABLES.get(memo)
     if table is None:
         table = AppearanceTable.from_bytes(library.derived.read(KIND, TABLE_KEY)) or EMPTY
-    at = _positions(table.keys, wanted)
+    at = table.positions(wanted)
     missing = np.flatnonzero((at < 0) & (rows >= 0))
     if len(missing):
         # Another process may have added rows since this one read the table.
         stored = AppearanceTable.from_bytes(library.derived.read(KIND, TABLE_KEY))
         if stored is not None and len(stored.keys) > len(table.keys):
             table = stored
-            at = _positions(table.keys, wanted)
+            at = table.positions(wanted)
             missing = np.flatnonzero((at < 0) & (rows >= 0))
     if len(missing):
         infos = library.list(ids=[int(e) for e in ids[missing]])
@@ -136,28 +156,17 @@ def appearance_table(
                 continue
             new_keys.append(wanted[m])
             new_boxes.append(boxes[k])
-            new_vectors.append(box_appearance(images[k], boxes[k], margin)[0])
+            new_vectors.append(box_appearance(images[k], boxes[k], margin, mirrored=False)[0])
         if new_keys:
-            table = AppearanceTable(
-                np.concatenate([table.keys, np.array(new_keys, np.int64)]),
-                np.concatenate([table.boxes, np.array(new_boxes, np.float64).reshape(-1, 4)]),
-                np.concatenate([table.vectors, np.array(new_vectors, np.uint8)]),
+            table = table.with_rows(
+                np.array(new_keys, np.int64),
+                np.array(new_boxes, np.float64).reshape(-1, 4),
+                np.array(new_vectors, np.uint8).reshape(-1, DIM),
             )
             library.derived.write(KIND, TABLE_KEY, table.to_bytes())
-            at = _positions(table.keys, wanted)
+            at = table.positions(wanted)
     _TABLES[memo] = table
     return table, at
-
-
-def _positions(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
-    """Each wanted key's index in ``keys`` (the last, if repeated), -1 where absent."""
-    if not len(keys):
-        return np.full(len(wanted), -1, np.int64)
-    order = np.argsort(keys, kind="stable")
-    sorted_keys = keys[order]
-    pos = np.searchsorted(sorted_keys, wanted, side="right") - 1
-    pos = pos.clip(0, len(keys) - 1)
-    return np.where(sorted_keys[pos] == wanted, order[pos], -1)
 
 
 @dataclass(frozen=True)

@@ -197,6 +197,9 @@ class Matcher:
             read with the candidates (``ExemplarSummary.descriptor_row``), so the index needs
             no catalog query of its own (0.1-0.2 s at 100,000); read here when None
         """
+        if index_rows is None and self._wants_appearance(query, exemplar_ids):
+            # Read once for both the index's shortlist and the appearance neighbours.
+            index_rows = self.library.descriptor_rows_of(np.asarray(list(exemplar_ids), np.int64))
         items = self.shortlist(query, exemplar_ids, index_rows)
         # The prefilter reads only descriptors, from the files the catalog names now; the
         # catalog entries are read for the few sides matched in full.
@@ -224,25 +227,23 @@ class Matcher:
             extra=None if extra is None else (extra.members, extra.joints),
         )
 
+    def _wants_appearance(self, query: Query, exemplar_ids) -> bool:
+        """Whether the query's estimate takes appearance neighbours: a box query, with a vote."""
+        cp = self.params.match.consensus
+        return query.foreground == "box" and cp.appearance_weight > 0 and len(exemplar_ids) > 0
+
     def _appearance(self, query: Query, exemplar_ids, skeleton: Skeleton, index_rows):
         """A box query's appearance neighbours (``gbdb.pipeline.appearance``), or None for
         other queries or when they have no vote."""
-        cp = self.params.match.consensus
-        if query.foreground != "box" or cp.appearance_weight <= 0 or not len(exemplar_ids):
+        if not self._wants_appearance(query, exemplar_ids):
             return None
-        ids = np.asarray(list(exemplar_ids), np.int64)
-        rows = (
-            self.library.descriptor_rows_of(ids)
-            if index_rows is None
-            else np.asarray(index_rows, np.int64)
-        )
         return appearance_members(
             self.library,
             query,
-            ids,
-            rows,
+            np.asarray(list(exemplar_ids), np.int64),
+            np.asarray(index_rows, np.int64),
             skeleton,
-            cp.appearance_k,
+            self.params.match.consensus.appearance_k,
             self.params.segmentation.box_margin,
         )
 

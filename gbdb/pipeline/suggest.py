@@ -21,6 +21,7 @@ import weakref
 
 import numpy as np
 
+from gbdb.errors import InputError
 from gbdb.params import Params
 from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.matcher import Matcher
@@ -131,8 +132,6 @@ def least_confident(
         Least confident first; equal confidences in id order. The suggestions are those
         :func:`suggest_joints` gives, so the label page can offer them at once.
     """
-    from gbdb.errors import InputError
-
     ids = sorted({int(e) for e in exemplar_ids})
     scored = []
     for k, eid in enumerate(ids):

@@ -30,7 +30,10 @@ DIM = (CELLS[0] - 1) * (CELLS[1] - 1) * 36
 
 
 def box_appearance(
-    image: np.ndarray, person_box: tuple[float, float, float, float], margin: float
+    image: np.ndarray,
+    person_box: tuple[float, float, float, float],
+    margin: float,
+    mirrored: bool = True,
 ) -> np.ndarray:
     """The HOG vector of a person's box and of the same box in the mirrored image.
 
@@ -40,21 +43,22 @@ def box_appearance(
     person_box : (x, y, w, h), the person's own box
     margin : the box seen is ``margin`` of the person's size larger on each side (the box a
         user draws, ``SegmentationParams.box_margin``)
+    mirrored : also the mirrored box (a query's; an exemplar's table row needs only its own)
 
     Returns
     -------
-    (2, DIM) uint8
+    (2, DIM) uint8, or (1, DIM) without ``mirrored``
         Row 0 the box as it is, row 1 the box of the image flipped left to right: a query's
         mirrored vector compared with an exemplar's plain one is the mirrored exemplar's
         distance.
     """
     window = drawn_box(tuple(float(v) for v in person_box), margin)
-    plain = window_features(image, window, CELLS).ravel()
-    flipped = np.ascontiguousarray(image[:, ::-1])
-    x, y, w, h = window
-    mirror = window_features(flipped, (image.shape[1] - x - w, y, w, h), CELLS).ravel()
-    out = np.stack([plain, mirror])
-    return np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8)
+    rows = [window_features(image, window, CELLS).ravel()]
+    if mirrored:
+        flipped = np.ascontiguousarray(image[:, ::-1])
+        x, y, w, h = window
+        rows.append(window_features(flipped, (image.shape[1] - x - w, y, w, h), CELLS).ravel())
+    return np.clip(np.rint(np.stack(rows) * 255.0), 0, 255).astype(np.uint8)
 
 
 def appearance_distances(vectors: np.ndarray, query: np.ndarray) -> np.ndarray:
