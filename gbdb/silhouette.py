@@ -105,16 +105,25 @@ def coarse_overlaps(shapes: np.ndarray, queries: np.ndarray) -> np.ndarray:
     queries = np.asarray(queries, np.uint8)
     one = queries.ndim == 1
     queries = queries.reshape(-1, COARSE_BYTES)
-    # 36 bytes are nine 32-bit words: counting bits of words is several times faster.
+    # 36 bytes are nine 32-bit words: counting bits of words is several times faster, and so is
+    # adding the nine columns one by one rather than reducing along the short axis.
     words = np.ascontiguousarray(shapes).view(np.uint32)
-    own = _bit_count(words).sum(axis=1, dtype=np.int32)
+    own = _row_sums(_bit_count(words))
     out = np.empty((len(shapes), len(queries)), np.float32)
     for col, q in enumerate(queries):
         qw = np.ascontiguousarray(q).view(np.uint32)
-        inter = _bit_count(words & qw).sum(axis=1, dtype=np.int32)
-        union = own + int(_bit_count(qw).sum()) - inter
-        out[:, col] = inter / np.maximum(union, 1)
+        inter = _row_sums(_bit_count(words & qw))
+        union = own + np.int16(_bit_count(qw).sum()) - inter
+        np.divide(inter, np.maximum(union, 1), out=out[:, col], casting="unsafe")
     return out[:, 0] if one else out
+
+
+def _row_sums(counts: np.ndarray) -> np.ndarray:
+    """(N, 9) bit counts of a coarse shape's words summed per row: (N,) int16 (at most 288)."""
+    total = counts[:, 0].astype(np.int16)
+    for j in range(1, counts.shape[1]):
+        total += counts[:, j]
+    return total
 
 
 def _bit_count(words: np.ndarray) -> np.ndarray:

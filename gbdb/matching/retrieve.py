@@ -220,6 +220,12 @@ def query_coarse_shapes(query: Query) -> np.ndarray | None:
     return np.stack([coarse_shape(code), coarse_shape(code[:, ::-1])])
 
 
+#: The index's approximate step keeps this many times ``index_top_k`` entries for exact scores:
+#: on real libraries the exact best ``index_top_k`` were all among them
+#: (``benchmarks/README.md``, "Retrieval index").
+INDEX_RERANK = 10
+
+
 def index_shortlist(
     exemplar_ids: np.ndarray,
     scores: np.ndarray,

@@ -20,6 +20,7 @@ from gbdb.errors import InputError
 from gbdb.matching.consensus import PoseEstimate
 from gbdb.matching.match import MatchResult, Query
 from gbdb.matching.retrieve import (
+    INDEX_RERANK,
     Ranking,
     best_scored,
     index_shortlist,
@@ -308,7 +309,8 @@ class Matcher:
         self, query: Query, exemplar_ids: list[int], index_rows: np.ndarray | None = None
     ) -> list[tuple[int, bool]]:
         """The exemplar sides the prefilter scores: every side when there are no more than
-        ``index_top_k``, else the index's best ``index_top_k`` plus every side of the
+        ``index_top_k``, else the index's best ``index_top_k`` (scored exactly among the
+        ``INDEX_RERANK`` times as many its projection ranks best) plus every side of the
         candidates the index does not hold yet (so an index behind the catalog costs time,
         never an answer).
 
@@ -337,6 +339,7 @@ class Matcher:
             word_costs(query, vocab.words),
             query_coarse_shapes(query),
             ranking.index_shape_weight,
+            best=INDEX_RERANK * k,
         )
         short = index_shortlist(ids[found], scores, self.params)
         missing = [(int(e), m) for e in ids[~found] for m in mirrored]

@@ -22,6 +22,12 @@ Where the vectors live, and why that keeps them consistent:
   retraining re-encodes every row. After that it stays, and an add only encodes its own
   descriptors.
 
+The snapshot also holds a projection of its vectors onto their ``PROJECTION_DIMS`` principal
+directions (mean, basis, coordinates). A query's scores are then first approximated in that
+space, an eighth of the bytes of the vectors, and only the rows whose approximate scores are
+among the best few thousand are scored exactly (the refinement step of Jégou, Tavenard, Douze
+and Amsaleg, ICASSP 2011). Snapshots written without it are scored in full.
+
 A snapshot is rewritten (compacted) when the rows added or removed since exceed an eighth of
 it, so an import writes each vector a bounded number of times (never a rewrite per add) and
 removals do not pile up in it.
@@ -61,6 +67,11 @@ SNAPSHOT_MIN_NEW = 256
 #: ... and at least this share of the snapshot's rows.
 SNAPSHOT_GROWTH = 0.125
 
+#: Principal directions a snapshot's projection keeps (``benchmarks/bench_index.py``).
+PROJECTION_DIMS = 64
+#: Rows the projection is fitted on at most, evenly spaced.
+PROJECTION_SAMPLE = 20_000
+
 #: A method's default for "read the catalog entry here" (None is an entry that is not there).
 _READ_HERE = object()
 
@@ -78,7 +89,9 @@ class Vocabulary:
 class Snapshot:
     """Vectors of every row up to ``max_id``: ``row_ids`` (N,) int64 ascending, ``vectors``
     (N, W) float32 and ``shapes`` (N, 36) uint8 coarse shapes, zero where a row has none (both
-    memory-mapped)."""
+    memory-mapped); and, where it was written with one, the vectors' projection: ``mean`` (W,)
+    float32, ``basis`` (W, P) float32 orthonormal columns and ``coords`` (N, P) float32, the
+    vectors less the mean times the basis (memory-mapped)."""
 
     name: str
     vocab: str
@@ -86,6 +99,9 @@ class Snapshot:
     row_ids: np.ndarray
     vectors: np.ndarray
     shapes: np.ndarray
+    mean: np.ndarray | None = None
+    basis: np.ndarray | None = None
+    coords: np.ndarray | None = None
 
 
 def _npy_bytes(array: np.ndarray) -> bytes:
@@ -107,6 +123,36 @@ def _shape_array(bits: bytes | None) -> np.ndarray:
     """(36,) uint8 coarse shape of a catalog row; zeros (an empty shape: no bonus) for none."""
     v = np.frombuffer(bits, np.uint8) if bits is not None else np.zeros(0, np.uint8)
     return v if len(v) == COARSE_BYTES else np.zeros(COARSE_BYTES, np.uint8)
+
+
+def fit_projection(vectors: np.ndarray, dims: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The mean and principal directions of many vectors (Pearson's principal components, from
+    the eigenvectors of the scatter matrix of an evenly spaced sample).
+
+    Parameters
+    ----------
+    vectors : (N, W) float
+    dims : how many directions (at most W); None for ``PROJECTION_DIMS``
+
+    Returns
+    -------
+    mean : (W,) float32
+    basis : (W, min(dims, W)) float32 orthonormal columns, the most variance first
+    """
+    v = np.asarray(vectors)
+    step = max(1, -(-len(v) // PROJECTION_SAMPLE))
+    sample = np.asarray(v[::step], np.float64)
+    mean = sample.mean(axis=0) if len(sample) else np.zeros(v.shape[1])
+    centred = sample - mean
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    dims = PROJECTION_DIMS if dims is None else dims
+    basis = vecs[:, ::-1][:, : min(dims, v.shape[1])]
+    return mean.astype(np.float32), np.ascontiguousarray(basis, np.float32)
+
+
+def project(vectors: np.ndarray, mean: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """(N, W) vectors as coordinates in a projection's basis: (N, P) float32."""
+    return ((np.asarray(vectors, np.float32) - mean) @ basis).astype(np.float32)
 
 
 def shape_bits(shape) -> bytes | None:
@@ -221,9 +267,35 @@ class RetrievalIndex:
         ):
             return None
         self._snapshot = Snapshot(
-            name, meta["vocab"], int(meta["max_id"]), row_ids, vectors, shapes
+            name,
+            meta["vocab"],
+            int(meta["max_id"]),
+            row_ids,
+            vectors,
+            shapes,
+            *self._projection(folder, vectors.shape),
         )
         return self._snapshot
+
+    @staticmethod
+    def _projection(folder: Path, shape: tuple[int, int]) -> tuple:
+        """A snapshot folder's projection (mean, basis, coords), or three Nones where it has
+        none or it does not fit the vectors: the snapshot is then scored in full."""
+        try:
+            mean = np.load(folder / "mean.npy", allow_pickle=False)
+            basis = np.load(folder / "basis.npy", allow_pickle=False)
+            coords = np.load(folder / "coords.npy", mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError):
+            return None, None, None
+        n, width = shape
+        if (
+            mean.shape != (width,)
+            or basis.ndim != 2
+            or basis.shape[0] != width
+            or coords.shape != (n, basis.shape[1])
+        ):
+            return None, None, None
+        return mean.astype(np.float32), basis.astype(np.float32), coords
 
     def _usable_snapshot(self, vocab: Vocabulary) -> Snapshot | None:
         snap = self.snapshot()
@@ -305,11 +377,17 @@ class RetrievalIndex:
         costs: np.ndarray,
         query_shapes: np.ndarray | None = None,
         shape_weight: float = 0.0,
+        best: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """The index score of the given rows: their vectors times ``costs``, less
         ``shape_weight`` times the overlap of their coarse shapes with the query's, without
         gathering the vectors (at 100,000 exemplars they are 200 MB; the product is one pass
         over the memory map).
+
+        With ``best``, a snapshot that holds a projection is scored in two steps: every row
+        approximately, through the projection, then exactly only the rows with an entry among
+        the ``best`` approximate scores. The other entries are +inf, so a shortlist of no more
+        than ``best`` entries is drawn from exact scores alone.
 
         Parameters
         ----------
@@ -318,6 +396,8 @@ class RetrievalIndex:
         query_shapes : (S, 36) uint8 or None, the query's coarse shape for each column (as
             seen by the exemplars as stored, and mirrored); None ranks by the vectors alone
         shape_weight : float
+        best : int or None, how many entries the approximate step keeps; None scores every
+            row exactly
 
         Returns
         -------
@@ -331,29 +411,54 @@ class RetrievalIndex:
         out = np.zeros((len(row_ids), costs.shape[1]), np.float32)
         if vocab is None or len(row_ids) == 0 or costs.shape[0] != len(vocab.words):
             return found, out[found]
+        cols = costs.shape[1]
         use_shape = query_shapes is not None and shape_weight != 0.0
 
-        def with_shapes(scores: np.ndarray, shapes: np.ndarray) -> np.ndarray:
-            if use_shape:
-                cols = scores.shape[1]
-                scores -= shape_weight * coarse_overlaps(shapes, query_shapes[:cols])
-            return scores
+        def shape_terms(shapes: np.ndarray) -> np.ndarray | float:
+            if not use_shape:
+                return 0.0
+            return shape_weight * coarse_overlaps(shapes, query_shapes[:cols])
 
         snap = self._usable_snapshot(vocab)
         max_id = 0 if snap is None else snap.max_id
         if snap is not None:
             found, pos = self._positions(snap, row_ids)
             if found.any():
-                at = pos[found]
-                shapes = np.asarray(snap.shapes[at]) if use_shape else None
-                out[found] = with_shapes(np.asarray(snap.vectors @ costs)[at], shapes)
+                # Overlaps of every snapshot row in one contiguous pass: cheaper than gathering
+                # the rows asked for first.
+                terms = shape_terms(np.asarray(snap.shapes))
+                out[found] = self._snapshot_scores(snap, pos[found], costs, terms, best)
         later = ~found & (row_ids > max_id)
         if later.any():
             sub_found, vectors, shapes = self._catalog_vectors(row_ids[later], max_id, vocab)
             k = np.flatnonzero(later)[sub_found]
-            out[k] = with_shapes(vectors @ costs, shapes)
+            out[k] = vectors @ costs - shape_terms(shapes)
             found[k] = True
         return found, out[found]
+
+    @staticmethod
+    def _snapshot_scores(
+        snap: Snapshot, at: np.ndarray, costs: np.ndarray, terms, best: int | None
+    ) -> np.ndarray:
+        """Scores of the snapshot rows at positions ``at`` (F,): (F, S) float32, exact, or
+        exact for the rows the projection ranks among the ``best`` entries and +inf for the
+        rest (:meth:`scores`)."""
+        cols = costs.shape[1]
+        if best is None or snap.coords is None or len(at) * cols <= best:
+            return (np.asarray(snap.vectors @ costs) - terms)[at]
+        offset = snap.mean @ costs
+        approx = (np.asarray(snap.coords @ (snap.basis.T @ costs)) + offset - terms)[at]
+        keep = np.argpartition(approx.ravel(), best - 1)[:best]
+        rows = np.unique(keep // cols)
+        # Ascending positions read the memory map in one sweep.
+        order = np.argsort(at[rows], kind="stable")
+        rows = rows[order]
+        exact = np.asarray(snap.vectors[at[rows]]) @ costs
+        if not np.isscalar(terms):
+            exact -= terms[at[rows]]
+        scores = np.full((len(at), cols), np.inf, np.float32)
+        scores[rows] = exact
+        return scores
 
     # -- keeping it up to date -------------------------------------------------------------------
     def _current_rows(self, session) -> list[tuple[int, str]]:
@@ -555,6 +660,11 @@ class RetrievalIndex:
         write_atomic(tmp / "vectors.npy", _npy_bytes(vectors))
         shape_rows = np.asarray(shapes, np.uint8).reshape(len(ids), COARSE_BYTES)
         write_atomic(tmp / "shapes.npy", _npy_bytes(shape_rows))
+        if len(ids) > PROJECTION_DIMS:
+            mean, basis = fit_projection(vectors)
+            write_atomic(tmp / "mean.npy", _npy_bytes(mean))
+            write_atomic(tmp / "basis.npy", _npy_bytes(basis))
+            write_atomic(tmp / "coords.npy", _npy_bytes(project(vectors, mean, basis)))
         os.replace(tmp, final)
         fsync_dir(self.folder)
         with self.db.write() as s:
@@ -633,7 +743,18 @@ class RetrievalIndex:
                         wrong += 1
                 if wrong:
                     problems.append(f"the index snapshot disagrees with {wrong} catalog rows")
+                if snap.coords is not None and not _projection_fits(snap):
+                    problems.append(f"index snapshot {snap.name}'s projection disagrees with it")
         return problems
+
+
+def _projection_fits(snap: Snapshot, chunk: int = 8192) -> bool:
+    """Whether a snapshot's coordinates are its vectors projected (to float32 rounding)."""
+    for k in range(0, len(snap.row_ids), chunk):
+        want = project(snap.vectors[k : k + chunk], snap.mean, snap.basis)
+        if not np.allclose(snap.coords[k : k + chunk], want, atol=1e-4):
+            return False
+    return True
 
 
 def _other_parameter_files(db, param_hash: str) -> set[str]:

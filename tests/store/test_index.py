@@ -403,3 +403,94 @@ def test_index_shortlist_breaks_ties_by_id_then_side():
         (7, False),
         (7, True),
     ]
+
+
+def test_projection_fits_the_principal_directions():
+    rng = np.random.default_rng(3)
+    # Rank-3 data about a mean: three directions reproduce it exactly.
+    directions = np.linalg.qr(rng.normal(size=(16, 3)))[0]
+    mean = rng.uniform(size=16)
+    vectors = (mean + rng.normal(size=(200, 3)) @ directions.T).astype(np.float32)
+    got_mean, basis = index_module.fit_projection(vectors, dims=3)
+    np.testing.assert_allclose(basis.T @ basis, np.eye(3), atol=1e-5)
+    coords = index_module.project(vectors, got_mean, basis)
+    np.testing.assert_allclose(got_mean + coords @ basis.T, vectors, atol=1e-4)
+    # The first direction holds the most variance.
+    assert coords[:, 0].var() >= coords[:, 1].var() >= coords[:, 2].var()
+
+
+def test_two_step_scores_are_exact_where_kept_and_give_the_exact_shortlist():
+    rng = np.random.default_rng(5)
+    n, width, cols = 3000, 64, 2
+    # Histogram-like vectors: a few topics plus noise, as word histograms are.
+    topics = rng.dirichlet(np.full(width, 0.3), size=6)
+    vectors = (rng.dirichlet(np.ones(6), size=n) @ topics) * rng.lognormal(0, 0.1, (n, width))
+    vectors = (vectors / vectors.sum(axis=1, keepdims=True)).astype(np.float32)
+    mean, basis = index_module.fit_projection(vectors, dims=8)
+    snap = index_module.Snapshot(
+        "s",
+        "v",
+        n,
+        np.arange(n),
+        vectors,
+        np.zeros((n, 36), np.uint8),
+        mean,
+        basis,
+        index_module.project(vectors, mean, basis),
+    )
+    costs = rng.uniform(0.1, 0.3, (width, cols)).astype(np.float32)
+    at = rng.permutation(n)[:2500]
+    terms = rng.uniform(0, 0.01, (n, cols)).astype(np.float32)
+    exact = (vectors @ costs - terms)[at]
+    got = index_module.RetrievalIndex._snapshot_scores(snap, at, costs, terms, best=400)
+    kept = np.isfinite(got)
+    assert 400 <= kept.sum() < 1000
+    np.testing.assert_allclose(got[kept], exact[kept], rtol=1e-5)
+    # The best 40 (a tenth of what is kept) are the exact ones.
+    top = np.argsort(exact.ravel(), kind="stable")[:40]
+    assert set(np.argsort(got.ravel(), kind="stable")[:40]) == set(top)
+    # Without ``best`` (or with more than there are), every entry is exact.
+    full = index_module.RetrievalIndex._snapshot_scores(snap, at, costs, terms, best=None)
+    np.testing.assert_allclose(full, exact, rtol=1e-5)
+    many = index_module.RetrievalIndex._snapshot_scores(snap, at, costs, terms, best=10**6)
+    np.testing.assert_allclose(many, exact, rtol=1e-5)
+
+
+def test_snapshot_projection_is_written_used_and_checked(
+    library, small_index, figures, monkeypatch
+):
+    monkeypatch.setattr(index_module, "PROJECTION_DIMS", 4)
+    infos = _add_all(library, figures)
+    snap = library.index.snapshot()
+    assert snap.coords is not None and snap.coords.shape == (len(snap.row_ids), 4)
+    assert library.index.check() == []
+    ids = [i.id for i in infos]
+    query = _query(library, figures[0])
+    # 24 sides, K = 1: the approximate step keeps 10 of them, and the one shortlisted is the
+    # exact best.
+    params = override(library.params, match__ranking__index_top_k=1)
+    short = Matcher(library, params).shortlist(query, ids)
+    rows = library.descriptor_rows_of(np.asarray(ids))
+    vocab = library.index.vocabulary()
+    from gbdb.matching.retrieve import query_coarse_shapes
+
+    found, scores = library.index.scores(
+        rows,
+        word_costs(query, vocab.words),
+        query_coarse_shapes(query),
+        params.match.ranking.index_shape_weight,
+    )
+    assert found.all() and np.isfinite(scores).all()
+    assert short == index_shortlist(np.asarray(ids), scores, params)
+    # Damaged coordinates are reported; a snapshot without a projection is scored in full.
+    folder = library.db.root / "index" / snap.name
+    coords = np.load(folder / "coords.npy")
+    np.save(folder / "coords.npy", coords + 1.0)
+    library.index._snapshot = None
+    assert any("projection disagrees" in p for p in library.index.check())
+    for f in ("mean.npy", "basis.npy", "coords.npy"):
+        (folder / f).unlink()
+    library.index._snapshot = None
+    assert library.index.snapshot().coords is None
+    assert Matcher(library, params).shortlist(query, ids) == short
+    assert library.index.check() == []
