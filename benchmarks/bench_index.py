@@ -23,7 +23,8 @@ a rerun only matches the queries not in it. The same run gives the exact prefilt
 every side. Then, for each query, cheaply:
 
 - ``index@K``: the share of the truth in the index's shortlist of K sides
-  (``Matcher.shortlist`` at ``index_top_k = K``), for K in ``--k`` (50, 100, 200, 400);
+  (``Matcher.shortlist`` with K sides, ``index_top_k`` or ``estimated_index_top_k`` as the
+  query's silhouette is given or estimated), for K in ``--k`` (50, 100, 200, 400);
 - ``exact prefilter 20``: the share in the exact prefilter's best ``prefilter_top_k`` (20) of
   every side: the sides fully matched before the index;
 - ``both stages 20``: the share in the prefilter's best 20 of the index's shortlist at the
@@ -156,7 +157,9 @@ def run(data: str, args) -> list[str]:
     if args.refine is not None:
         params = P.override(params, match__refine__mode=args.refine)
     ranking = params.match.ranking
-    default_k, top_pre = ranking.index_top_k, ranking.prefilter_top_k
+    # tud-dev's queries have their silhouettes, LSP's are estimated from a box.
+    default_k = ranking.index_top_k if data == "tud-dev" else ranking.estimated_index_top_k
+    top_pre = ranking.prefilter_top_k
     infos = lib.list()
     labelled = [i for i in infos if i.labelled]
     queries = pick_queries(labelled, args.queries)
@@ -202,7 +205,9 @@ def run(data: str, args) -> list[str]:
         exact20.append(recall(truth, exact))
         matcher = Matcher(lib, params)
         for k in args.k:
-            pk = P.override(params, match__ranking__index_top_k=k)
+            pk = P.override(
+                params, match__ranking__index_top_k=k, match__ranking__estimated_index_top_k=k
+            )
             mk = Matcher(lib, pk, source=matcher.source)
             t = time.perf_counter()
             short = mk.shortlist(query, ids)

@@ -315,6 +315,10 @@ class RankingParams(_Checked):
     #: then reads only their descriptors; None reads every exemplar's. A library with no more
     #: sides than this is prefiltered in full, exactly as without an index.
     index_top_k: int | None = 200
+    #: The same for a query whose silhouette was estimated (a box, a plate, a detection):
+    #: its sides rank less surely, so the index hands on more of them to find as many of the
+    #: full match's best. None for ``index_top_k``; ignored when that is None.
+    estimated_index_top_k: int | None = 400
     #: The index ranks a side by its vector's score less this times the overlap of its coarse
     #: silhouette shape with the query's (``gbdb.silhouette.coarse_shape``; not for a query
     #: without a measured silhouette): the full match's score rewards that overlap too.
@@ -329,6 +333,7 @@ class RankingParams(_Checked):
     _RANGES = {
         "prefilter_top_k": (1, None, True),
         "index_top_k": (1, None, True),
+        "estimated_index_top_k": (1, None, True),
         "index_shape_weight": (0.0, None, True),
     }
 

@@ -220,25 +220,37 @@ def query_coarse_shapes(query: Query) -> np.ndarray | None:
     return np.stack([coarse_shape(code), coarse_shape(code[:, ::-1])])
 
 
-#: The index's approximate step keeps this many times ``index_top_k`` entries for exact scores:
+#: The index's approximate step keeps this many times :func:`index_top_k` entries for exact scores:
 #: on real libraries the exact best ``index_top_k`` were all among them
 #: (``benchmarks/README.md``, "Retrieval index").
 INDEX_RERANK = 10
+
+
+def index_top_k(params: Params, query: Query) -> int | None:
+    """How many sides the index shortlists for this query: ``index_top_k`` for a given
+    silhouette, ``estimated_index_top_k`` for an estimated one (the rule of the full match's
+    ``estimated_shape_weight``); None when the index is off."""
+    rk = params.match.ranking
+    if rk.index_top_k is None or query.foreground == "mask":
+        return rk.index_top_k
+    return rk.index_top_k if rk.estimated_index_top_k is None else rk.estimated_index_top_k
 
 
 def index_shortlist(
     exemplar_ids: np.ndarray,
     scores: np.ndarray,
     params: Params,
+    k: int | None,
 ) -> list[tuple[int, bool]]:
-    """The ``index_top_k`` exemplar sides of lowest index score, best first.
+    """The ``k`` exemplar sides of lowest index score, best first.
 
     Parameters
     ----------
     exemplar_ids : (M,) int, the exemplars scored
     scores : (M, S) float32, their word histograms times :func:`word_costs` of the query
         (S = 2 columns, as stored and mirrored; only the first when mirroring is off)
-    params : Params (``ranking.index_top_k`` and ``ranking.mirror``)
+    params : Params (``ranking.mirror``)
+    k : sides wanted (:func:`index_top_k`); None for all
 
     Returns
     -------
@@ -246,7 +258,6 @@ def index_shortlist(
     """
     n_sides = 2 if params.match.ranking.mirror else 1
     flat = np.ascontiguousarray(np.asarray(scores)[:, :n_sides]).ravel()
-    k = params.match.ranking.index_top_k
     if k is not None and k < len(flat):
         keep = np.argpartition(flat, k - 1)[:k]
     else:

@@ -24,6 +24,7 @@ from gbdb.matching.retrieve import (
     Ranking,
     best_scored,
     index_shortlist,
+    index_top_k,
     match_items,
     query_coarse_shapes,
     rank_results,
@@ -309,8 +310,9 @@ class Matcher:
         self, query: Query, exemplar_ids: list[int], index_rows: np.ndarray | None = None
     ) -> list[tuple[int, bool]]:
         """The exemplar sides the prefilter scores: every side when there are no more than
-        ``index_top_k``, else the index's best ``index_top_k`` (scored exactly among the
-        ``INDEX_RERANK`` times as many its projection ranks best) plus every side of the
+        K (``matching.retrieve.index_top_k``: the query's silhouette given or estimated), else
+        the index's best K (scored exactly among the ``INDEX_RERANK`` times as many its
+        projection ranks best) plus every side of the
         candidates the index does not hold yet (so an index behind the catalog costs time,
         never an answer).
 
@@ -320,7 +322,7 @@ class Matcher:
         """
         ranking = self.params.match.ranking
         mirrored = sides(self.params)
-        k = ranking.index_top_k
+        k = index_top_k(self.params, query)
         vocab = (
             None
             if k is None or len(exemplar_ids) * len(mirrored) <= k
@@ -341,7 +343,7 @@ class Matcher:
             ranking.index_shape_weight,
             best=INDEX_RERANK * k,
         )
-        short = index_shortlist(ids[found], scores, self.params)
+        short = index_shortlist(ids[found], scores, self.params, k)
         missing = [(int(e), m) for e in ids[~found] for m in mirrored]
         return short + missing
 

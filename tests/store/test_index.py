@@ -394,8 +394,8 @@ def test_float16_descriptors_are_read_back_as_float32(tmp_path):
 def test_index_shortlist_breaks_ties_by_id_then_side():
     vectors = np.ones((3, 2), np.float32)
     costs = np.ones((2, 2), np.float32)
-    params = override(pipeline.settings_for("match"), match__ranking__index_top_k=6)
-    assert index_shortlist(np.array([7, 3, 5]), vectors @ costs, params) == [
+    params = pipeline.settings_for("match")
+    assert index_shortlist(np.array([7, 3, 5]), vectors @ costs, params, 6) == [
         (3, False),
         (3, True),
         (5, False),
@@ -481,7 +481,7 @@ def test_snapshot_projection_is_written_used_and_checked(
         params.match.ranking.index_shape_weight,
     )
     assert found.all() and np.isfinite(scores).all()
-    assert short == index_shortlist(np.asarray(ids), scores, params)
+    assert short == index_shortlist(np.asarray(ids), scores, params, 1)
     # Damaged coordinates are reported; a snapshot without a projection is scored in full.
     folder = library.db.root / "index" / snap.name
     coords = np.load(folder / "coords.npy")
@@ -494,3 +494,27 @@ def test_snapshot_projection_is_written_used_and_checked(
     assert library.index.snapshot().coords is None
     assert Matcher(library, params).shortlist(query, ids) == short
     assert library.index.check() == []
+
+
+def test_estimated_silhouettes_get_the_larger_shortlist(library, small_index, figures):
+    infos = _add_all(library, figures)
+    ids = [i.id for i in infos]
+    params = override(
+        library.params,
+        match__ranking__index_top_k=4,
+        match__ranking__estimated_index_top_k=10,
+    )
+    fig = figures[0]
+    given = _query(library, fig)
+    ys, xs = np.nonzero(fig.mask)
+    box = (int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1)
+    boxed = pipeline.prepare_query(fig.image, bbox=box, params=params)
+    assert boxed.foreground != "mask"
+    matcher = Matcher(library, params)
+    assert len(matcher.shortlist(given, ids)) == 4
+    assert len(matcher.shortlist(boxed, ids)) == 10
+    # None falls back to index_top_k; the index off is off for every query.
+    same = override(params, match__ranking__estimated_index_top_k=None)
+    assert len(Matcher(library, same).shortlist(boxed, ids)) == 4
+    off = override(params, match__ranking__index_top_k=None)
+    assert len(Matcher(library, off).shortlist(boxed, ids)) == 2 * len(ids)
