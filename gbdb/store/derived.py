@@ -4,7 +4,8 @@ costly result (the person detector learnt from the exemplars) is made once, not 
 A derived file is named by a key that its maker computes from everything it was made from, so a
 file is never stale: a change of its inputs is a new key. Files are written whole under a
 temporary name and renamed into place (two processes making the same key write the same bytes),
-read without locks, and the least recently used ones beyond a few per kind are deleted. Nothing
+read without locks, and the least recently used ones are deleted once a kind holds more than a
+few of them and more than a few megabytes. Nothing
 in the catalog refers to them, ``gbdb check`` leaves them alone, and deleting the folder costs
 only the time to make them again.
 """
@@ -18,8 +19,12 @@ from pathlib import Path
 from gbdb.fileio import write_atomic
 
 DERIVED_DIR = "derived"
-#: Files kept per kind; older ones (by last use) go when a new one is written.
+#: Files of a kind always kept, the most recently used first ...
 KEEP_PER_KIND = 8
+#: ... and beyond them, older ones (by last use) while the kind's files come to no more than
+#: this: an evaluation learns a person detector (33 kB) per query sequence, 17 on tud-arms alone,
+#: and should find them all again the next time.
+KEEP_BYTES_PER_KIND = 32 * 2**20
 _NAME = re.compile(r"^[a-z0-9-]{1,64}$")
 
 
@@ -52,13 +57,21 @@ class DerivedFiles:
 
     def write(self, kind: str, key: str, data: bytes) -> None:
         """Store bytes under ``kind`` and ``key``, then drop the least recently used files of
-        that kind beyond ``KEEP_PER_KIND``. A folder that cannot be written is no error: the
-        result is only made again next time."""
+        that kind beyond the ``KEEP_PER_KIND`` newest once the kind's files exceed
+        ``KEEP_BYTES_PER_KIND``. A folder that cannot be written is no error: the result is only
+        made again next time."""
         path = self._path(kind, key)
         try:
             write_atomic(path, data)
-            held = sorted(path.parent.glob("*.bin"), key=lambda p: p.stat().st_mtime, reverse=True)
-            for old in held[KEEP_PER_KIND:]:
-                old.unlink(missing_ok=True)
+            held = []
+            for p in path.parent.glob("*.bin"):
+                st = p.stat()
+                held.append((st.st_mtime, st.st_size, p))
+            held.sort(key=lambda h: h[0], reverse=True)
+            total = 0
+            for rank, (_, size, old) in enumerate(held):
+                total += size
+                if rank >= KEEP_PER_KIND and total > KEEP_BYTES_PER_KIND:
+                    old.unlink(missing_ok=True)
         except OSError:
             return
