@@ -195,6 +195,12 @@ def format_report(report) -> str:
             "side-swap scoring: each image scored under the better of its two side "
             f"assignments (the template's sides are not left/right); swapped in {swapped} of {n}"
         )
+    found = report.found()
+    if found is not None:
+        lines.append(
+            f"photo alone: the labelled person found (a detection at IoU >= 0.5 with their box) "
+            f"in {found[0]} of {found[1]}; the others scored by the best detection's pose"
+        )
     if report.draws:
         means = np.array([m for _, m in report.draws])
         each = ", ".join(f"{m:.2f}" for m in means)

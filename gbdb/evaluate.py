@@ -103,6 +103,9 @@ class QueryOutcome:
     strict_errors: np.ndarray | None = None
     #: the labelled torso's length (:func:`torso_length`), NaN where it cannot be measured
     torso: float = float("nan")
+    #: photo alone (``detect``): the IoU of the detection the pose came from with the labelled
+    #: person's box (at least 0.5: the person was found); None for other foregrounds
+    detection_iou: float | None = None
 
     @property
     def errors_as_labelled(self) -> np.ndarray:
@@ -122,6 +125,14 @@ class EvalReport:
     draws: list[tuple[int, float]] = field(default_factory=list)
     #: The refinement the matcher ran (``RefineParams.mode``).
     refinement: str = "chains"
+
+    def found(self) -> tuple[int, int] | None:
+        """Photo alone: how many queries' labelled person a detection overlapped at IoU 0.5
+        or more (the person found), of how many; None for other foregrounds."""
+        ious = [o.detection_iou for o in self.outcomes if o.detection_iou is not None]
+        if not ious:
+            return None
+        return sum(iou >= FOUND_IOU for iou in ious), len(ious)
 
     @property
     def errors(self) -> np.ndarray:
@@ -191,6 +202,7 @@ class EvalReport:
         return rows
 
     def to_dict(self) -> dict:
+        found = self.found()
         return {
             "joints": self.joints,
             "groups": self.groups,
@@ -209,6 +221,7 @@ class EvalReport:
                 for row in self.table()
             ],
             "draws": [{"seed": seed, "mean": round(mean, 4)} for seed, mean in self.draws],
+            "found": None if found is None else {"found": found[0], "of": found[1]},
             "per_query": [
                 {
                     "query": o.query_id,
@@ -222,6 +235,9 @@ class EvalReport:
                         for x in o.errors_as_labelled
                     ],
                     "torso": None if not math.isfinite(o.torso) else round(o.torso, 3),
+                    "detection_iou": None
+                    if o.detection_iou is None
+                    else round(float(o.detection_iou), 3),
                     "swapped": o.swapped,
                     "seconds": round(o.seconds, 3),
                     "reason": o.reason,
@@ -323,13 +339,17 @@ def seq_key(info) -> str:
     return info.sequence if info.sequence is not None else f"image:{info.id}"
 
 
+#: A detection finds the labelled person when it overlaps their box at least this much.
+FOUND_IOU = 0.5
+
+
 def detected_person(detector, image: np.ndarray, box):
     """The detection that stands for the labelled person in ``box``: the best-scoring one that
     overlaps it at IoU >= 0.5, else the best-scoring one of all (a person the detector missed
     is scored by the pose it would have given, never dropped), else the best window below the
     threshold (a photo with no detection at all still gets a pose to score)."""
     found = detector.detect(image)
-    hits = [d for d in found if box_iou(d.box, box) >= 0.5]
+    hits = [d for d in found if box_iou(d.box, box) >= FOUND_IOU]
     if hits:
         return hits[0]
     if found:
@@ -467,6 +487,7 @@ def evaluate_query(
     truth = np.where((vis > 0)[:, None], truth, np.nan)
     height = person_height(q, mask)
     reason = ""
+    detection_iou = None
     try:
         if cfg.foreground == "mask":
             query = prepare_query(image, mask=mask, params=params)
@@ -477,6 +498,7 @@ def evaluate_query(
                 others = [c.id for c in infos if seq_key(c) != key]
                 detectors[key] = person_detector(library, others)
             det = detected_person(detectors[key], image, box)
+            detection_iou = box_iou(det.box, box)
             box = drawn_box(det.box, params.segmentation.box_margin)
             # As for a box query: the prior of this query's exemplars, never itself.
             for e in ex_ids:
@@ -522,6 +544,7 @@ def evaluate_query(
         joints=None if best is None else estimate.joints,
         strict_errors=strict,
         torso=torso_length(truth, skel),
+        detection_iou=detection_iou,
     )
 
 

@@ -4,6 +4,7 @@ and the detector's recall on a slice of TUD."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -195,6 +196,15 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
         # The detector learnt from the other sequence found the walker: the pose is on them
         # (a pose on the wrong spot is off by half the height and more).
         assert np.nanmean(o.errors) < 0.25 * o.height  # loose: six exemplars, no refinement
+        assert 0.0 < o.detection_iou <= 1.0
+    # The report says how many were found (IoU >= 0.5); a box evaluation says nothing of it.
+    hits = sum(o.detection_iou >= 0.5 for o in report.outcomes)
+    assert report.found() == (hits, 3)
+    assert report.to_dict()["found"] == {"found": hits, "of": 3}
+    first = report.to_dict()["per_query"][0]["detection_iou"]
+    assert first == round(report.outcomes[0].detection_iou, 3)
+    boxed = evaluate(walker_library, dataclasses.replace(cfg, foreground="box"), params)
+    assert boxed.found() is None and boxed.outcomes[0].detection_iou is None
 
 
 def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(
