@@ -67,7 +67,7 @@ SNAPSHOT_MIN_NEW = 256
 #: ... and at least this share of the snapshot's rows.
 SNAPSHOT_GROWTH = 0.125
 
-#: Principal directions a snapshot's projection keeps (``benchmarks/bench_index.py``).
+#: Principal directions a snapshot's projection keeps (measured in ``docs/decisions.md``, "Scale").
 PROJECTION_DIMS = 64
 #: Rows the projection is fitted on at most, evenly spaced.
 PROJECTION_SAMPLE = 20_000
