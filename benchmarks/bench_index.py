@@ -148,7 +148,7 @@ def recall(truth: set, got) -> float:
 def run(data: str, args) -> list[str]:
     """One data set: ground truth (cached), then the recalls. Returns the table's rows."""
     from gbdb import params as P
-    from gbdb.matching.retrieve import prefilter_items
+    from gbdb.matching.retrieve import index_top_k, prefilter_items
     from gbdb.pipeline import Matcher, settings_for
 
     db_dir = Path(args.db) if args.db else SCRATCH / f"{data}-db"
@@ -157,8 +157,9 @@ def run(data: str, args) -> list[str]:
     if args.refine is not None:
         params = P.override(params, match__refine__mode=args.refine)
     ranking = params.match.ranking
-    # tud-dev's queries have their silhouettes, LSP's are estimated from a box.
-    default_k = ranking.index_top_k if data == "tud-dev" else ranking.estimated_index_top_k
+    # Every query of a data set has the same kind of silhouette (tud-dev's given, LSP's
+    # estimated from a box), so the default K, the matcher's own rule, is one per data set.
+    default_k = None
     top_pre = ranking.prefilter_top_k
     infos = lib.list()
     labelled = [i for i in infos if i.labelled]
@@ -169,7 +170,8 @@ def run(data: str, args) -> list[str]:
     print(
         f"{data}: {len(labelled)} labelled exemplars, {len(queries)} queries, vocabulary "
         f"{'none' if vocab is None else len(vocab.words)} words, refinement "
-        f"{params.match.refine.mode}, default K {default_k}, prefilter {top_pre}"
+        f"{params.match.refine.mode}, default K {ranking.index_top_k} (given silhouettes) / "
+        f"{ranking.estimated_index_top_k} (estimated), prefilter {top_pre}"
     )
     per_k = {k: [] for k in args.k}
     exact20, both20, short_vs_exact, search_ms, truth_s, n_sides = [], [], [], [], [], []
@@ -178,6 +180,7 @@ def run(data: str, args) -> list[str]:
         ids = [c.id for c in labelled if seq_of(c) != seq_of(qi)]
         skeleton = lib.skeleton(qi.template)
         query = prepare(lib, data, qi, params)
+        default_k = index_top_k(params, query)
         key = f"{qi.id}:{qi.uid}"
         if key not in cache:
             if n_new >= args.max_new:

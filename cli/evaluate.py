@@ -162,7 +162,7 @@ def format_report(report) -> str:
     """The evaluation's text: what was run, the table, and how it was scored."""
     import numpy as np
 
-    from gbdb.evaluate import format_table
+    from gbdb.evaluate import FOUND_IOU, format_table
 
     cfg = report.config
     n = len(report.outcomes)
@@ -198,7 +198,8 @@ def format_report(report) -> str:
     found = report.found()
     if found is not None:
         lines.append(
-            f"photo alone: the labelled person found (a detection at IoU >= 0.5 with their box) "
+            f"photo alone: the labelled person found (a detection at IoU >= {FOUND_IOU} with "
+            f"their box) "
             f"in {found[0]} of {found[1]}; the others scored by the best detection's pose"
         )
     if report.draws:

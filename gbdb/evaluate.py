@@ -38,6 +38,8 @@ from gbdb.skeleton import Skeleton
 #: user would draw), the photo alone (``detect``: the person detector learnt from the
 #: exemplars outside the query's sequence finds the box), or none.
 FOREGROUNDS = ("mask", "box", "detect", "none")
+#: Photo alone: a detection finds the labelled person when it overlaps their box this much.
+FOUND_IOU = 0.5
 
 
 @dataclass(frozen=True)
@@ -339,15 +341,11 @@ def seq_key(info) -> str:
     return info.sequence if info.sequence is not None else f"image:{info.id}"
 
 
-#: A detection finds the labelled person when it overlaps their box at least this much.
-FOUND_IOU = 0.5
-
-
 def detected_person(detector, image: np.ndarray, box):
     """The detection that stands for the labelled person in ``box``: the best-scoring one that
-    overlaps it at IoU >= 0.5, else the best-scoring one of all (a person the detector missed
-    is scored by the pose it would have given, never dropped), else the best window below the
-    threshold (a photo with no detection at all still gets a pose to score)."""
+    overlaps it at IoU >= ``FOUND_IOU``, else the best-scoring one of all (a person the detector
+    missed is scored by the pose it would have given, never dropped), else the best window below
+    the threshold (a photo with no detection at all still gets a pose to score)."""
     found = detector.detect(image)
     hits = [d for d in found if box_iou(d.box, box) >= FOUND_IOU]
     if hits:

@@ -231,9 +231,9 @@ def index_top_k(params: Params, query: Query) -> int | None:
     silhouette, ``estimated_index_top_k`` for an estimated one (the rule of the full match's
     ``estimated_shape_weight``); None when the index is off."""
     rk = params.match.ranking
-    if rk.index_top_k is None or query.foreground == "mask":
+    if rk.index_top_k is None or rk.estimated_index_top_k is None or query.foreground == "mask":
         return rk.index_top_k
-    return rk.index_top_k if rk.estimated_index_top_k is None else rk.estimated_index_top_k
+    return rk.estimated_index_top_k
 
 
 def index_shortlist(

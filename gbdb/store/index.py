@@ -131,7 +131,7 @@ def fit_projection(vectors: np.ndarray, dims: int | None = None) -> tuple[np.nda
 
     Parameters
     ----------
-    vectors : (N, W) float
+    vectors : (N, W) float, N >= 1
     dims : how many directions (at most W); None for ``PROJECTION_DIMS``
 
     Returns
@@ -142,7 +142,7 @@ def fit_projection(vectors: np.ndarray, dims: int | None = None) -> tuple[np.nda
     v = np.asarray(vectors)
     step = max(1, -(-len(v) // PROJECTION_SAMPLE))
     sample = np.asarray(v[::step], np.float64)
-    mean = sample.mean(axis=0) if len(sample) else np.zeros(v.shape[1])
+    mean = sample.mean(axis=0)
     centred = sample - mean
     _, vecs = np.linalg.eigh(centred.T @ centred)
     dims = PROJECTION_DIMS if dims is None else dims
