@@ -202,6 +202,12 @@ def format_report(report) -> str:
             f"their box) "
             f"in {found[0]} of {found[1]}; the others scored by the best detection's pose"
         )
+    rho = report.confidence_spearman()
+    if rho is not None:
+        lines.append(
+            f"joint confidence against error: Spearman {rho[0]:+.2f} over {rho[1]} joints "
+            "(negative: the confident joints are the good ones)"
+        )
     if report.draws:
         means = np.array([m for _, m in report.draws])
         each = ", ".join(f"{m:.2f}" for m in means)

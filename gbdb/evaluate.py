@@ -108,6 +108,8 @@ class QueryOutcome:
     #: photo alone (``detect``): the IoU of the detection the pose came from with the labelled
     #: person's box (at least 0.5: the person was found); None for other foregrounds
     detection_iou: float | None = None
+    #: photo alone: that detection's score (None for other foregrounds)
+    detection_score: float | None = None
 
     @property
     def errors_as_labelled(self) -> np.ndarray:
@@ -135,6 +137,23 @@ class EvalReport:
         if not ious:
             return None
         return sum(iou >= FOUND_IOU for iou in ious), len(ious)
+
+    def confidence_spearman(self) -> tuple[float, int] | None:
+        """Whether the joint confidences mean something: Spearman's rank correlation of each
+        scored joint's confidence with its error (negative when a confident joint is a good
+        one), and how many joints it is over; None with fewer than 3 scored joints or no
+        spread in either."""
+        from scipy.stats import spearmanr
+
+        if not self.outcomes:
+            return None
+        errors = self.errors.ravel()
+        confidence = np.concatenate([np.ravel(o.confidence) for o in self.outcomes])
+        scored = np.isfinite(errors) & np.isfinite(confidence)
+        if scored.sum() < 3 or np.ptp(errors[scored]) == 0 or np.ptp(confidence[scored]) == 0:
+            return None
+        rho = float(spearmanr(confidence[scored], errors[scored]).statistic)
+        return rho, int(scored.sum())
 
     @property
     def errors(self) -> np.ndarray:
@@ -205,6 +224,7 @@ class EvalReport:
 
     def to_dict(self) -> dict:
         found = self.found()
+        rho = self.confidence_spearman()
         return {
             "joints": self.joints,
             "groups": self.groups,
@@ -224,6 +244,9 @@ class EvalReport:
             ],
             "draws": [{"seed": seed, "mean": round(mean, 4)} for seed, mean in self.draws],
             "found": None if found is None else {"found": found[0], "of": found[1]},
+            "confidence_spearman": None
+            if rho is None
+            else {"rho": round(rho[0], 4), "joints": rho[1]},
             "per_query": [
                 {
                     "query": o.query_id,
@@ -236,10 +259,17 @@ class EvalReport:
                         None if not math.isfinite(x) else round(float(x), 3)
                         for x in o.errors_as_labelled
                     ],
+                    "confidence": [
+                        None if not math.isfinite(x) else round(float(x), 3)
+                        for x in np.ravel(o.confidence)
+                    ],
                     "torso": None if not math.isfinite(o.torso) else round(o.torso, 3),
                     "detection_iou": None
                     if o.detection_iou is None
                     else round(float(o.detection_iou), 3),
+                    "detection_score": None
+                    if o.detection_score is None
+                    else round(float(o.detection_score), 4),
                     "swapped": o.swapped,
                     "seconds": round(o.seconds, 3),
                     "reason": o.reason,
@@ -485,7 +515,7 @@ def evaluate_query(
     truth = np.where((vis > 0)[:, None], truth, np.nan)
     height = person_height(q, mask)
     reason = ""
-    detection_iou = None
+    detection_iou = detection_score = None
     try:
         if cfg.foreground == "mask":
             query = prepare_query(image, mask=mask, params=params)
@@ -497,6 +527,7 @@ def evaluate_query(
                 detectors[key] = person_detector(library, others)
             det = detected_person(detectors[key], image, box)
             detection_iou = box_iou(det.box, box)
+            detection_score = float(det.score)
             box = drawn_box(det.box, params.segmentation.box_margin)
             # As for a box query: the prior of this query's exemplars, never itself.
             for e in ex_ids:
@@ -543,6 +574,7 @@ def evaluate_query(
         strict_errors=strict,
         torso=torso_length(truth, skel),
         detection_iou=detection_iou,
+        detection_score=detection_score,
     )
 
 

@@ -15,6 +15,7 @@ from gbdb.errors import InputError, NoPersonError
 from gbdb.segmentation.detect import (
     CELL,
     Detection,
+    DetectParams,
     _mirrored,
     block_features,
     box_iou,
@@ -201,10 +202,16 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
     hits = sum(o.detection_iou >= 0.5 for o in report.outcomes)
     assert report.found() == (hits, 3)
     assert report.to_dict()["found"] == {"found": hits, "of": 3}
-    first = report.to_dict()["per_query"][0]["detection_iou"]
-    assert first == round(report.outcomes[0].detection_iou, 3)
+    first = report.to_dict()["per_query"][0]
+    assert first["detection_iou"] == round(report.outcomes[0].detection_iou, 3)
+    # The score of the detection posed (a found person's passes the threshold).
+    assert first["detection_score"] == round(report.outcomes[0].detection_score, 4)
+    for o in report.outcomes:
+        if o.detection_iou >= 0.5:
+            assert o.detection_score > DetectParams().threshold
     boxed = evaluate(walker_library, dataclasses.replace(cfg, foreground="box"), params)
     assert boxed.found() is None and boxed.outcomes[0].detection_iou is None
+    assert boxed.outcomes[0].detection_score is None
 
 
 def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(

@@ -43,8 +43,49 @@ def test_eval_json_and_side_swap_on_request(capsys, db):
     assert report["mean_exemplars"] == 3.0
     rows = {r["group"]: r for r in report["table"]}
     assert rows["mean"]["n"] == 2 * 14 and rows["mean"]["mean"] >= 0
+    # Each query's joint confidences, and their rank correlation with the errors over all.
+    assert all(len(q["confidence"]) == 14 for q in report["per_query"])
+    rho = report["confidence_spearman"]
+    assert rho is None or (-1 <= rho["rho"] <= 1 and rho["joints"] == 2 * 14)
     code, out, _ = run(capsys, "eval", "--db", db, "--all", "--side-swap", *FAST)
     assert "side-swap scoring" in out
+    assert (rho is None) == ("joint confidence against error" not in out)
+
+
+def test_the_confidence_correlation_is_spearmans_over_the_scored_joints():
+    import numpy as np
+
+    from gbdb.evaluate import EvalConfig, EvalReport, QueryOutcome
+
+    def outcome(qid, errors, confidence):
+        return QueryOutcome(
+            query_id=qid,
+            exemplar_ids=[1],
+            best_exemplar=1,
+            errors=np.array(errors, float),
+            confidence=np.array(confidence, float),
+            height=100.0,
+            swapped=False,
+            seconds=0.0,
+        )
+
+    report = EvalReport(
+        joints=["a", "b", "c"],
+        outcomes=[
+            outcome(1, [1, 2, np.nan], [0.9, 0.8, 0.99]),
+            outcome(2, [3, 4, 5], [0.7, 0.2, 0.1]),
+        ],
+        config=EvalConfig(),
+    )
+    # The unscored joint is left out; the other five fall in confidence as the error grows.
+    assert report.confidence_spearman() == pytest.approx((-1.0, 5))
+    report.outcomes[1].confidence[:] = [0.95, 0.2, 0.1]  # one rank pair out of order
+    rho, n = report.confidence_spearman()
+    assert n == 5 and -1 < rho < -0.5
+    flat = EvalReport(
+        joints=["a"], outcomes=[outcome(1, [1], [0.5]), outcome(2, [2], [0.5])], config=EvalConfig()
+    )
+    assert flat.confidence_spearman() is None  # too few joints, and no spread
 
 
 def test_eval_queries_of_named_sequences(capsys, db):
