@@ -534,7 +534,7 @@ def evaluate_query(
                 if e not in normalised:
                     normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
             prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-            query = prepare_query(image, bbox=box, params=params, prior=prior)
+            query = prepare_query(image, bbox=box, params=params, prior=prior, box_detected=True)
         elif cfg.foreground == "box":
             box = mask_bbox(mask) if not q.mask_estimated else q.bbox
             # The shape prior comes from this query's exemplars only, never itself.

@@ -275,6 +275,9 @@ class TransferParams(_Checked):
     #: (arms inside the silhouette have few true matches) and the joint keeps the whole-body
     #: position.
     deform_guard: float = 0.08
+    #: The same for a box the person detector found: its centre and size are a few pixels
+    #: off, and the exemplar's box is aligned onto it, so the matches are let correct more.
+    detected_deform_guard: float = 0.16
     local_radius: float = 0.07
     #: Above this fraction of the box's height from its top (the head and shoulders), the
     #: whole-body alignment carries x about the silhouettes' row middles rather than by their
@@ -291,6 +294,7 @@ class TransferParams(_Checked):
 
     _RANGES = {
         "deform_guard": (0.0, None, True),
+        "detected_deform_guard": (0.0, None, True),
         "local_radius": (0.0, None, False),
         "upper_body_centred": (0.0, 1.0, True),
         "min_cost_scale": (0.0, None, False),

@@ -135,6 +135,7 @@ def test_everyone_found_is_posed_and_nobody_is_an_error(walker_library):
             # The box handed to GrabCut is the detection drawn 10 % larger each side.
             assert p.drawn_box[2] == pytest.approx(1.2 * p.detection.box[2])
             assert p.run.query.foreground == "box"
+            assert p.run.query.box_detected  # the matches may correct a detector's box more
             joints = p.run.estimate.joints
             inside = (joints[:, 0] > box[0] - 20) & (joints[:, 0] < box[0] + box[2] + 20)
             assert inside.mean() > 0.8  # each person's pose is on that person

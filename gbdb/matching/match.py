@@ -72,6 +72,10 @@ class Query:
         The silhouette's mean column on each row, averaged over a band of rows, in pixel
         coordinates (GrabCut's own silhouette for a box, not the wider search area;
         ``gbdb.matching.centres.row_centres``).
+    box_detected : bool
+        The box came from the person detector (a photo alone), not from a user: it is off
+        the person by a few pixels, so the matches may move joints further from where the
+        box's alignment puts them (``TransferParams.detected_deform_guard``).
     """
 
     features: Features
@@ -82,6 +86,7 @@ class Query:
     bbox: tuple[float, float, float, float] | None = None
     shape_code: np.ndarray | None = None
     centres: np.ndarray | None = None
+    box_detected: bool = False
 
 
 @dataclass
@@ -460,7 +465,8 @@ def match_exemplar(
     # The whole-body alignment, and the guard on how far a part may move a joint from it.
     to_query = whole_body_map(exemplar, query, src, dst, params, rng)
     base = to_query(exemplar.joints)
-    limit = mp.transfer.deform_guard * max(query.height, 1.0)
+    guard = mp.transfer.detected_deform_guard if query.box_detected else mp.transfer.deform_guard
+    limit = guard * max(query.height, 1.0)
     if mp.transfer.method == "local":
         e_height = exemplar.box[3] if exemplar.box is not None else exemplar.height
         joints, guarded = local_joints(

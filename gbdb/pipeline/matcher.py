@@ -392,6 +392,7 @@ def estimate_pose(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
     index_rows: np.ndarray | None = None,
+    box_detected: bool = False,
 ) -> MatchRun:
     """A person's pose in an image: the query prepared, the exemplars ranked, the estimate.
 
@@ -408,6 +409,7 @@ def estimate_pose(
     seed : seed of the sampling and the per-exemplar RANSAC seeds
     progress : called with (done, total) as full matches finish
     index_rows : as in :meth:`Matcher.rank`
+    box_detected : ``bbox`` came from the person detector (:func:`prepare_query`)
 
     Returns
     -------
@@ -429,6 +431,7 @@ def estimate_pose(
         bbox=bbox,
         prior=prior,
         rng=seed,
+        box_detected=box_detected,
     )
     t1 = time.perf_counter()
     ranking = matcher.rank(

@@ -215,6 +215,7 @@ def estimate_people(
             seed=seed,
             progress=step,
             index_rows=index_rows,
+            box_detected=True,
         )
         people.append(PersonPose(det, box, run))
     t3 = time.perf_counter()

@@ -25,6 +25,7 @@ def prepare_query(
     bbox: tuple[float, float, float, float] | None = None,
     prior: ShapePrior | None = None,
     rng: int = 0,
+    box_detected: bool = False,
 ) -> Query:
     """Features of a query image with the best foreground it comes with.
 
@@ -38,6 +39,7 @@ def prepare_query(
     prior : ShapePrior, the exemplars' silhouettes that guide GrabCut inside ``bbox``
         (:func:`gbdb.pipeline.shape_prior`)
     rng : seed of the sampling
+    box_detected : ``bbox`` came from the person detector, not a user (``Query.box_detected``)
 
     Returns
     -------
@@ -76,4 +78,5 @@ def prepare_query(
         centres=None
         if fg.outline is None
         else row_centres(fg.outline, fg.height, params.match.transfer.centre_band),
+        box_detected=bool(box_detected and fg.how == "box"),
     )

@@ -153,6 +153,21 @@ def test_the_guard_keeps_joints_near_the_whole_body_alignment(turned_shin):
     assert far[SKELETON.joint_index("left_ankle")], "the turned shin moves the ankle far"
 
 
+def test_a_detected_box_is_guarded_by_its_own_limit(turned_shin):
+    """A query whose box the person detector found is held by ``detected_deform_guard``
+    instead: unlimited, the turned shin's ankle moves as the parts say; the same query from a
+    user's box keeps the guard."""
+    exemplar, query, _ = turned_shin
+    params = override(PARTS, match__transfer__detected_deform_guard=math.inf)
+    free = match_exemplar(query, exemplar, UNGUARDED, refine=R.refine_chains)
+    users = match_exemplar(query, exemplar, params, refine=R.refine_chains)
+    detected = dataclasses.replace(query, box_detected=True)
+    found = match_exemplar(detected, exemplar, params, refine=R.refine_chains)
+    ankle = SKELETON.joint_index("left_ankle")
+    assert users.guarded[ankle] and not found.guarded.any()
+    np.testing.assert_allclose(found.joints, free.joints)
+
+
 def test_window_zero_does_not_find_the_rotation(turned_shin):
     exemplar, query, _ = turned_shin
     refined = match_exemplar(
