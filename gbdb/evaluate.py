@@ -519,31 +519,28 @@ def evaluate_query(
     try:
         if cfg.foreground == "mask":
             query = prepare_query(image, mask=mask, params=params)
-        elif cfg.foreground == "detect":
+        elif cfg.foreground in ("box", "detect"):
             box = mask_bbox(mask) if not q.mask_estimated else q.bbox
-            key = seq_key(q)
-            if key not in detectors:
-                others = [c.id for c in infos if seq_key(c) != key]
-                detectors[key] = person_detector(library, others)
-            det = detected_person(detectors[key], image, box)
-            detection_iou = box_iou(det.box, box)
-            detection_score = float(det.score)
-            box = drawn_box(det.box, params.segmentation.box_margin)
-            # As for a box query: the prior of this query's exemplars, never itself.
-            for e in ex_ids:
-                if e not in normalised:
-                    normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
-            prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-            query = prepare_query(image, bbox=box, params=params, prior=prior, box_detected=True)
-        elif cfg.foreground == "box":
-            box = mask_bbox(mask) if not q.mask_estimated else q.bbox
+            detected = cfg.foreground == "detect"
+            if detected:
+                # Photo alone: the detector learnt outside the query's sequence finds the box.
+                key = seq_key(q)
+                if key not in detectors:
+                    others = [c.id for c in infos if seq_key(c) != key]
+                    detectors[key] = person_detector(library, others)
+                det = detected_person(detectors[key], image, box)
+                detection_iou = box_iou(det.box, box)
+                detection_score = float(det.score)
+                box = det.box
             # The shape prior comes from this query's exemplars only, never itself.
             for e in ex_ids:
                 if e not in normalised:
                     normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
             prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
             box = drawn_box(box, params.segmentation.box_margin)
-            query = prepare_query(image, bbox=box, params=params, prior=prior)
+            query = prepare_query(
+                image, bbox=box, params=params, prior=prior, box_detected=detected
+            )
         else:
             query = prepare_query(image, params=params)
         ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
