@@ -523,10 +523,11 @@ def evaluate_query(
             box = mask_bbox(mask) if not q.mask_estimated else q.bbox
             detected = cfg.foreground == "detect"
             if detected:
-                # Photo alone: the detector learnt outside the query's sequence finds the box.
+                # Photo alone: the detector learnt from the query's candidate exemplars outside
+                # its sequence (the library as restricted, never beyond) finds the box.
                 key = seq_key(q)
                 if key not in detectors:
-                    others = [c.id for c in infos if seq_key(c) != key]
+                    others = [c.id for c in candidates if seq_key(c) != key]
                     detectors[key] = person_detector(library, others)
                 det = detected_person(detectors[key], image, box)
                 detection_iou = box_iou(det.box, box)

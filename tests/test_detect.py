@@ -253,3 +253,27 @@ def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(
     third = people.person_detector(lib, ids)
     assert third.detect(photo) == first.detect(photo)
     assert detector_from_bytes(stored[0].read_bytes()) is not None
+
+
+def test_box_regression_brings_the_boxes_onto_the_walkers(walker_detector):
+    """Each window shape's box regression, learnt from its exemplars' boxes moved at random,
+    moves the held-out walkers' detections closer to their true boxes than the pyramid's
+    windows land (which sit on the person only to within a cell and a scale step)."""
+    from gbdb.segmentation.detect import PersonDetector, box_offset, offset_box
+
+    box = (12.0, 30.0, 41.0, 118.0)
+    person = (20.0, 25.0, 50.0, 100.0)
+    assert offset_box(person, box_offset(box, person)) == pytest.approx(box)
+    assert all(m.box_weights is not None for m in walker_detector.models)
+    plain = PersonDetector(
+        tuple(dataclasses.replace(m, box_weights=None) for m in walker_detector.models),
+        walker_detector.params,
+    )
+    regressed, windows = [], []
+    for seed in (11, 12, 13, 14):
+        photo, truth = two_walkers(seed)
+        for det, out in ((walker_detector, regressed), (plain, windows)):
+            found = det.detect(photo, threshold=-np.inf)
+            out += [max(box_iou(d.box, t) for d in found[:4]) for t in truth]
+    assert np.mean(regressed) > np.mean(windows) + 0.02
+    assert np.median(regressed) > np.median(windows)

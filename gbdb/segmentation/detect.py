@@ -13,6 +13,13 @@ al. A detection's score is the linear model's margin shifted so that 0 is passed
 window in only 5 % of the exemplars' photos (``DetectParams.calibration``); a window above
 ``DetectParams.threshold`` is a person.
 
+A window of the pyramid sits on the person only to within a cell and a scale step, and the
+jittered positives teach the model to accept that, so the box it returns is a few pixels off;
+the pose is aligned by that box. Each window shape therefore also learns a box regression, as
+in Felzenszwalb et al. and Girshick et al.: a ridge regression from the window's HOG blocks to
+the offset of the person's true box, learnt on windows around the exemplars moved and scaled
+at random, and applied once to every detection.
+
 Everything here is plain arrays: the pipeline (``gbdb.pipeline.people``) hands in the
 exemplars' images and boxes and caches the model.
 
@@ -21,6 +28,8 @@ References
 N. Dalal, B. Triggs. Histograms of oriented gradients for human detection. CVPR 2005.
 P. Felzenszwalb, R. Girshick, D. McAllester, D. Ramanan. Object detection with
 discriminatively trained part-based models. PAMI 2010.
+R. Girshick, J. Donahue, T. Darrell, J. Malik. Rich feature hierarchies for accurate object
+detection and semantic segmentation. CVPR 2014 (appendix C, bounding-box regression).
 """
 
 from __future__ import annotations
@@ -50,6 +59,9 @@ WINDOW_CELLS = 128
 SMALLER_COVERED = 0.6
 #: Windows above the threshold kept for the non-maximum suppression, best first.
 MAX_CANDIDATES = 400
+#: The box regression moves a box's centre by at most this fraction of its height, and scales
+#: it by at most e to this power.
+MAX_BOX_OFFSET = 0.5
 
 
 @dataclass(frozen=True)
@@ -76,6 +88,11 @@ class DetectParams:
     hard_images : at most so many exemplars' images (evenly spaced) are searched for hard
         negatives, which costs a detection each
     regularisation : L2 weight of the linear models
+    box_ridge : L2 weight of the box regression (over the window's block features, whose
+        blocks have unit norm); 0 learns none and returns the windows' own boxes
+    box_samples : windows per exemplar (and as many mirrored) the box regression learns from
+    box_spread : how far those windows are moved from the person, sd as a fraction of the
+        height for each axis of the centre (the size's log by 1.5 times as much)
     """
 
     threshold: float = 0.25
@@ -90,6 +107,9 @@ class DetectParams:
     jitter: int = 2
     hard_images: int = 60
     regularisation: float = 1e-3
+    box_ridge: float = 30.0
+    box_samples: int = 8
+    box_spread: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -118,12 +138,16 @@ class WindowModel:
     aspect : the person's width over height inside the window
     weights : (rows - 1, columns - 1, 4 * BINS) float32
     bias : float
+    box_weights : (D + 1, 4) float32 or None, the box regression (:func:`regressed_box`):
+        the window's flattened blocks (D of them) and a 1 to the person's box offset; None
+        keeps the window's box
     """
 
     cells: tuple[int, int]
     aspect: float
     weights: np.ndarray
     bias: float
+    box_weights: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,12 +170,19 @@ class PersonDetector:
         list of Detection
         """
         t = self.params.threshold if threshold is None else float(threshold)
-        found = scan(image, self.models, self.params, t)
-        return non_maximum_suppression(found, self.params.overlap)
+        found = non_maximum_suppression(
+            scan(image, self.models, self.params, t), self.params.overlap
+        )
+        refined = [
+            dataclasses.replace(d, box=regressed_box(image, d.box, self.models[d.component]))
+            for d in found
+        ]
+        # Two windows on one person may be moved onto the same box.
+        return non_maximum_suppression(refined, self.params.overlap)
 
 
 #: Version of :func:`detector_bytes`' layout; a stored detector of another is learnt again.
-DETECTOR_FORMAT = 1
+DETECTOR_FORMAT = 2
 
 
 def detector_bytes(detector: PersonDetector) -> bytes:
@@ -164,6 +195,8 @@ def detector_bytes(detector: PersonDetector) -> bytes:
     for k, m in enumerate(detector.models):
         arrays[f"weights{k}"] = np.asarray(m.weights, np.float32)
         arrays[f"shape{k}"] = np.array([m.cells[0], m.cells[1], m.aspect, m.bias], np.float64)
+        if m.box_weights is not None:
+            arrays[f"box{k}"] = np.asarray(m.box_weights, np.float32)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
@@ -184,7 +217,12 @@ def detector_from_bytes(data: bytes) -> PersonDetector | None:
                 weights = np.asarray(f[f"weights{k}"], np.float32)
                 if weights.shape != (int(rows) - 1, int(cols) - 1, 4 * BINS):
                     return None
-                models.append(WindowModel((int(cols), int(rows)), aspect, weights, bias))
+                box = None
+                if f"box{k}" in f.files:
+                    box = np.asarray(f[f"box{k}"], np.float32)
+                    if box.shape != (weights.size + 1, 4):
+                        return None
+                models.append(WindowModel((int(cols), int(rows)), aspect, weights, bias, box))
                 k += 1
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile):
         return None
@@ -312,6 +350,43 @@ def window_aspect_of(cells: tuple[int, int], margin: float = WINDOW_MARGIN) -> f
     """The person's aspect in a window of ``cells`` (columns, rows)."""
     cw, ch = cells
     return (cw / ch) * (1 + 2 * margin) - 2 * margin
+
+
+def box_offset(box, person) -> np.ndarray:
+    """(4,) where ``box`` lies from a window's ``person`` box: its centre's offset in x and
+    y over the person's height, and the logs of its height's and width's ratios."""
+    bx, by, bw, bh = box
+    px, py, pw, ph = person
+    return np.array(
+        [
+            (bx + bw / 2 - px - pw / 2) / ph,
+            (by + bh / 2 - py - ph / 2) / ph,
+            np.log(bh / ph),
+            np.log(bw / pw),
+        ]
+    )
+
+
+def offset_box(person, offset) -> tuple[float, float, float, float]:
+    """The box :func:`box_offset` describes (its inverse)."""
+    px, py, pw, ph = person
+    cx = px + pw / 2 + offset[0] * ph
+    cy = py + ph / 2 + offset[1] * ph
+    h, w = ph * np.exp(offset[2]), pw * np.exp(offset[3])
+    return (float(cx - w / 2), float(cy - h / 2), float(w), float(h))
+
+
+def regressed_box(image: np.ndarray, box, model: WindowModel) -> tuple[float, float, float, float]:
+    """A detection's box moved by the model's box regression, read from the HOG blocks of the
+    window the model places around it (the box unchanged without one)."""
+    if model.box_weights is None:
+        return tuple(float(v) for v in box)
+    window = person_window(box, model.aspect)
+    feats = window_features(image, window, model.cells).ravel()
+    w = model.box_weights
+    # A window far from anything the regression learnt on must not be thrown across the photo.
+    offset = np.clip(feats @ w[:-1] + w[-1], -MAX_BOX_OFFSET, MAX_BOX_OFFSET)
+    return offset_box(window_person(window, model.aspect), offset)
 
 
 # -- scanning --------------------------------------------------------------------------------
@@ -497,8 +572,41 @@ def train_detector(
         if hard:
             neg += [window_features(images[i], win, cells) for i, win in hard]
             model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
-        models.append(_calibrated(model, images, boxes, params))
+        model = _calibrated(model, images, boxes, params)
+        if params.box_ridge > 0:
+            model = dataclasses.replace(
+                model, box_weights=_box_regression(images, boxes, model, params, gen)
+            )
+        models.append(model)
     return PersonDetector(tuple(models), params)
+
+
+def _box_regression(images, boxes, model: WindowModel, params: DetectParams, gen) -> np.ndarray:
+    """(D + 1, 4) float32: the ridge regression from a window's blocks to where the person's
+    box lies from the window's own (:func:`box_offset`), learnt on every exemplar's box moved
+    and scaled at random (``params.box_spread``) and on their mirror images, the intercept
+    not penalised."""
+    feats, targets = [], []
+    flip = np.array([-1.0, 1.0, 1.0, 1.0])  # the mirror image moves the other way in x
+    for img, box in zip(images, boxes, strict=True):
+        x, y, w, h = box
+        for _ in range(params.box_samples):
+            s = float(np.exp(gen.normal(0.0, 1.5 * params.box_spread)))
+            dx, dy = gen.normal(0.0, params.box_spread, 2) * h
+            cx, cy = x + w / 2 + dx, y + h / 2 + dy
+            window = person_window((cx - s * w / 2, cy - s * h / 2, s * w, s * h), model.aspect)
+            target = box_offset(box, window_person(window, model.aspect))
+            f = window_features(img, window, model.cells)
+            feats += [f.ravel(), _mirrored(f).ravel()]
+            targets += [target, target * flip]
+    x = np.asarray(feats, np.float64)
+    t = np.asarray(targets)
+    mean_x, mean_t = x.mean(axis=0), t.mean(axis=0)
+    xc = x - mean_x
+    gram = xc.T @ xc
+    gram[np.diag_indices_from(gram)] += params.box_ridge
+    coef = np.linalg.solve(gram, xc.T @ (t - mean_t))
+    return np.vstack([coef, mean_t - mean_x @ coef]).astype(np.float32)
 
 
 def _calibrated(model: WindowModel, images, boxes, params: DetectParams) -> WindowModel:
