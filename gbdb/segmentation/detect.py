@@ -574,8 +574,11 @@ def train_detector(
             model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
         model = _calibrated(model, images, boxes, params)
         if params.box_ridge > 0:
+            # Its own draw, so the window models do not depend on whether a regression is
+            # learnt (the next shape's jittered positives come from ``gen``).
+            moves = np.random.default_rng([rng, len(models)])
             model = dataclasses.replace(
-                model, box_weights=_box_regression(images, boxes, model, params, gen)
+                model, box_weights=_box_regression(images, boxes, model, params, moves)
             )
         models.append(model)
     return PersonDetector(tuple(models), params)
