@@ -592,12 +592,11 @@ def _box_regression(images, boxes, model: WindowModel, params: DetectParams, gen
     feats, targets = [], []
     flip = np.array([-1.0, 1.0, 1.0, 1.0])  # the mirror image moves the other way in x
     for img, box in zip(images, boxes, strict=True):
-        x, y, w, h = box
         for _ in range(params.box_samples):
-            s = float(np.exp(gen.normal(0.0, 1.5 * params.box_spread)))
-            dx, dy = gen.normal(0.0, params.box_spread, 2) * h
-            cx, cy = x + w / 2 + dx, y + h / 2 + dy
-            window = person_window((cx - s * w / 2, cy - s * h / 2, s * w, s * h), model.aspect)
+            log_scale = gen.normal(0.0, 1.5 * params.box_spread)
+            dx, dy = gen.normal(0.0, params.box_spread, 2)
+            moved = offset_box(box, (dx, dy, log_scale, log_scale))
+            window = person_window(moved, model.aspect)
             target = box_offset(box, window_person(window, model.aspect))
             f = window_features(img, window, model.cells)
             feats += [f.ravel(), _mirrored(f).ravel()]
