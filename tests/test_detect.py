@@ -84,6 +84,19 @@ def test_non_maximum_suppression_keeps_the_best_of_overlapping_boxes():
     assert box_iou(a.box, a.box) == pytest.approx(1.0)
 
 
+def test_a_whole_person_takes_the_place_of_a_better_scoring_part():
+    legs = Detection((10.0, 100.0, 30.0, 100.0), 1.4, 0)
+    whole = Detection((0.0, 0.0, 50.0, 200.0), 0.9, 1)  # holds the legs, scores below them
+    shifted = Detection((2.0, 4.0, 50.0, 200.0), 0.8, 1)  # the same person again
+    beside = Detection((100.0, 0.0, 50.0, 200.0), 1.0, 0)
+    kept = non_maximum_suppression([legs, shifted, beside, whole], overlap=0.4)
+    # The whole person stands in the legs' place with their score; the rest as before.
+    assert kept == [Detection(whole.box, 1.4, 1), beside]
+    # A box that holds two detections is neither of them: both stay.
+    both = Detection((0.0, 0.0, 150.0, 200.0), 0.5, 0)
+    assert non_maximum_suppression([legs, beside, both], overlap=0.4) == [legs, beside]
+
+
 def test_learning_needs_exemplars():
     img = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(InputError, match="at least two"):

@@ -496,16 +496,31 @@ def box_iou(a, b) -> float:
 def non_maximum_suppression(found: list[Detection], overlap: float) -> list[Detection]:
     """The detections, best first, without any that overlaps a better one by more than
     ``overlap`` (IoU), or whose overlap with it covers most of the smaller of the two (a
-    person's legs, or a window half on the person, are not another person)."""
+    person's legs, or a window half on the person, are not another person).
+
+    A worse detection that holds a better one as its part (the better box lies mostly inside
+    it and overlaps it by at most ``overlap``) takes that one's place, with its score: a
+    walker's legs or head and shoulders often score above the whole walker's window, and the
+    person is the answer, not the part.
+    """
     kept: list[Detection] = []
     for d in sorted(found, key=lambda d: -d.score):
-        if all(
-            box_iou(d.box, k.box) <= overlap
-            and max(_inside(d.box, k.box), _inside(k.box, d.box)) < SMALLER_COVERED
-            for k in kept
-        ):
+        clashes = [i for i, k in enumerate(kept) if _clash(d.box, k.box, overlap)]
+        if not clashes:
             kept.append(d)
+        elif len(clashes) == 1 and _holds_part(d.box, kept[clashes[0]].box, overlap):
+            kept[clashes[0]] = dataclasses.replace(d, score=kept[clashes[0]].score)
     return kept
+
+
+def _clash(a, b, overlap: float) -> bool:
+    """Whether two boxes stand for one person (non-maximum suppression's test)."""
+    return box_iou(a, b) > overlap or max(_inside(a, b), _inside(b, a)) >= SMALLER_COVERED
+
+
+def _holds_part(whole, part, overlap: float) -> bool:
+    """Whether box ``part`` is mostly inside box ``whole`` and much smaller than it."""
+    return box_iou(whole, part) <= overlap and _inside(part, whole) >= SMALLER_COVERED
 
 
 def _inside(a, b) -> float:
