@@ -84,6 +84,16 @@ def evaluate_command(
             show_default=False,
         ),
     ] = None,
+    detector_folds: Annotated[
+        int | None,
+        typer.Option(
+            "--detector-folds",
+            metavar="N",
+            help="With --foreground detect: deal the sequences into N folds; each query's "
+            "detector learns from the other folds (one detector a fold, not a sequence: for "
+            "data sets whose every photo is its own sequence).",
+        ),
+    ] = None,
     no_mirror: NoMirrorOption = False,
     refine: RefineOption = None,
     scheduler: SchedulerOption = None,
@@ -116,6 +126,8 @@ def evaluate_command(
         raise typer.BadParameter("must be at least 1", param_hint="--draws")
     if max_queries is not None and max_queries < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--max-queries")
+    if detector_folds is not None and detector_folds < 2:
+        raise typer.BadParameter("must be at least 2", param_hint="--detector-folds")
     params = match_settings(
         "eval", top_k=top_k, all_exemplars=all_exemplars, no_mirror=no_mirror, refine=refine
     )
@@ -131,6 +143,7 @@ def evaluate_command(
         foreground=foreground,
         workers=workers,
         max_queries=max_queries,
+        detector_folds=detector_folds,
     )
     library = open_library(db)
     labelled = chosen_exemplars(library, template=template, labelled=True)

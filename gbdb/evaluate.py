@@ -64,6 +64,11 @@ class EvalConfig:
     query_ids : only these exemplars are queries
     exemplar_sequences : sequence names (or ranges) whose exemplars alone are matched against
         (None: every labelled exemplar), as for a learning curve over growing libraries
+    detector_folds : photo alone: the sequences are dealt in turn (sorted) into this many folds
+        and each query's person detector learns from the candidates of the other folds (None:
+        from every candidate outside the query's sequence). One detector a fold instead of one
+        a sequence, for data sets whose every photo is its own sequence (LSP, PARSE), where a
+        detector a query would cost minutes a query.
     """
 
     per_sequence: int = 8
@@ -78,6 +83,7 @@ class EvalConfig:
     max_queries: int | None = None
     query_ids: list[int] | None = None
     exemplar_sequences: list[str] | None = None
+    detector_folds: int | None = None
 
     def __post_init__(self) -> None:
         if self.foreground not in FOREGROUNDS:
@@ -86,6 +92,8 @@ class EvalConfig:
             )
         if self.workers < 1:
             raise InputError(f"workers must be at least 1, got {self.workers}")
+        if self.detector_folds is not None and self.detector_folds < 2:
+            raise InputError(f"detector folds must be at least 2, got {self.detector_folds}")
 
 
 @dataclass
@@ -371,6 +379,30 @@ def seq_key(info) -> str:
     return info.sequence if info.sequence is not None else f"image:{info.id}"
 
 
+def detector_exemplars(query, candidates, infos, folds: int | None):
+    """Which candidates a query's person detector learns from, and the key it is kept under.
+
+    Parameters
+    ----------
+    query : ExemplarInfo of the query
+    candidates : ExemplarInfo the query may be matched against
+    infos : every labelled exemplar of the template, whose sorted sequences are dealt into the
+        folds (so a fold does not depend on the candidates)
+    folds : None: every candidate outside the query's sequence; else those outside its fold
+
+    Returns
+    -------
+    key : hashable, the same for every query whose detector is the same
+    ids : list of int, the exemplars it learns from
+    """
+    key = seq_key(query)
+    if folds is None:
+        return key, [c.id for c in candidates if seq_key(c) != key]
+    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
+    fold = order[key]
+    return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
+
+
 def detected_person(detector, image: np.ndarray, box):
     """The detection that stands for the labelled person in ``box``: the best-scoring one that
     overlaps it at IoU >= ``FOUND_IOU``, else the best-scoring one of all (a person the detector
@@ -525,9 +557,8 @@ def evaluate_query(
             if detected:
                 # Photo alone: the detector learnt from the query's candidate exemplars outside
                 # its sequence (the library as restricted, never beyond) finds the box.
-                key = seq_key(q)
+                key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
                 if key not in detectors:
-                    others = [c.id for c in candidates if seq_key(c) != key]
                     detectors[key] = person_detector(library, others)
                 det = detected_person(detectors[key], image, box)
                 detection_iou = box_iou(det.box, box)

@@ -228,6 +228,26 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
     assert boxed.outcomes[0].detection_score is None
 
 
+def test_detector_folds_never_learn_from_the_querys_own_fold():
+    from types import SimpleNamespace
+
+    from gbdb.evaluate import EvalConfig, detector_exemplars
+
+    infos = [SimpleNamespace(id=i, sequence=f"s{i // 2}") for i in range(8)]  # s0..s3, two each
+    key, ids = detector_exemplars(infos[0], infos, infos, None)
+    assert key == "s0" and ids == [2, 3, 4, 5, 6, 7]
+    # Two folds: s0 and s2 in one, s1 and s3 in the other; every query of a fold shares one.
+    key, ids = detector_exemplars(infos[0], infos, infos, 2)
+    assert ids == [2, 3, 6, 7]
+    assert detector_exemplars(infos[5], infos, infos, 2) == (key, ids)
+    other, ids1 = detector_exemplars(infos[2], infos, infos, 2)
+    assert other != key and ids1 == [0, 1, 4, 5]
+    # A restricted library narrows the exemplars, not the folds.
+    assert detector_exemplars(infos[0], infos[:4], infos, 2)[1] == [2, 3]
+    with pytest.raises(InputError, match="folds"):
+        EvalConfig(foreground="detect", detector_folds=1)
+
+
 def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(
     walker_library, walker_detector, monkeypatch
 ):
