@@ -361,6 +361,10 @@ class ConsensusParams(_Checked):
     appearance_k: int = 10
     #: ... and voting together this multiple of the matches' total vote (0: not at all).
     appearance_weight: float = 1.0
+    #: A box query's members (matches and appearance neighbours) are also weighed by how well
+    #: their limbs lie along the photo's edges (gbdb.matching.limb_edges): a member whose
+    #: support is this much below the best one's votes e times less (0: not at all).
+    edge_scale: float = 0.2
 
     _RANGES = {
         "k": (1, None, True),
@@ -368,6 +372,7 @@ class ConsensusParams(_Checked):
         "spread_scale": (0.0, None, False),
         "appearance_k": (1, None, True),
         "appearance_weight": (0.0, None, True),
+        "edge_scale": (0.0, None, True),
     }
 
 

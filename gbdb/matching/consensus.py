@@ -31,6 +31,7 @@ beside the matches, never as the best.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,6 +157,7 @@ def combine(
     decay: float = 1.0,
     spread_scale: float = ConsensusParams.spread_scale,
     extra: tuple[list[tuple[int, bool]], np.ndarray, float] | None = None,
+    votes: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> PoseEstimate | None:
     """The per-joint weighted geometric median of the first ``k`` successful results (best first).
 
@@ -170,6 +172,9 @@ def combine(
         factor is one half
     extra : (members, joints, weight): more members, their (K, J, 2) joints, and their total
         vote as a multiple of the results' total (shared equally among them)
+    votes : given the (M, J, 2) joints of all members (best first, then the extra ones), a
+        (M,) factor on each member's vote (``gbdb.matching.limb_edges``: how well its limbs
+        lie along the photo's edges)
 
     Returns
     -------
@@ -190,11 +195,13 @@ def combine(
         weights = np.concatenate([weights, np.full(len(more), each)])
         members += [(int(e), bool(m)) for e, m in more]
         sources += ["appearance"] * len(more)
+    raw = np.stack([best.joints] + others)
+    if votes is not None:
+        weights = weights * np.asarray(votes(raw), np.float64)
     if skeleton.true_sides:
         # Sides the exemplars' labels mean: the members' own vote, joint by joint, says which
         # side is which better than the best match alone (on the LSP tuning half the strict
         # error was 18.6 px against 19.1), and each member is then turned to agree with it.
-        raw = np.stack([best.joints] + others)
         reference = _medians(raw, weights)[0]
         stack = np.stack([align_sides(reference, j, skeleton) for j in raw])
     else:

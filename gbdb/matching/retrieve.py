@@ -19,6 +19,13 @@ import numpy as np
 from gbdb.features.distance import unit_costs, unit_rows
 from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
+from gbdb.matching.limb_edges import (
+    MIN_LIMBS,
+    edge_map,
+    edge_votes,
+    limb_bones,
+    limb_support,
+)
 from gbdb.matching.match import Exemplar, MatchResult, Query, match_exemplar
 from gbdb.params import Params
 from gbdb.silhouette import coarse_shape
@@ -307,6 +314,23 @@ def match_items(
     return out
 
 
+def edge_votes_for(query: Query, skeleton, scale: float):
+    """The consensus' vote factors from the photo's edges (``gbdb.matching.limb_edges``), for
+    a box query; None for any other (a given silhouette already says where the limbs are)."""
+    if query.foreground != "box" or scale <= 0:
+        return None
+    bones, half_widths = limb_bones(skeleton)
+    if len(bones) < MIN_LIMBS:
+        return None
+    edges = edge_map(query.image, query.bbox)
+
+    def votes(joints: np.ndarray) -> np.ndarray:
+        support = limb_support(edges, joints, bones, half_widths, query.height)
+        return edge_votes(support, scale)
+
+    return votes
+
+
 def rank_results(
     query: Query,
     results: list[MatchResult],
@@ -342,6 +366,7 @@ def rank_results(
             decay=cp.decay,
             spread_scale=cp.spread_scale,
             extra=None if extra is None else (extra[0], extra[1], cp.appearance_weight),
+            votes=edge_votes_for(query, skeleton, cp.edge_scale),
         )
         if estimate is not None and query.foreground == "mask":
             # Only a given silhouette bounds the joints: an estimated one (GrabCut, background
