@@ -55,6 +55,8 @@ class PoseEstimate:
     members : (exemplar id, mirrored) of the matches combined, best first, then the extra
         members
     weights : (len(members),) float, their votes
+    edge_votes : (len(members),) float, the factors the photo's edges put on those votes
+        (``gbdb.matching.limb_edges``; all 1 where the query takes none)
     sources : (len(members),) "match" for a full match, "appearance" for an extra member
     moved_inside : (J,) bool, joints moved into the query's silhouette (``keep_inside``)
     """
@@ -66,6 +68,7 @@ class PoseEstimate:
     weights: np.ndarray
     moved_inside: np.ndarray
     sources: list[str]
+    edge_votes: np.ndarray | None = None
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -196,8 +199,8 @@ def combine(
         members += [(int(e), bool(m)) for e, m in more]
         sources += ["appearance"] * len(more)
     raw = np.stack([best.joints] + others)
-    if votes is not None:
-        weights = weights * np.asarray(votes(raw), np.float64)
+    factors = np.ones(len(raw)) if votes is None else np.asarray(votes(raw), np.float64)
+    weights = weights * factors
     if skeleton.true_sides:
         # Sides the exemplars' labels mean: the members' own vote, joint by joint, says which
         # side is which better than the best match alone (on the LSP tuning half the strict
@@ -221,6 +224,7 @@ def combine(
         weights=weights,
         moved_inside=np.zeros(n_joints, bool),
         sources=sources,
+        edge_votes=factors,
     )
 
 

@@ -150,15 +150,21 @@ def test_a_box_query_lists_its_appearance_members(capsys, demo_db):
     # The matches first, then the exemplars whose boxes look most like the query's.
     assert by[0] == "match" and "appearance" in by
     assert by == sorted(by, key=lambda b: b != "match")
-    share = sum(m["weight"] for m in members if m["by"] == "appearance")
-    total = sum(m["weight"] for m in members if m["by"] == "match")
-    assert share == pytest.approx(total, rel=0.02)  # ConsensusParams.appearance_weight = 1
+    # Before the photo's edges weigh them, the two kinds vote alike (appearance_weight = 1);
+    # the edges' factor is at most 1, and 1 for the member they support best.
+    votes = [m["edge_vote"] for m in members]
+    assert max(votes) == pytest.approx(1.0) and all(0.0 < v <= 1.0 for v in votes)
+    share = sum(m["weight"] / m["edge_vote"] for m in members if m["by"] == "appearance")
+    total = sum(m["weight"] / m["edge_vote"] for m in members if m["by"] == "match")
+    assert share == pytest.approx(total, rel=0.02)
     # A given silhouette needs no such help.
     code, out, err = run(
         capsys, "match", root / "q.png", "--mask", root / "q-mask.png", "--db", root / "db",
         "--json", *FAST,
     )  # fmt: skip
-    assert {m["by"] for m in json.loads(out)["best"]["consensus_of"]} == {"match"}
+    given = json.loads(out)["best"]["consensus_of"]
+    assert {m["by"] for m in given} == {"match"}
+    assert {m["edge_vote"] for m in given} == {1.0}
 
 
 def test_batch_of_images_writes_coco_results(capsys, demo_db, tmp_path):
