@@ -76,13 +76,10 @@ def best_dict(run: MatchRun) -> dict:
     out = result_dict(best, run.skeleton)
     out["exemplar_joints"] = out.pop("joints")
     out["joints"] = joints_dict(run.skeleton, estimate.joints, estimate.confidence)
-    edge_votes = estimate.edge_votes
-    if edge_votes is None:
-        edge_votes = np.ones(len(estimate.members))
     out["consensus_of"] = [
         {"exemplar": e, "mirrored": m, "weight": _num(w), "by": by, "edge_vote": _num(v)}
         for (e, m), w, by, v in zip(
-            estimate.members, estimate.weights, estimate.sources, edge_votes, strict=True
+            estimate.members, estimate.weights, estimate.sources, estimate.edge_votes, strict=True
         )
     ]
     out["moved_inside"] = [

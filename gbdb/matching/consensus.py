@@ -68,7 +68,7 @@ class PoseEstimate:
     weights: np.ndarray
     moved_inside: np.ndarray
     sources: list[str]
-    edge_votes: np.ndarray | None = None
+    edge_votes: np.ndarray
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:

@@ -70,14 +70,15 @@ def edge_map(image: np.ndarray, box: tuple[float, float, float, float] | None) -
     grey = cv2.GaussianBlur(grey, (0, 0), SMOOTHING)
     gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
-    magnitude = np.hypot(gx, gy)
+    rows, cols = slice(None), slice(None)
     if box is not None:
-        h, w = magnitude.shape
+        h, w = grey.shape
         x0, y0 = int(max(box[0], 0)), int(max(box[1], 0))
         x1, y1 = int(min(box[0] + box[2], w)), int(min(box[1] + box[3], h))
         if x1 > x0 and y1 > y0:
-            magnitude = magnitude[y0:y1, x0:x1]
-    norm = float(magnitude.mean()) + 1e-6
+            rows, cols = slice(y0, y1), slice(x0, x1)
+    # Only the box's magnitudes are needed, not the whole photo's.
+    norm = float(np.hypot(gx[rows, cols], gy[rows, cols]).mean()) + 1e-6
     return EdgeMap(gx / norm, gy / norm)
 
 
