@@ -403,10 +403,11 @@ def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain
 
     try:
         people = job.people(image, str(image_path), progress=True)
-    except NoPersonError:
+    except NoPersonError as exc:
         if as_json:
             size = (image.shape[1], image.shape[0])
-            typer.echo(json.dumps(no_person_document(str(image_path), size, job.skeleton.name)))
+            doc = no_person_document(str(image_path), size, job.skeleton.name, exc.proposed)
+            typer.echo(json.dumps(doc))
         raise
     doc = people_document(people, top_n=runners_up)
     first = people.people[0]

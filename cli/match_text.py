@@ -68,6 +68,14 @@ def format_match(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def _scores(person: dict) -> str:
+    """A detected person's detection score and, where the document has it, person score."""
+    text = f"detection score {person['score']:.2f}"
+    if person.get("person_score") is not None:
+        text += f", person score {person['person_score']:.2f}"
+    return text
+
+
 def format_people(doc: dict) -> str:
     """The text report of a photo whose people the detector found.
 
@@ -76,18 +84,20 @@ def format_people(doc: dict) -> str:
     """
     people = doc["people"]
     first = people[0]
-    found = doc.get("people_found", len(people))
+    proposed = doc.get("boxes_proposed", len(people))
     box = ", ".join(f"{v:.0f}" for v in first["box"])
     head = format_match(doc)
-    more = f" of {found} found" if found > len(people) else ""
     if len(people) == 1:
-        note = f"person found: box {box} (x, y, w, h), detection score {first['score']:.2f}"
+        note = f"person found: box {box} (x, y, w, h), {_scores(first)}"
         return head.replace("\nexemplars:", f"\n{note}\nexemplars:", 1)
     box_1 = box
-    lines = [f"{len(people)} people posed{more}, best detection first", head]
+    lines = [
+        f"{len(people)} people posed ({proposed} boxes proposed), best detection first",
+        head,
+    ]
     for k, p in enumerate(people[1:], start=2):
         box = ", ".join(f"{v:.0f}" for v in p["box"])
-        lines.append(f"person {k}: box {box}, detection score {p['score']:.2f}")
+        lines.append(f"person {k}: box {box}, {_scores(p)}")
         if p["joints"] is None:
             lines.append("  no exemplar could be matched")
             continue

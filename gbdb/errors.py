@@ -30,4 +30,12 @@ class ParameterMismatchError(GbdbError):
 
 
 class NoPersonError(GbdbError):
-    """The person detector found nobody in a photo that came with no mask, plate or box."""
+    """The person detector found nobody in a photo that came with no mask, plate or box.
+
+    ``proposed`` is how many boxes the detector proposed, each posed and none confirmed as a
+    person by its match.
+    """
+
+    def __init__(self, message: str, proposed: int = 0) -> None:
+        super().__init__(message)
+        self.proposed = int(proposed)

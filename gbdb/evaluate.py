@@ -26,7 +26,7 @@ from gbdb.errors import InputError
 from gbdb.joints import joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, prepare_query, settings_for
-from gbdb.pipeline.people import person_detector
+from gbdb.pipeline.people import MAX_PEOPLE, person_detector, person_score
 from gbdb.segmentation.detect import box_iou
 from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect
 from gbdb.sequences import expand_sequences
@@ -118,6 +118,10 @@ class QueryOutcome:
     detection_iou: float | None = None
     #: photo alone: that detection's score (None for other foregrounds)
     detection_score: float | None = None
+    #: photo alone: that detection's person score (``gbdb.pipeline.people.person_score``),
+    #: and whether it passed, so that the photo reports a person
+    person_score: float | None = None
+    confirmed: bool | None = None
 
     @property
     def errors_as_labelled(self) -> np.ndarray:
@@ -139,12 +143,13 @@ class EvalReport:
     refinement: str = "chains"
 
     def found(self) -> tuple[int, int] | None:
-        """Photo alone: how many queries' labelled person a detection overlapped at IoU 0.5
-        or more (the person found), of how many; None for other foregrounds."""
-        ious = [o.detection_iou for o in self.outcomes if o.detection_iou is not None]
-        if not ious:
+        """Photo alone: how many queries' labelled person a confirmed detection overlapped at
+        IoU 0.5 or more (the person found), of how many; None for other foregrounds."""
+        photo_alone = [o for o in self.outcomes if o.detection_iou is not None]
+        if not photo_alone:
             return None
-        return sum(iou >= FOUND_IOU for iou in ious), len(ious)
+        found = sum(o.detection_iou >= FOUND_IOU and o.confirmed is not False for o in photo_alone)
+        return found, len(photo_alone)
 
     def confidence_spearman(self) -> tuple[float, int] | None:
         """Whether the joint confidences mean something: Spearman's rank correlation of each
@@ -278,6 +283,10 @@ class EvalReport:
                     "detection_score": None
                     if o.detection_score is None
                     else round(float(o.detection_score), 4),
+                    "person_score": None
+                    if o.person_score is None or not math.isfinite(o.person_score)
+                    else round(float(o.person_score), 4),
+                    "confirmed": o.confirmed,
                     "swapped": o.swapped,
                     "seconds": round(o.seconds, 3),
                     "reason": o.reason,
@@ -403,21 +412,27 @@ def detector_exemplars(query, candidates, infos, folds: int | None):
     return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
 
 
-def detected_person(detector, image: np.ndarray, box):
-    """The detection that stands for the labelled person in ``box``: the best-scoring one that
-    overlaps it at IoU >= ``FOUND_IOU``, else the best-scoring one of all (a person the detector
-    missed is scored by the pose it would have given, never dropped), else the best window below
-    the threshold (a photo with no detection at all still gets a pose to score)."""
-    found = detector.detect(image)
+def detection_order(detector, image: np.ndarray, box, threshold: float) -> list:
+    """The detections that may stand for the labelled person in ``box``, in the order they are
+    posed and verified: those overlapping it at IoU >= ``FOUND_IOU``, best first, then the
+    others, best first (a person the detector missed is scored by the pose the photo's top
+    confirmed detection gave, never dropped); with no detection at all, the best window below
+    the threshold, so the photo still gets a pose to score.
+
+    Raises
+    ------
+    InputError
+        The photo is too small for the detector's windows.
+    """
+    found = detector.detect(image, threshold)
     hits = [d for d in found if box_iou(d.box, box) >= FOUND_IOU]
-    if hits:
-        return hits[0]
-    if found:
-        return found[0]
+    order = hits + [d for d in found if box_iou(d.box, box) < FOUND_IOU]
+    if order:
+        return order
     anything = detector.detect(image, threshold=-np.inf)
     if not anything:
         raise InputError("the photo is too small for the person detector's windows")
-    return anything[0]
+    return anything[:1]
 
 
 def person_height(info, mask: np.ndarray) -> float:
@@ -547,35 +562,61 @@ def evaluate_query(
     truth = np.where((vis > 0)[:, None], truth, np.nan)
     height = person_height(q, mask)
     reason = ""
-    detection_iou = detection_score = None
+    detection_iou = detection_score = person = confirmed = None
     try:
         if cfg.foreground == "mask":
             query = prepare_query(image, mask=mask, params=params)
+            ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
         elif cfg.foreground in ("box", "detect"):
-            box = mask_bbox(mask) if not q.mask_estimated else q.bbox
-            detected = cfg.foreground == "detect"
-            if detected:
-                # Photo alone: the detector learnt from the query's candidate exemplars outside
-                # its sequence (the library as restricted, never beyond) finds the box.
-                key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
-                if key not in detectors:
-                    detectors[key] = person_detector(library, others)
-                det = detected_person(detectors[key], image, box)
-                detection_iou = box_iou(det.box, box)
-                detection_score = float(det.score)
-                box = det.box
             # The shape prior comes from this query's exemplars only, never itself.
             for e in ex_ids:
                 if e not in normalised:
                     normalised[e] = normalised_with_aspect(library.load_mask(byid[e]))
             prior = ShapePrior.from_normalised(normalised[e] for e in ex_ids)
-            box = drawn_box(box, params.segmentation.box_margin)
-            query = prepare_query(
-                image, bbox=box, params=params, prior=prior, box_detected=detected
-            )
+
+            def ranked(box, detected: bool):
+                query = prepare_query(
+                    image,
+                    bbox=drawn_box(box, params.segmentation.box_margin),
+                    params=params,
+                    prior=prior,
+                    box_detected=detected,
+                )
+                return matcher.rank(query, ex_ids, skel, seed=cfg.seed)
+
+            box = mask_bbox(mask) if not q.mask_estimated else q.bbox
+            if cfg.foreground == "detect":
+                # Photo alone: the detector learnt from the query's candidate exemplars outside
+                # its sequence (the library as restricted, never beyond) proposes boxes, and
+                # each posed box is a person when its person score passes (as gbdb match does:
+                # gbdb.pipeline.people). The first confirmed one, hits on the labelled person
+                # first, is scored; with none confirmed, the best-scoring proposal posed.
+                key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
+                if key not in detectors:
+                    detectors[key] = person_detector(library, others)
+                order = detection_order(detectors[key], image, box, params.people.propose_threshold)
+                posed = []
+                for det in order[:MAX_PEOPLE]:
+                    try:
+                        r = ranked(det.box, True)
+                    except InputError:
+                        continue
+                    score = person_score(det, r, params.people)
+                    posed.append((det, r, score > params.people.threshold, score))
+                    if posed[-1][2]:
+                        break
+                if not posed:
+                    raise InputError("no proposed box has edges to match")
+                # Nobody confirmed: the pose of the best-scoring proposal, as a miss.
+                chosen = posed[-1] if posed[-1][2] else max(posed, key=lambda p: p[0].score)
+                det, ranking, confirmed, person = chosen
+                detection_iou = box_iou(det.box, box)
+                detection_score = float(det.score)
+            else:
+                ranking = ranked(box, False)
         else:
             query = prepare_query(image, params=params)
-        ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
+            ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
         best, estimate = ranking.best, ranking.estimate
     except InputError as exc:
         best, reason = None, str(exc)
@@ -604,6 +645,8 @@ def evaluate_query(
         torso=torso_length(truth, skel),
         detection_iou=detection_iou,
         detection_score=detection_score,
+        person_score=person,
+        confirmed=confirmed,
     )
 
 

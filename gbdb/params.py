@@ -453,6 +453,32 @@ class SegmentationParams(_Checked):
 
 
 @dataclass(frozen=True)
+class PeopleParams(_Checked):
+    """Which of a photo's detections are people (gbdb.pipeline.people).
+
+    The detector proposes boxes; each is posed by the box path, and the box is a person when
+    its detection score less ``match_weight`` times its best match's score (lower is better)
+    passes ``threshold``. A window of background can look like a person to the detector's
+    linear model, but the library's people then fit it badly: the match verifies what the
+    detector proposes.
+    """
+
+    #: Detection score a box must pass to be proposed (the detector's scores are calibrated so
+    #: that 0 is passed by a wrong window in 5 % of its exemplars' photos).
+    propose_threshold: float = 0.25
+    #: Weight of the best match's score in the person score.
+    match_weight: float = 2.0
+    #: Person score a proposal must pass to be reported.
+    threshold: float = 0.0
+
+    _RANGES = {
+        "propose_threshold": (None, None, True),
+        "match_weight": (0.0, None, True),
+        "threshold": (None, None, True),
+    }
+
+
+@dataclass(frozen=True)
 class MatchParams(_Checked):
     """Matcher settings (sections 3.2-3.4), one group per stage; not part of the descriptor hash."""
 
@@ -474,6 +500,7 @@ class Params:
     sampling: SamplingParams = field(default_factory=SamplingParams)
     segmentation: SegmentationParams = field(default_factory=SegmentationParams)
     match: MatchParams = field(default_factory=MatchParams)
+    people: PeopleParams = field(default_factory=PeopleParams)
 
 
 def override(settings, **changes):

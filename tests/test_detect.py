@@ -212,8 +212,10 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
         # (a pose on the wrong spot is off by half the height and more).
         assert np.nanmean(o.errors) < 0.25 * o.height  # loose: six exemplars, no refinement
         assert 0.0 < o.detection_iou <= 1.0
-    # The report says how many were found (IoU >= 0.5); a box evaluation says nothing of it.
-    hits = sum(o.detection_iou >= 0.5 for o in report.outcomes)
+    # The report says how many were found (IoU >= 0.5 and confirmed by the match); a box
+    # evaluation says nothing of it.
+    hits = sum(o.detection_iou >= 0.5 and o.confirmed for o in report.outcomes)
+    assert hits >= 2
     assert report.found() == (hits, 3)
     assert report.to_dict()["found"] == {"found": hits, "of": 3}
     first = report.to_dict()["per_query"][0]
@@ -223,9 +225,48 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
     for o in report.outcomes:
         if o.detection_iou >= 0.5:
             assert o.detection_score > DetectParams().threshold
+        assert o.confirmed == (o.person_score > params.people.threshold)
+    assert first["person_score"] == round(report.outcomes[0].person_score, 4)
+    # A person score no proposal can pass: the same people posed, none found.
+    strict = override(params, people__threshold=1e9)
+    unconfirmed = evaluate(walker_library, cfg, strict)
+    assert unconfirmed.found() == (0, 3)
+    assert [o.confirmed for o in unconfirmed.outcomes] == [False] * 3
     boxed = evaluate(walker_library, dataclasses.replace(cfg, foreground="box"), params)
     assert boxed.found() is None and boxed.outcomes[0].detection_iou is None
     assert boxed.outcomes[0].detection_score is None
+
+
+def test_a_proposed_box_is_a_person_only_when_the_librarys_match_confirms_it(walker_library):
+    from gbdb.params import override
+    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline.people import estimate_people, person_score
+
+    lib = walker_library
+    base = override(settings_for("match"), match__refine__mode="none")
+    ids = [i.id for i in lib.list() if i.labelled]
+    skeleton = lib.skeleton(lib.list()[0].template)
+    photo, _ = two_walkers()
+    with Matcher(lib, base) as matcher:
+        run = estimate_people(matcher, photo, ids, skeleton)
+    for p in run.people:
+        # The person score: the detection's less the weighted score of the best match.
+        expected = p.detection.score - base.people.match_weight * p.run.best.score
+        assert p.score == pytest.approx(expected)
+        assert p.score == person_score(p.detection, p.run, base.people)
+        assert p.score > base.people.threshold
+    # Between the two people's scores: the better-fitted one stays, the other is dropped.
+    low, high = sorted(p.score for p in run.people)
+    middle = override(base, people__threshold=(low + high) / 2)
+    with Matcher(lib, middle) as matcher:
+        kept = estimate_people(matcher, photo, ids, skeleton)
+        assert [p.score for p in kept.people] == [high]
+        assert kept.detections == run.detections  # the same boxes proposed
+    # Above both: nobody, and the error says the boxes were proposed and not confirmed.
+    with Matcher(lib, override(base, people__threshold=high + 1)) as matcher:
+        with pytest.raises(NoPersonError, match="none fitted") as caught:
+            estimate_people(matcher, photo, ids, skeleton, name="two.png")
+    assert caught.value.proposed == run.detections
 
 
 def test_detector_folds_never_learn_from_the_querys_own_fold():

@@ -146,11 +146,13 @@ def match_query(matcher, skeleton, job: MatchJob, index: int, query, plate) -> d
                     max_people=job.max_people,
                     index_rows=job.index_rows(),
                 )
-            except NoPersonError:
+            except NoPersonError as exc:
                 record["skipped"] = "no person found"
                 if job.with_docs:
                     size = (image.shape[1], image.shape[0])
-                    record["doc"] = no_person_document(query.name, size, skeleton.name)
+                    record["doc"] = no_person_document(
+                        query.name, size, skeleton.name, exc.proposed
+                    )
                 return record
             record["entries"] = coco_people_results(people, query.image_id)
             if job.with_docs:

@@ -166,25 +166,28 @@ def coco_result(run: MatchRun, image_id, category_id: int = 1) -> dict | None:
     }
 
 
-def person_entry(run: MatchRun, detection=None) -> dict:
-    """One person of a photo: box, detection score, joints and confidences.
+def person_entry(run: MatchRun, detection=None, person_score: float | None = None) -> dict:
+    """One person of a photo: box, detection and person scores, joints and confidences.
 
     Parameters
     ----------
     run : MatchRun of the person's query
     detection : gbdb.segmentation.detect.Detection, or None when the foreground was given
+    person_score : the detection's person score (``gbdb.pipeline.people.person_score``), or
+        None when the foreground was given
 
     Returns
     -------
     dict: ``box`` (the person's own box, the detection's when one found them), ``score`` (the
-    detection's, null when given), ``foreground``, ``joints`` (as ``best.joints``, null when
-    nothing matched), ``mean_confidence``
+    detection's, null when given), ``person_score`` (null when given), ``foreground``,
+    ``joints`` (as ``best.joints``, null when nothing matched), ``mean_confidence``
     """
     estimate = run.estimate
     box = detection.box if detection is not None else run.query.bbox
     return {
         "box": None if box is None else [round(float(v), 1) for v in box],
         "score": None if detection is None else _num(detection.score, 4),
+        "person_score": None if person_score is None else _num(person_score, 4),
         "foreground": run.query.foreground,
         "joints": None
         if estimate is None
@@ -202,15 +205,18 @@ def people_document(people: PeopleRun, top_n: int = 5) -> dict:
     first = people.people[0]
     doc = match_document(first.run, top_n)
     doc["foreground"] = "detect"
-    doc["people"] = [person_entry(p.run, p.detection) for p in people.people]
-    doc["people_found"] = int(people.detections)
+    doc["people"] = [person_entry(p.run, p.detection, p.score) for p in people.people]
+    doc["people_found"] = len(people.people)
+    doc["boxes_proposed"] = int(people.detections)
     doc["timings_ms"].update({f"people_{k}": round(1000 * v, 1) for k, v in people.timings.items()})
     return doc
 
 
-def no_person_document(name: str, image_size: tuple[int, int], template: str) -> dict:
+def no_person_document(
+    name: str, image_size: tuple[int, int], template: str, proposed: int = 0
+) -> dict:
     """The result JSON of a photo in which the detector found nobody: ``people`` is empty and
-    ``best`` null."""
+    ``best`` null; ``proposed`` boxes were posed and none confirmed as a person."""
     return {
         "version": DOCUMENT_VERSION,
         "query": name,
@@ -221,12 +227,13 @@ def no_person_document(name: str, image_size: tuple[int, int], template: str) ->
         "best": None,
         "people": [],
         "people_found": 0,
+        "boxes_proposed": int(proposed),
     }
 
 
 def coco_people_results(people: PeopleRun, image_id, category_id: int = 1) -> list[dict]:
-    """One COCO keypoint result per person posed, each with its ``bbox`` and the detection's
-    ``detection_score`` beside the mean joint confidence ``score``."""
+    """One COCO keypoint result per person posed, each with its ``bbox``, the detection's
+    ``detection_score`` and ``person_score`` beside the mean joint confidence ``score``."""
     out = []
     for p in people.people:
         entry = coco_result(p.run, image_id, category_id)
@@ -234,5 +241,6 @@ def coco_people_results(people: PeopleRun, image_id, category_id: int = 1) -> li
             continue
         entry["bbox"] = [round(float(v), 1) for v in p.detection.box]
         entry["detection_score"] = round(float(p.detection.score), 4)
+        entry["person_score"] = round(float(p.score), 4)
         out.append(entry)
     return out

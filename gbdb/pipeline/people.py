@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gbdb.errors import InputError, NoPersonError
+from gbdb.params import PeopleParams
 from gbdb.pipeline.appearance import exemplar_boxes
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
 from gbdb.segmentation.detect import (
@@ -51,11 +52,14 @@ class PersonPose:
     detection : Detection, the box the detector found (the person's own box) and its score
     drawn_box : (x, y, w, h), that box enlarged as a user would draw it, handed to GrabCut
     run : MatchRun of the box query
+    score : the person score (:func:`person_score`): the detection's score less the weighted
+        score of its best match
     """
 
     detection: Detection
     drawn_box: tuple[float, float, float, float]
     run: MatchRun
+    score: float = float("nan")
 
 
 @dataclass
@@ -67,7 +71,8 @@ class PeopleRun:
     name : str, what the photo is called in reports
     image : (H, W, 3) uint8
     people : PersonPose each, best detection first; never empty
-    detections : int, people the detector found before ``max_people`` capped them
+    detections : int, boxes the detector proposed (each posed in turn until ``max_people`` of
+        them were confirmed as people)
     timings : seconds: ``detect`` (learning the detector excluded), ``train`` (0 when cached),
         ``poses``, ``total``
     """
@@ -126,24 +131,51 @@ def person_detector(
     return det
 
 
-def find_people(
-    image: np.ndarray,
-    detector: PersonDetector,
-    *,
-    max_people: int = MAX_PEOPLE,
-    threshold: float | None = None,
-) -> tuple[list[Detection], int]:
-    """The best ``max_people`` detections in a photo, and how many there were.
+def person_score(detection: Detection, run: MatchRun, params: PeopleParams) -> float:
+    """How surely a proposed box is a person: its detection score less
+    ``params.match_weight`` times its best match's score; -inf when nothing matched.
 
-    Raises
-    ------
-    InputError
-        ``max_people`` below 1.
+    The match's score (lower is better) says how well the library's people fit the box's
+    edges and silhouette, which the detector's linear window model cannot: a fence or a tree
+    trunk passes the detector but no exemplar deforms onto it cheaply.
     """
-    if max_people < 1:
-        raise InputError(f"max_people must be at least 1, got {max_people}")
-    found = detector.detect(image, threshold)
-    return found[:max_people], len(found)
+    best = run.best
+    if best is None or not np.isfinite(best.score):
+        return float("-inf")
+    return float(detection.score) - params.match_weight * float(best.score)
+
+
+def pose_detection(
+    matcher: Matcher,
+    image: np.ndarray,
+    detection: Detection,
+    exemplar_ids: list[int],
+    skeleton: Skeleton,
+    *,
+    name: str = "query",
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    index_rows: np.ndarray | None = None,
+) -> PersonPose | None:
+    """One proposed box posed through the box path and scored (:func:`person_score`); None
+    when the box has no edges to match (a blank wall is not a person)."""
+    box = drawn_box(detection.box, matcher.params.segmentation.box_margin)
+    try:
+        run = estimate_pose(
+            matcher,
+            image,
+            exemplar_ids,
+            skeleton,
+            name=name,
+            bbox=box,
+            seed=seed,
+            progress=progress,
+            index_rows=index_rows,
+            box_detected=True,
+        )
+    except InputError:
+        return None
+    return PersonPose(detection, box, run, person_score(detection, run, matcher.params.people))
 
 
 def estimate_people(
@@ -171,7 +203,9 @@ def estimate_people(
     name : what the photo is called in reports
     detector : PersonDetector, or None to learn (or reuse) the candidates'
     max_people : at most so many people are posed, best detections first
-    threshold : detection score to pass (None: the detector's default)
+    threshold : detection score a box must pass to be proposed (None:
+        ``PeopleParams.propose_threshold``); a proposal is a person when its person score
+        passes ``PeopleParams.threshold``
     seed : as in :func:`gbdb.pipeline.estimate_pose`
     progress : called with (done, total) over all the people's full matches
     index_rows : as in :meth:`Matcher.rank`
@@ -183,19 +217,20 @@ def estimate_people(
     Raises
     ------
     NoPersonError
-        Nobody was found: no pose is placed at random.
-    InputError
-        As :func:`gbdb.pipeline.estimate_pose`, for a person whose box has no edges.
+        Nobody was found, or no box proposed was confirmed by its match: no pose is placed
+        at random.
     """
     t0 = time.perf_counter()
     if detector is None:
         detector = person_detector(matcher.library, exemplar_ids)
     t1 = time.perf_counter()
-    found, n = find_people(image, detector, max_people=max_people, threshold=threshold)
+    people_params = matcher.params.people
+    if threshold is None:
+        threshold = people_params.propose_threshold
+    if max_people < 1:
+        raise InputError(f"max_people must be at least 1, got {max_people}")
+    found = detector.detect(image, threshold)
     t2 = time.perf_counter()
-    if not found:
-        raise NoPersonError(f"{name}: no person found")
-    margin = matcher.params.segmentation.box_margin
     people = []
     for k, det in enumerate(found):
         step = None
@@ -204,25 +239,35 @@ def estimate_people(
             def step(done: int, total: int, k: int = k) -> None:
                 progress(k * total + done, len(found) * total)
 
-        box = drawn_box(det.box, margin)
-        run = estimate_pose(
+        person = pose_detection(
             matcher,
             image,
+            det,
             exemplar_ids,
             skeleton,
             name=name,
-            bbox=box,
             seed=seed,
             progress=step,
             index_rows=index_rows,
-            box_detected=True,
         )
-        people.append(PersonPose(det, box, run))
+        if person is not None and person.score > people_params.threshold:
+            people.append(person)
+            if len(people) == max_people:
+                break
+    if not people:
+        what = (
+            "no person found"
+            if not found
+            else (
+                f"no person found ({len(found)} boxes proposed, none fitted by the library's people)"
+            )
+        )
+        raise NoPersonError(f"{name}: {what}", proposed=len(found))
     t3 = time.perf_counter()
     return PeopleRun(
         name=name,
         image=image,
         people=people,
-        detections=n,
+        detections=len(found),
         timings={"train": t1 - t0, "detect": t2 - t1, "poses": t3 - t2, "total": t3 - t0},
     )

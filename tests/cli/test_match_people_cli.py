@@ -36,9 +36,12 @@ def test_two_people_in_the_json_each_with_box_score_and_joints(capsys, photos):
     assert code == 0, err
     doc = json.loads(out)
     assert doc["version"] == 4 and doc["foreground"] == "detect"
-    assert len(doc["people"]) == 2 and doc["people_found"] >= 2
+    assert len(doc["people"]) == 2 and doc["people_found"] == 2
+    assert doc["boxes_proposed"] >= 2
     for person in doc["people"]:
         assert isinstance(person["score"], float)
+        # Confirmed by its match: the person score passed the threshold.
+        assert person["person_score"] > 0.0
         assert person["foreground"] == "box"
         assert set(person["joints"]) == set(doc["best"]["joints"])
         assert max(box_iou(person["box"], t) for t in truth) >= 0.5
@@ -93,7 +96,9 @@ def test_an_empty_photo_is_no_person_and_exit_1(capsys, photos):
     code, out, _ = run(
         capsys, "match", root / "empty.png", "--db", root / "db", "--json", *FAST
     )  # fmt: skip
-    assert code == 1 and json.loads(out)["people"] == []
+    doc = json.loads(out)
+    assert code == 1 and doc["people"] == [] and doc["people_found"] == 0
+    assert doc["boxes_proposed"] == 0  # the detector proposed nothing in this one
 
 
 def test_batch_results_one_per_person_and_none_for_an_empty_photo(capsys, photos, tmp_path):
