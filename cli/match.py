@@ -414,7 +414,10 @@ def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain
     if out is not None:
         draw.save_png(out, people_picture(people))
     if explain is not None and first.run.best is not None:
-        draw.save_png(explain, explain_picture(first.run, job.matcher, detection=first.detection))
+        picture = explain_picture(
+            first.run, job.matcher, detection=first.detection, person_score=first.score
+        )
+        draw.save_png(explain, picture)
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
         return

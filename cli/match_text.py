@@ -109,5 +109,5 @@ def format_people(doc: dict) -> str:
                 lines.append(
                     f"  {name:<{width}} {j['x']:>8.1f} {j['y']:>8.1f}  {j['confidence']:.2f}"
                 )
-    lines[1] = f"person 1: box {box_1}, detection score {first['score']:.2f}\n" + lines[1]
+    lines[1] = f"person 1: box {box_1}, {_scores(first)}\n" + lines[1]
     return "\n".join(lines)

@@ -192,11 +192,12 @@ def _legend(canvas: np.ndarray, person: bool = False) -> np.ndarray:
     return legend_strip(canvas, items + PERSON_LEGEND)
 
 
-#: Colours of a person's box (with its detection score) and of the silhouette actually used.
+#: Colours of a person's box (with its detection and person scores) and of the silhouette
+#: actually used.
 BOX_COLOUR = (255, 0, 180)
 OUTLINE_COLOUR = (0, 200, 230)
 PERSON_LEGEND = [
-    ("line", BOX_COLOUR, "person box (detection score)"),
+    ("line", BOX_COLOUR, "person box (detection / person score)"),
     ("line", OUTLINE_COLOUR, "silhouette used (search area)"),
 ]
 
@@ -254,7 +255,7 @@ def draw_person(
     canvas : (H', W', 3) uint8, the picture (the image enlarged ``scale`` times, placed at
         ``offset``)
     box : (x, y, w, h) in the image's pixels, or None
-    text : written at the box's top-left corner (the detection score)
+    text : written at the box's top-left corner (the detection and person scores)
     outline : (H, W) bool silhouette in the image's pixels, or None
     """
     ox, oy = offset

@@ -29,7 +29,8 @@ def estimate_joints(run: MatchRun) -> np.ndarray:
 
 
 def people_picture(people: PeopleRun, scale: int = 2) -> np.ndarray:
-    """The photo with everyone found: each person's box and detection score, the silhouette
+    """The photo with everyone found: each person's box with its detection and person scores,
+    the silhouette
     GrabCut made from it, and the estimated skeleton, with a legend below.
 
     Returns
@@ -40,7 +41,7 @@ def people_picture(people: PeopleRun, scale: int = 2) -> np.ndarray:
         {
             "joints": estimate_joints(p.run),
             "box": p.detection.box,
-            "text": f"{p.detection.score:.2f}",
+            "text": box_text(p.detection, p.score),
             "outline": p.run.query.mask if p.run.query.mask is not None else None,
         }
         for p in people.people
@@ -49,7 +50,18 @@ def people_picture(people: PeopleRun, scale: int = 2) -> np.ndarray:
     return draw.draw_people(people.image, drawn, skeleton, scale=scale)
 
 
-def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2, detection=None) -> np.ndarray:
+def box_text(detection, person_score: float | None = None) -> str:
+    """What is written on a detected person's box: the detection's score, then the person
+    score that confirmed it."""
+    text = f"{detection.score:.2f}"
+    if person_score is not None and np.isfinite(person_score):
+        text += f" / {person_score:.2f}"
+    return text
+
+
+def explain_picture(
+    run: MatchRun, matcher: Matcher, scale: int = 2, detection=None, person_score=None
+) -> np.ndarray:
     """The best match's exemplar beside the query, with its correspondences and the estimate;
     the query side also shows the silhouette used and, for a person the detector found, the
     box and its score.
@@ -60,6 +72,7 @@ def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2, detection=N
     matcher : the Matcher that ranked ``run`` (its library and exemplar loader)
     scale : enlargement of both images
     detection : gbdb.segmentation.detect.Detection that found the person, or None
+    person_score : float, the person score that confirmed it, or None
 
     Raises
     ------
@@ -92,6 +105,6 @@ def explain_picture(run: MatchRun, matcher: Matcher, scale: int = 2, detection=N
         ),
         scale=scale,
         query_box=None if detection is None else detection.box,
-        box_text=None if detection is None else f"{detection.score:.2f}",
+        box_text=None if detection is None else box_text(detection, person_score),
         query_outline=run.query.mask,
     )
