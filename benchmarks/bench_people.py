@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     detector = person_detector(library, ids)
     print(f"library: {len(ids)} exemplars; detector ready in {time.perf_counter() - t:.0f} s")
     pp = params.people
+    propose = detector.params.threshold if pp.propose_threshold is None else pp.propose_threshold
     proposed = reported = 0
     seconds = []
     files = empty_photos()
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
             seconds.append(time.perf_counter() - t)
     n = len(files)
     print(
-        f"empty photos: {n}; propose threshold {pp.propose_threshold}, person score "
+        f"empty photos: {n}; propose threshold {propose}, person score "
         f"detection - {pp.match_weight} x match score > {pp.threshold}"
     )
     print(f"  a box proposed (the detector alone): {proposed} ({proposed / n:.3f})")

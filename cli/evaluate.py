@@ -212,8 +212,8 @@ def format_report(report) -> str:
     if found is not None:
         lines.append(
             f"photo alone: the labelled person found (a detection at IoU >= {FOUND_IOU} with "
-            f"their box) "
-            f"in {found[0]} of {found[1]}; the others scored by the best detection's pose"
+            f"their box, confirmed by its match) in {found[0]} of {found[1]}; the others "
+            "scored by the first confirmed proposal's pose, or with none, the best one's"
         )
     rho = report.confidence_spearman()
     if rho is not None:

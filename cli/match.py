@@ -136,8 +136,9 @@ def match(
         typer.Option(
             "--max-people",
             metavar="N",
-            help="With no --mask, --background or --bbox the person detector finds the people "
-            "in the photo: pose at most this many, best detections first.",
+            help="With no --mask, --background or --bbox the person detector proposes the "
+            "people in the photo: pose at most this many, best detections first (those their "
+            "matches confirm are reported).",
         ),
     ] = 10,
     scheduler: SchedulerOption = None,
@@ -332,9 +333,10 @@ class _Job:
         return self._with_bar(estimate_pose, image, name, progress, **foreground)
 
     def people(self, image, name, progress: bool = False):
-        """Everyone the person detector finds in a photo, each posed from their box.
+        """Everyone in a photo: the person detector's best proposals, each posed from its box,
+        those their matches confirm.
 
-        Raises NoPersonError when it finds nobody."""
+        Raises NoPersonError when none is confirmed."""
         from gbdb.pipeline.people import estimate_people
 
         return self._with_bar(estimate_people, image, name, progress, max_people=self.max_people)

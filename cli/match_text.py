@@ -92,7 +92,7 @@ def format_people(doc: dict) -> str:
         return head.replace("\nexemplars:", f"\n{note}\nexemplars:", 1)
     box_1 = box
     lines = [
-        f"{len(people)} people posed ({proposed} boxes proposed), best detection first",
+        f"{len(people)} people confirmed of {proposed} boxes proposed, best detection first",
         head,
     ]
     for k, p in enumerate(people[1:], start=2):

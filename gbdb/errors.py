@@ -9,6 +9,10 @@ class InputError(GbdbError):
     """An input file or value is malformed: broken image, wrong-sized mask, unknown joint..."""
 
 
+class NoEdgesError(InputError):
+    """A query (a box, a silhouette, the whole image) holds no edges to match."""
+
+
 class NotFoundError(GbdbError):
     """A named thing (exemplar, file, template) does not exist."""
 
@@ -32,8 +36,8 @@ class ParameterMismatchError(GbdbError):
 class NoPersonError(GbdbError):
     """The person detector found nobody in a photo that came with no mask, plate or box.
 
-    ``proposed`` is how many boxes the detector proposed, each posed and none confirmed as a
-    person by its match.
+    ``proposed`` is how many boxes the detector proposed; the best of them were posed and
+    none was confirmed as a person by its match.
     """
 
     def __init__(self, message: str, proposed: int = 0) -> None:

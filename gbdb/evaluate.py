@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from gbdb.errors import InputError
+from gbdb.errors import InputError, NoEdgesError
 from gbdb.joints import joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, prepare_query, settings_for
@@ -412,27 +412,29 @@ def detector_exemplars(query, candidates, infos, folds: int | None):
     return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
 
 
-def detection_order(detector, image: np.ndarray, box, threshold: float) -> list:
+def detection_order(detector, image: np.ndarray, box, threshold: float | None) -> tuple[list, bool]:
     """The detections that may stand for the labelled person in ``box``, in the order they are
     posed and verified: those overlapping it at IoU >= ``FOUND_IOU``, best first, then the
     others, best first (a person the detector missed is scored by the pose the photo's top
     confirmed detection gave, never dropped); with no detection at all, the best window below
-    the threshold, so the photo still gets a pose to score.
+    the threshold, so the photo still gets a pose to score; and whether they are proposals
+    (False for that window, which ``gbdb match`` would not pose: its person is never found).
 
     Raises
     ------
     InputError
         The photo is too small for the detector's windows.
     """
-    found = detector.detect(image, threshold)
+    # gbdb match poses only the best MAX_PEOPLE proposals, so only those may stand for anyone.
+    found = detector.detect(image, threshold)[:MAX_PEOPLE]
     hits = [d for d in found if box_iou(d.box, box) >= FOUND_IOU]
     order = hits + [d for d in found if box_iou(d.box, box) < FOUND_IOU]
     if order:
-        return order
+        return order, True
     anything = detector.detect(image, threshold=-np.inf)
     if not anything:
         raise InputError("the photo is too small for the person detector's windows")
-    return anything[:1]
+    return anything[:1], False
 
 
 def person_height(info, mask: np.ndarray) -> float:
@@ -594,19 +596,25 @@ def evaluate_query(
                 key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
                 if key not in detectors:
                     detectors[key] = person_detector(library, others)
-                order = detection_order(detectors[key], image, box, params.people.propose_threshold)
+                order, proposed = detection_order(
+                    detectors[key], image, box, params.people.propose_threshold
+                )
                 posed = []
-                for det in order[:MAX_PEOPLE]:
+                for det in order:
                     try:
                         r = ranked(det.box, True)
-                    except InputError:
+                    except NoEdgesError:
                         continue
                     score = person_score(det, r, params.people)
-                    posed.append((det, r, score > params.people.threshold, score))
+                    confirmed = proposed and score > params.people.threshold
+                    posed.append((det, r, confirmed, score))
                     if posed[-1][2]:
                         break
                 if not posed:
-                    raise InputError("no proposed box has edges to match")
+                    # Still a photo-alone query, and its person not found.
+                    detection_iou = box_iou(order[0].box, box)
+                    detection_score, confirmed = float(order[0].score), False
+                    raise NoEdgesError("no proposed box has edges to match")
                 # Nobody confirmed: the pose of the best-scoring proposal, as a miss.
                 chosen = posed[-1] if posed[-1][2] else max(posed, key=lambda p: p[0].score)
                 det, ranking, confirmed, person = chosen

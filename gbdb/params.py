@@ -463,9 +463,10 @@ class PeopleParams(_Checked):
     detector proposes.
     """
 
-    #: Detection score a box must pass to be proposed (the detector's scores are calibrated so
-    #: that 0 is passed by a wrong window in 5 % of its exemplars' photos).
-    propose_threshold: float = 0.25
+    #: Detection score a box must pass to be proposed; None for the detector's own threshold
+    #: (``DetectParams.threshold``: its scores are calibrated so that 0 is passed by a wrong
+    #: window in 5 % of its exemplars' photos).
+    propose_threshold: float | None = None
     #: Weight of the best match's score in the person score.
     match_weight: float = 2.0
     #: Person score a proposal must pass to be reported.

@@ -223,9 +223,10 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
     # The score of the detection posed (a found person's passes the threshold).
     assert first["detection_score"] == round(report.outcomes[0].detection_score, 4)
     for o in report.outcomes:
-        if o.detection_iou >= 0.5:
+        if o.confirmed:
+            # Only a proposal (above the detector's threshold) can be confirmed.
             assert o.detection_score > DetectParams().threshold
-        assert o.confirmed == (o.person_score > params.people.threshold)
+            assert o.person_score > params.people.threshold
     assert first["person_score"] == round(report.outcomes[0].person_score, 4)
     # A person score no proposal can pass: the same people posed, none found.
     strict = override(params, people__threshold=1e9)
@@ -351,3 +352,46 @@ def test_box_regression_brings_the_boxes_onto_the_walkers(walker_detector):
             out += [max(box_iou(d.box, t) for d in found[:4]) for t in truth]
     assert np.mean(regressed) > np.mean(windows) + 0.02
     assert np.median(regressed) > np.median(windows)
+
+
+class _Proposing:
+    """A detector stand-in that proposes fixed boxes, best first."""
+
+    def __init__(self, detections):
+        self.detections = list(detections)
+        self.params = DetectParams()
+
+    def detect(self, image, threshold=None):
+        return list(self.detections)
+
+
+def test_a_box_with_no_edges_is_dropped_and_only_the_best_proposals_are_posed(walker_library):
+    from gbdb.params import override
+    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline.people import estimate_people
+    from gbdb.segmentation.detect import Detection
+
+    lib = walker_library
+    params = override(settings_for("match"), match__refine__mode="none")
+    ids = [i.id for i in lib.list() if i.labelled]
+    skeleton = lib.skeleton(lib.list()[0].template)
+    photo, truth = two_walkers()
+    # A flat grey strip on the right: a box there has no edges to match.
+    wide = np.concatenate([photo, np.full((photo.shape[0], 200, 3), 128, np.uint8)], axis=1)
+    h = photo.shape[0]
+    flat = Detection((photo.shape[1] + 60.0, 0.25 * h, 80.0, 0.5 * h), 9.0, 0)
+    people = [Detection(tuple(float(v) for v in b), 2.0 - k, 0) for k, b in enumerate(truth)]
+    with Matcher(lib, params) as matcher:
+        run = estimate_people(matcher, wide, ids, skeleton, detector=_Proposing([flat, *people]))
+        # The blank box neither fails the photo nor becomes a person; both walkers are posed.
+        assert [p.detection for p in run.people] == people
+        assert run.detections == 3
+        # Only the best max_people proposals are posed: the blank one and the first walker.
+        two = estimate_people(
+            matcher, wide, ids, skeleton, detector=_Proposing([flat, *people]), max_people=2
+        )
+        assert [p.detection for p in two.people] == people[:1]
+        # Nothing but the blank box: no person, and the error counts the box proposed.
+        with pytest.raises(NoPersonError, match="none fitted") as caught:
+            estimate_people(matcher, wide, ids, skeleton, detector=_Proposing([flat]))
+        assert caught.value.proposed == 1

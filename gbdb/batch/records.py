@@ -33,7 +33,7 @@ class MatchJob:
     template : their skeleton template's name
     seed : the seed of every query (the sampling and the per-(exemplar, side) RANSAC seeds)
     mask_threshold : grey level that reads non-binary mask files, or None
-    max_people : people posed at most per photo alone
+    max_people : proposals posed at most per photo alone
     background : a background plate's path, or None
     with_docs : also keep each query's match document (``--json``)
     rows : each candidate's descriptor set row (-1 for none), the retrieval index's keys, as

@@ -18,7 +18,7 @@ from gbdb.pipeline.people import PeopleRun
 from gbdb.skeleton import Skeleton
 
 #: Version of the match document; bump it when a field changes meaning or disappears.
-DOCUMENT_VERSION = 4
+DOCUMENT_VERSION = 5
 
 
 def _num(v: float, digits: int = 3) -> float | None:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gbdb.errors import InputError, NoPersonError
+from gbdb.errors import InputError, NoEdgesError, NoPersonError
 from gbdb.params import PeopleParams
 from gbdb.pipeline.appearance import exemplar_boxes
 from gbdb.pipeline.matcher import Matcher, MatchRun, estimate_pose
@@ -71,8 +71,8 @@ class PeopleRun:
     name : str, what the photo is called in reports
     image : (H, W, 3) uint8
     people : PersonPose each, best detection first; never empty
-    detections : int, boxes the detector proposed (each posed in turn until ``max_people`` of
-        them were confirmed as people)
+    detections : int, boxes the detector proposed (the best ``max_people`` of them posed, and
+        those their matches confirm are the people)
     timings : seconds: ``detect`` (learning the detector excluded), ``train`` (0 when cached),
         ``poses``, ``total``
     """
@@ -173,7 +173,7 @@ def pose_detection(
             index_rows=index_rows,
             box_detected=True,
         )
-    except InputError:
+    except NoEdgesError:
         return None
     return PersonPose(detection, box, run, person_score(detection, run, matcher.params.people))
 
@@ -192,7 +192,8 @@ def estimate_people(
     progress: Callable[[int, int], None] | None = None,
     index_rows: np.ndarray | None = None,
 ) -> PeopleRun:
-    """Every person the detector finds in a photo, each posed from its box.
+    """Everyone in a photo: the detector's best proposals, each posed from its box, those
+    their matches confirm (:func:`person_score`).
 
     Parameters
     ----------
@@ -202,10 +203,10 @@ def estimate_people(
     skeleton : their template
     name : what the photo is called in reports
     detector : PersonDetector, or None to learn (or reuse) the candidates'
-    max_people : at most so many people are posed, best detections first
+    max_people : at most so many proposals are posed, best detections first
     threshold : detection score a box must pass to be proposed (None:
-        ``PeopleParams.propose_threshold``); a proposal is a person when its person score
-        passes ``PeopleParams.threshold``
+        ``PeopleParams.propose_threshold``, and where that is None the detector's own); a
+        proposal is a person when its person score passes ``PeopleParams.threshold``
     seed : as in :func:`gbdb.pipeline.estimate_pose`
     progress : called with (done, total) over all the people's full matches
     index_rows : as in :meth:`Matcher.rank`
@@ -231,13 +232,15 @@ def estimate_people(
         raise InputError(f"max_people must be at least 1, got {max_people}")
     found = detector.detect(image, threshold)
     t2 = time.perf_counter()
+    # A full match a proposal bounds the time: only the best max_people are posed.
+    posed = found[:max_people]
     people = []
-    for k, det in enumerate(found):
+    for k, det in enumerate(posed):
         step = None
         if progress is not None:
 
             def step(done: int, total: int, k: int = k) -> None:
-                progress(k * total + done, len(found) * total)
+                progress(k * total + done, len(posed) * total)
 
         person = pose_detection(
             matcher,
@@ -252,8 +255,6 @@ def estimate_people(
         )
         if person is not None and person.score > people_params.threshold:
             people.append(person)
-            if len(people) == max_people:
-                break
     if not people:
         what = (
             "no person found"

@@ -30,8 +30,7 @@ def estimate_joints(run: MatchRun) -> np.ndarray:
 
 def people_picture(people: PeopleRun, scale: int = 2) -> np.ndarray:
     """The photo with everyone found: each person's box with its detection and person scores,
-    the silhouette
-    GrabCut made from it, and the estimated skeleton, with a legend below.
+    the silhouette GrabCut made from it, and the estimated skeleton, with a legend below.
 
     Returns
     -------

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from gbdb.errors import InputError
+from gbdb.errors import InputError, NoEdgesError
 from gbdb.features import extract_features
 from gbdb.matching.centres import row_centres
 from gbdb.matching.match import Query
@@ -64,7 +64,7 @@ def prepare_query(
         scale=fg.scale,
     )
     if features.empty:
-        raise InputError(f"the query has no edges to match (foreground: {fg.how})")
+        raise NoEdgesError(f"the query has no edges to match (foreground: {fg.how})")
     if not math.isfinite(features.scale) or features.scale <= 0:
         raise InputError("could not find the person's scale in the query")
     return Query(

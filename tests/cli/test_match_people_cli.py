@@ -35,7 +35,7 @@ def test_two_people_in_the_json_each_with_box_score_and_joints(capsys, photos):
     code, out, err = run(capsys, "match", root / "two.png", "--db", root / "db", "--json", *FAST)
     assert code == 0, err
     doc = json.loads(out)
-    assert doc["version"] == 4 and doc["foreground"] == "detect"
+    assert doc["version"] == 5 and doc["foreground"] == "detect"
     assert len(doc["people"]) == 2 and doc["people_found"] == 2
     assert doc["boxes_proposed"] >= 2
     for person in doc["people"]:
@@ -57,7 +57,7 @@ def test_text_out_picture_and_max_people(capsys, photos, tmp_path):
         capsys, "match", root / "two.png", "--db", root / "db", "--out", pic, *FAST
     )  # fmt: skip
     assert code == 0, err
-    assert "2 people posed" in out and "person 1: box" in out and "person 2: box" in out
+    assert "2 people confirmed of" in out and "person 1: box" in out and "person 2: box" in out
     assert "found by the person detector" in out
     with Image.open(pic) as im:
         assert im.size[0] == 2 * 480 and im.size[1] > 2 * 320  # enlarged, with a legend below
