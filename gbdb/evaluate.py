@@ -26,7 +26,7 @@ from gbdb.errors import InputError, NoEdgesError
 from gbdb.joints import joints_array
 from gbdb.params import Params
 from gbdb.pipeline import Matcher, prepare_query, settings_for
-from gbdb.pipeline.people import MAX_PEOPLE, person_detector, person_score
+from gbdb.pipeline.people import MAX_PEOPLE, is_person, person_detector, person_score
 from gbdb.segmentation.detect import box_iou
 from gbdb.segmentation.prior import ShapePrior, drawn_box, normalised_with_aspect
 from gbdb.sequences import expand_sequences
@@ -427,8 +427,8 @@ def detection_order(detector, image: np.ndarray, box, threshold: float | None) -
     """
     # gbdb match poses only the best MAX_PEOPLE proposals, so only those may stand for anyone.
     found = detector.detect(image, threshold)[:MAX_PEOPLE]
-    hits = [d for d in found if box_iou(d.box, box) >= FOUND_IOU]
-    order = hits + [d for d in found if box_iou(d.box, box) < FOUND_IOU]
+    # A stable sort: the hits first, each group still best first.
+    order = sorted(found, key=lambda d: box_iou(d.box, box) < FOUND_IOU)
     if order:
         return order, True
     anything = detector.detect(image, threshold=-np.inf)
@@ -599,25 +599,24 @@ def evaluate_query(
                 order, proposed = detection_order(
                     detectors[key], image, box, params.people.propose_threshold
                 )
-                posed = []
+                posed, confirmed = [], False
                 for det in order:
                     try:
                         r = ranked(det.box, True)
                     except NoEdgesError:
                         continue
-                    score = person_score(det, r, params.people)
-                    confirmed = proposed and score > params.people.threshold
-                    posed.append((det, r, confirmed, score))
-                    if posed[-1][2]:
+                    posed.append((det, r, person_score(det, r, params.people)))
+                    confirmed = proposed and is_person(posed[-1][2], params.people)
+                    if confirmed:
                         break
                 if not posed:
                     # Still a photo-alone query, and its person not found.
                     detection_iou = box_iou(order[0].box, box)
-                    detection_score, confirmed = float(order[0].score), False
+                    detection_score = float(order[0].score)
                     raise NoEdgesError("no proposed box has edges to match")
                 # Nobody confirmed: the pose of the best-scoring proposal, as a miss.
-                chosen = posed[-1] if posed[-1][2] else max(posed, key=lambda p: p[0].score)
-                det, ranking, confirmed, person = chosen
+                chosen = posed[-1] if confirmed else max(posed, key=lambda p: p[0].score)
+                det, ranking, person = chosen
                 detection_iou = box_iou(det.box, box)
                 detection_score = float(det.score)
             else:

@@ -129,15 +129,23 @@ def walker_library(tmp_path_factory):
     lib.db.dispose()
 
 
-def test_everyone_found_is_posed_and_nobody_is_an_error(walker_library):
+def _posing(lib):
+    """The settings (no refinement, for speed), candidates and template the people tests pose
+    the walker library's photos with."""
     from gbdb.params import override
-    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline import settings_for
+
+    params = override(settings_for("match"), match__refine__mode="none")
+    ids = [i.id for i in lib.list() if i.labelled]
+    return params, ids, lib.skeleton(lib.list()[0].template)
+
+
+def test_everyone_found_is_posed_and_nobody_is_an_error(walker_library):
+    from gbdb.pipeline import Matcher
     from gbdb.pipeline.people import estimate_people
 
     lib = walker_library
-    params = override(settings_for("match"), match__refine__mode="none")
-    ids = [i.id for i in lib.list() if i.labelled]
-    skeleton = lib.skeleton(lib.list()[0].template)
+    params, ids, skeleton = _posing(lib)
     photo, truth = two_walkers()
     with Matcher(lib, params) as matcher:
         run = estimate_people(matcher, photo, ids, skeleton, name="two.png")
@@ -240,13 +248,11 @@ def test_eval_of_photos_alone_scores_every_query(walker_library):
 
 def test_a_proposed_box_is_a_person_only_when_the_librarys_match_confirms_it(walker_library):
     from gbdb.params import override
-    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline import Matcher
     from gbdb.pipeline.people import estimate_people, person_score
 
     lib = walker_library
-    base = override(settings_for("match"), match__refine__mode="none")
-    ids = [i.id for i in lib.list() if i.labelled]
-    skeleton = lib.skeleton(lib.list()[0].template)
+    base, ids, skeleton = _posing(lib)
     photo, _ = two_walkers()
     with Matcher(lib, base) as matcher:
         run = estimate_people(matcher, photo, ids, skeleton)
@@ -366,15 +372,12 @@ class _Proposing:
 
 
 def test_a_box_with_no_edges_is_dropped_and_only_the_best_proposals_are_posed(walker_library):
-    from gbdb.params import override
-    from gbdb.pipeline import Matcher, settings_for
+    from gbdb.pipeline import Matcher
     from gbdb.pipeline.people import estimate_people
     from gbdb.segmentation.detect import Detection
 
     lib = walker_library
-    params = override(settings_for("match"), match__refine__mode="none")
-    ids = [i.id for i in lib.list() if i.labelled]
-    skeleton = lib.skeleton(lib.list()[0].template)
+    params, ids, skeleton = _posing(lib)
     photo, truth = two_walkers()
     # A flat grey strip on the right: a box there has no edges to match.
     wide = np.concatenate([photo, np.full((photo.shape[0], 200, 3), 128, np.uint8)], axis=1)

@@ -59,7 +59,7 @@ class PersonPose:
     detection: Detection
     drawn_box: tuple[float, float, float, float]
     run: MatchRun
-    score: float = float("nan")
+    score: float
 
 
 @dataclass
@@ -145,6 +145,11 @@ def person_score(detection: Detection, run: MatchRun, params: PeopleParams) -> f
     return float(detection.score) - params.match_weight * float(best.score)
 
 
+def is_person(score: float, params: PeopleParams) -> bool:
+    """Whether a proposal's person score (:func:`person_score`) makes it a person."""
+    return score > params.threshold
+
+
 def pose_detection(
     matcher: Matcher,
     image: np.ndarray,
@@ -221,6 +226,8 @@ def estimate_people(
         Nobody was found, or no box proposed was confirmed by its match: no pose is placed
         at random.
     """
+    if max_people < 1:
+        raise InputError(f"max_people must be at least 1, got {max_people}")
     t0 = time.perf_counter()
     if detector is None:
         detector = person_detector(matcher.library, exemplar_ids)
@@ -228,8 +235,6 @@ def estimate_people(
     people_params = matcher.params.people
     if threshold is None:
         threshold = people_params.propose_threshold
-    if max_people < 1:
-        raise InputError(f"max_people must be at least 1, got {max_people}")
     found = detector.detect(image, threshold)
     t2 = time.perf_counter()
     # A full match a proposal bounds the time: only the best max_people are posed.
@@ -253,16 +258,12 @@ def estimate_people(
             progress=step,
             index_rows=index_rows,
         )
-        if person is not None and person.score > people_params.threshold:
+        if person is not None and is_person(person.score, people_params):
             people.append(person)
     if not people:
-        what = (
-            "no person found"
-            if not found
-            else (
-                f"no person found ({len(found)} boxes proposed, none fitted by the library's people)"
-            )
-        )
+        what = "no person found"
+        if found:
+            what += f" ({len(found)} boxes proposed, none fitted by the library's people)"
         raise NoPersonError(f"{name}: {what}", proposed=len(found))
     t3 = time.perf_counter()
     return PeopleRun(
