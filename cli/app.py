@@ -28,9 +28,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from gbdb.cli import demo, evaluate, exemplars, io, label, maintenance, match
+    from gbdb.cli import demo, empty, evaluate, exemplars, io, label, maintenance, match
 
-    for module in (maintenance, exemplars, io, demo, match, evaluate, label):
+    for module in (maintenance, exemplars, empty, io, demo, match, evaluate, label):
         module.register(app)
 
 

@@ -202,6 +202,8 @@ def add_exemplar(
     finally:
         bar.close()
     for path, reason in refused:
+        # The library's messages already name the file.
+        reason = reason.removeprefix(f"{path}: ")
         typer.echo(f"refused: {path}: {reason}", err=True)
     if len(paths) > 5 or refused:
         typer.echo(f"added {added} of {len(paths)} images, refused {len(refused)}")

@@ -60,7 +60,8 @@ def check(
     for line in report.repaired:
         typer.echo(f"repaired: {line}")
     if report.ok:
-        typer.echo(f"ok: {report.exemplars} exemplars, consistent")
+        empties = f", {report.empty_photos} empty photos" if report.empty_photos else ""
+        typer.echo(f"ok: {report.exemplars} exemplars{empties}, consistent")
     else:
         typer.echo(
             "problems found"

@@ -11,6 +11,7 @@ demo, COCO import) goes through these functions, with the defaults of each use s
 from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import (
     PreparedExemplar,
+    add_empty_photo,
     add_exemplar,
     check,
     default_template,
@@ -35,6 +36,7 @@ __all__ = [
     "MatchRun",
     "Matcher",
     "PreparedExemplar",
+    "add_empty_photo",
     "add_exemplar",
     "check",
     "default_template",

@@ -28,7 +28,7 @@ from gbdb.segmentation.partmasks import default_part_masks
 from gbdb.segmentation.prior import ShapePrior
 from gbdb.silhouette import mask_bbox, shape_code
 from gbdb.skeleton import DEFAULT_TEMPLATE, Skeleton, load_template
-from gbdb.store.library import CheckReport, ExemplarInfo, Library
+from gbdb.store.library import CheckReport, EmptyPhotoInfo, ExemplarInfo, Library
 
 
 @dataclass
@@ -278,6 +278,28 @@ def add_exemplar(
         extra=extra,
         original_name=original_name,
         what=what,
+    )
+
+
+def add_empty_photo(
+    library: Library,
+    image: str | os.PathLike,
+    *,
+    sequence: str | None = None,
+) -> EmptyPhotoInfo:
+    """Store a photo with nobody in it, which the person detector learns as "not a person"
+    and calibrates its scores on (:func:`gbdb.pipeline.people.person_detector`).
+
+    Raises
+    ------
+    InputError, DuplicateError
+        Before anything is written: the photo does not decode as a colour image, holds an
+        exemplar or is stored as empty already.
+    """
+    data, what = imageio.read_bytes(image), str(image)
+    pixels = imageio.decode_image(data, what)
+    return library.add_empty_photo(
+        data, size=pixels.shape[:2], sequence=sequence, original_name=Path(image).name, what=what
     )
 
 

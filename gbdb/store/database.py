@@ -43,7 +43,7 @@ DEFAULT_DB = "gbdb-data"
 BUSY_TIMEOUT_MS = 60_000
 #: The newest migration; opening a catalog compares with this without loading Alembic (a test
 #: keeps it equal to the migrations' head).
-SCHEMA_HEAD = "0004"
+SCHEMA_HEAD = "0005"
 
 
 def resolve_db_path(path: str | os.PathLike | None) -> Path:

@@ -46,6 +46,7 @@ from gbdb.store.derived import DerivedFiles
 from gbdb.store.index import RetrievalIndex
 from gbdb.store.models import (
     DescriptorSet,
+    EmptyPhoto,
     ExemplarRow,
     Image,
     Joint,
@@ -149,6 +150,39 @@ class ExemplarInfo:
         }
 
 
+@dataclass(frozen=True)
+class EmptyPhotoInfo:
+    """A stored photo with nobody in it.
+
+    Attributes
+    ----------
+    id : the empty photo's id (its own numbering, not an exemplar's)
+    image_file : absolute path of the stored image
+    image_sha256 : its content hash
+    width, height : pixels
+    original_name : the file it was added from
+    sequence : the recording it belongs to, if any
+    """
+
+    id: int
+    image_file: Path
+    image_sha256: str
+    width: int
+    height: int
+    original_name: str | None
+    sequence: str | None
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "image_file": str(self.image_file),
+            "width": self.width,
+            "height": self.height,
+            "original_name": self.original_name,
+            "sequence": self.sequence,
+        }
+
+
 class ExemplarSummary(NamedTuple):
     """The catalog facts that choose exemplars for a match, read for a whole library at once
     without loading any exemplar (:meth:`Library.summaries`). A named tuple: 100,000 of them
@@ -181,6 +215,7 @@ class CheckReport:
     """What ``check`` found. ``ok`` when nothing is damaged and nothing is orphaned."""
 
     exemplars: int = 0
+    empty_photos: int = 0
     damaged: list[str] = field(default_factory=list)
     orphans: list[Path] = field(default_factory=list)
     missing_descriptors: list[int] = field(default_factory=list)
@@ -581,6 +616,12 @@ class Library:
         dup = self.find_duplicate(image_sha, skel.name, bbox)
         if dup is not None:
             raise DuplicateError(f"{what}: this person is already exemplar {dup}")
+        empty = self._empty_photo_of(image_sha)
+        if empty is not None:
+            raise InputError(
+                f"{what}: this photo is stored as empty photo {empty} (nobody in it); "
+                f"remove it with `gbdb rm-empty {empty}` first"
+            )
 
         # Files and rows under the shared files lock: a repair or a removal running meanwhile
         # must not take a file for an orphan before the rows that refer to it are committed.
@@ -772,7 +813,10 @@ class Library:
             others = s.execute(
                 select(func.count(ExemplarRow.id)).where(ExemplarRow.image_id == img.id)
             ).scalar_one()
-            if others == 0:
+            empty = s.execute(
+                select(func.count(EmptyPhoto.id)).where(EmptyPhoto.image_id == img.id)
+            ).scalar_one()
+            if others == 0 and empty == 0:
                 files.append(img.file)
                 s.delete(img)
         _crash_point("removed")
@@ -786,6 +830,137 @@ class Library:
                 if rel not in referenced:
                     self._abs(rel).unlink(missing_ok=True)
         self._refresh_index()
+
+    # -- empty photos ------------------------------------------------------------------------
+    def _empty_photo_of(self, image_sha256: str) -> int | None:
+        with self.db.session() as s:
+            return s.execute(
+                select(EmptyPhoto.id).join(Image).where(Image.sha256 == image_sha256)
+            ).scalar_one_or_none()
+
+    def _empty_info(self, row: EmptyPhoto) -> EmptyPhotoInfo:
+        img = row.image
+        return EmptyPhotoInfo(
+            id=row.id,
+            image_file=self._abs(img.file),
+            image_sha256=img.sha256,
+            width=img.width,
+            height=img.height,
+            original_name=img.original_name,
+            sequence=row.sequence,
+        )
+
+    def add_empty_photo(
+        self,
+        data: bytes,
+        *,
+        size: tuple[int, int],
+        sequence: str | None = None,
+        original_name: str | None = None,
+        what: str | None = None,
+    ) -> EmptyPhotoInfo:
+        """Store a photo with nobody in it (the person detector's negatives).
+
+        Parameters
+        ----------
+        data : the image file's bytes, already decoded once by the caller (stored as given)
+        size : (H, W) of the decoded image
+        sequence, original_name : catalog fields
+        what : what to call the image in messages
+
+        Raises
+        ------
+        DuplicateError
+            The photo is already an empty photo.
+        InputError
+            The photo holds exemplars (a photo with a person in it is not empty).
+        """
+        what = what or original_name or "image"
+        h, w = size
+        sha = sha256_hex(data)
+        held = self.find_image(sha)
+        if held:
+            raise InputError(f"{what}: this photo holds exemplar {held[0]}, so it is not empty")
+        with self.db.files_lock.shared():
+            _, rel = self._content_file(data, _image_ext(data))
+            _crash_point("image_written")
+            try:
+                with self.db.write() as s:
+                    img = s.execute(select(Image).where(Image.sha256 == sha)).scalar_one_or_none()
+                    if img is None:
+                        img = Image(
+                            sha256=sha, file=rel, width=w, height=h, original_name=original_name
+                        )
+                        s.add(img)
+                        s.flush()
+                    elif s.execute(
+                        select(ExemplarRow.id).where(ExemplarRow.image_id == img.id).limit(1)
+                    ).first():
+                        raise InputError(
+                            f"{what}: this photo holds an exemplar, so it is not empty"
+                        )
+                    row = EmptyPhoto(image_id=img.id, sequence=sequence)
+                    s.add(row)
+                    s.flush()
+                    new_id = row.id
+                    _crash_point("before_commit")
+            except IntegrityError:
+                raise DuplicateError(f"{what}: this photo is already an empty photo") from None
+        return self.empty_photo(new_id)
+
+    def empty_photo(self, empty_id: int) -> EmptyPhotoInfo:
+        """One stored empty photo.
+
+        Raises
+        ------
+        NotFoundError
+        """
+        with self.db.session() as s:
+            row = s.get(EmptyPhoto, empty_id, options=[selectinload(EmptyPhoto.image)])
+            if row is None:
+                raise NotFoundError(f"no empty photo {empty_id}")
+            return self._empty_info(row)
+
+    def empty_photos(self) -> list[EmptyPhotoInfo]:
+        """Every stored empty photo, by id."""
+        with self.db.session() as s:
+            rows = s.execute(
+                select(EmptyPhoto).options(selectinload(EmptyPhoto.image)).order_by(EmptyPhoto.id)
+            ).scalars()
+            return [self._empty_info(r) for r in rows]
+
+    def load_empty_photo(self, info: EmptyPhotoInfo) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of a stored empty photo."""
+        return imageio.load_image(info.image_file)
+
+    def remove_empty_photo(self, empty_id: int) -> None:
+        """Remove an empty photo; its image file goes once no row refers to it.
+
+        Raises
+        ------
+        NotFoundError
+        """
+        with self.db.write() as s:
+            row = s.get(EmptyPhoto, empty_id)
+            if row is None:
+                raise NotFoundError(f"no empty photo {empty_id}")
+            img = row.image
+            rel = img.file
+            s.delete(row)
+            s.flush()
+            # Adding refuses an exemplar on an empty photo, but two processes adding both at
+            # once could each have missed the other.
+            if (
+                s.execute(
+                    select(ExemplarRow.id).where(ExemplarRow.image_id == img.id).limit(1)
+                ).first()
+                is None
+            ):
+                s.delete(img)
+        _crash_point("removed")
+        with self.db.files_lock.exclusive():
+            if rel not in self._referenced_files():
+                self._abs(rel).unlink(missing_ok=True)
 
     # -- descriptors -------------------------------------------------------------------------
     def load_features(self, info: ExemplarInfo):
@@ -942,6 +1117,25 @@ class Library:
             problem(f"part mask {part!r}", path, lambda p=path: imageio.load_mask(p, shape))
         return out
 
+    def _empty_damage(self, info: EmptyPhotoInfo, sizes: dict[Path, tuple[int, int]]) -> list[str]:
+        """What is wrong with an empty photo's image file, one line or none."""
+        path = info.image_file
+        try:
+            if path not in sizes:
+                sizes[path] = imageio.read_size(path)
+        except (GbdbError, OSError) as exc:
+            if not path.is_file():
+                return [f"empty photo {info.id}: image file {path} is missing"]
+            reason = str(exc).removeprefix(f"{path}: ")
+            return [f"empty photo {info.id}: image file {path} is unreadable: {reason}"]
+        if sizes[path] != (info.height, info.width):
+            h, w = sizes[path]
+            return [
+                f"empty photo {info.id}: image file {path} is {w} x {h}, the catalog says "
+                f"{info.width} x {info.height}"
+            ]
+        return []
+
     def _descriptor_files(self) -> list[tuple[int, str, Path]]:
         """(exemplar id, parameter hash, file) of every descriptor set, current or not."""
         with self.db.session() as s:
@@ -994,6 +1188,10 @@ class Library:
                     descriptor_store.read_features(info.descriptor_file)
                 except (GbdbError, OSError):  # missing or damaged
                     report.missing_descriptors.append(info.id)
+        empties = self.empty_photos()
+        report.empty_photos = len(empties)
+        for empty in empties:
+            report.damaged.extend(self._empty_damage(empty, sizes))
         for ex_id, phash, path in self._descriptor_files():
             # Sets of other parameters are only kept until a reindex replaces them; their file
             # must still be there, since removing the exemplar deletes it by name.

@@ -90,6 +90,17 @@ class Image(Base):
     exemplars: Mapped[list[ExemplarRow]] = relationship(back_populates="image")
 
 
+class EmptyPhoto(Base):
+    """A stored image with nobody in it: the person detector's negatives and calibration."""
+
+    __tablename__ = "empty_photos"
+    id: Mapped[intpk]
+    image_id: Mapped[int] = mapped_column(ForeignKey("images.id"), unique=True)
+    sequence: Mapped[str | None] = mapped_column(String(255))
+    created_at: Mapped[timestamp]
+    image: Mapped[Image] = relationship()
+
+
 class ExemplarRow(Base):
     """One person in one image, with its silhouette, joints and part masks."""
 

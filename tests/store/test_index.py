@@ -312,7 +312,7 @@ def test_upgrade_from_vectors_without_shapes_completes_them(tmp_path, small_inde
     from alembic import command
     from conftest import run_cli
 
-    from gbdb.store.database import Database, _migrations_config, init_database
+    from gbdb.store.database import SCHEMA_HEAD, Database, _migrations_config, init_database
     from gbdb.store.library import Library
 
     db = init_database(tmp_path / "db")
@@ -330,7 +330,10 @@ def test_upgrade_from_vectors_without_shapes_completes_them(tmp_path, small_inde
     db.dispose()
     code, out, _ = run_cli(capsys, "db", "upgrade", "--db", tmp_path / "db")
     assert code == 0, out
-    assert "upgraded the catalog from 0003 to 0004" in out and "built the retrieval index" in out
+    assert (
+        f"upgraded the catalog from 0003 to {SCHEMA_HEAD}" in out
+        and "built the retrieval index" in out
+    )
     lib = Library(Database(tmp_path / "db"))
     assert lib.index.check() == []
     assert lib.index.snapshot().shapes.any(axis=1).all()
