@@ -64,6 +64,13 @@ def import_coco_cmd(
         ),
     ] = None,
     scheduler: SchedulerOption = None,
+    empty_images: Annotated[
+        bool,
+        typer.Option(
+            "--empty-images",
+            help="Store the images no annotation refers to as empty photos (see add-empty).",
+        ),
+    ] = False,
 ) -> None:
     """Import a COCO keypoint file: one exemplar per person annotation. With --scheduler the
     descriptors are computed on a Dask cluster's workers and this process stores each exemplar.
@@ -92,6 +99,7 @@ def import_coco_cmd(
                 progress=bar,
                 mask_threshold=mask_threshold,
                 prepare_many=prepare_many,
+                empty_images=empty_images,
             )
         finally:
             bar.close()
@@ -110,9 +118,15 @@ def import_coco_cmd(
     refused = len(report.refused) + (0 if skip_existing else existing)
     skipped = f", skipped {existing} already in the database" if skip_existing else ""
     added = len(report.added)
+    empties = ""
+    if empty_images:
+        n_empty = len(report.empty_added)
+        empties = f", {n_empty} empty photo{'' if n_empty == 1 else 's'}"
+        if report.empty_existing:
+            empties += f" ({report.empty_existing} more stored already)"
     typer.echo(
         f"imported {added} exemplar{'' if added == 1 else 's'} ({estimated} with silhouettes "
-        f"estimated by GrabCut){skipped}, refused {refused}"
+        f"estimated by GrabCut){empties}{skipped}, refused {refused}"
     )
     if refused:
         raise typer.Exit(1)

@@ -29,9 +29,15 @@ import numpy as np
 from gbdb import imageio, rle
 from gbdb.errors import DuplicateError, GbdbError, InputError
 from gbdb.joints import JointLabel
-from gbdb.pipeline import add_exemplar, part_masks, prepare_exemplar, store_prepared
+from gbdb.pipeline import (
+    add_empty_photo,
+    add_exemplar,
+    part_masks,
+    prepare_exemplar,
+    store_prepared,
+)
 from gbdb.skeleton import Skeleton, builtin_template_names, derive_template, load_template
-from gbdb.store.library import ExemplarInfo, Library
+from gbdb.store.library import EmptyPhotoInfo, ExemplarInfo, Library
 
 V_OF = {"visible": 2, "occluded": 1, "absent": 0}
 VIS_OF = {2: "visible", 1: "occluded", 0: "absent"}
@@ -65,6 +71,9 @@ class ImportReport:
         meets every one of them
     notes : how the template was chosen
     template : its name
+    empty_added : the empty photos added (``empty_images``: the images with no annotation)
+    empty_existing : how many of those images were stored as empty photos already (not an
+        error: an import is run again after adding to its file)
     """
 
     added: list[ExemplarInfo] = field(default_factory=list)
@@ -72,6 +81,8 @@ class ImportReport:
     existing: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     template: str = ""
+    empty_added: list[EmptyPhotoInfo] = field(default_factory=list)
+    empty_existing: int = 0
 
 
 def _load_json(path: Path) -> dict:
@@ -448,8 +459,13 @@ def import_coco(
     progress: Callable[[int, int], None] | None = None,
     mask_threshold: int | None = None,
     prepare_many: Callable | None = None,
+    empty_images: bool = False,
 ) -> ImportReport:
     """Import a COCO keypoint file, one exemplar per person annotation.
+
+    With ``empty_images`` the images no annotation refers to (of any category) are stored as
+    empty photos, which the person detector learns from (``gbdb add-empty``); those already
+    stored are counted in ``empty_existing``.
 
     Each exemplar is committed on its own; refused ones are reported with their reason and the
     rest are added. People already in the database are not added again and are reported
@@ -501,12 +517,32 @@ def import_coco(
             )
             if progress:
                 progress(k + 1, n)
-        return report
-    for k, (person, prepared) in enumerate(_prepared_in_order(library, staged, prepare_many)):
-        _commit(library, report, person, lambda p, r=prepared: _store(library, p, r))
-        if progress:
-            progress(k + 1, n)
+    else:
+        for k, (person, prepared) in enumerate(_prepared_in_order(library, staged, prepare_many)):
+            _commit(library, report, person, lambda p, r=prepared: _store(library, p, r))
+            if progress:
+                progress(k + 1, n)
+    if empty_images:
+        annotated = {a.get("image_id") for a in anns}
+        for image_id, im in images.items():
+            if image_id not in annotated and image_id not in problems:
+                _add_empty(library, report, base, image_id, im)
     return report
+
+
+def _add_empty(library: Library, report: ImportReport, base: Path, image_id, im: dict) -> None:
+    """One image with no annotation stored as an empty photo, or the reason it is not."""
+    what = f"image {_label(image_id)}"
+    try:
+        path = resolve_under(base, im["file_name"], f"{what} file_name")
+        sequence = im.get("sequence")
+        report.empty_added.append(
+            add_empty_photo(library, path, sequence=sequence if isinstance(sequence, str) else None)
+        )
+    except DuplicateError:
+        report.empty_existing += 1
+    except GbdbError as exc:
+        report.refused.append((what, str(exc)))
 
 
 @dataclass

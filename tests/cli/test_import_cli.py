@@ -100,3 +100,37 @@ def test_malformed_annotations_are_listed_and_the_rest_imported(capsys, tmp_path
     third = [a["id"] for a in doc["annotations"] if a["image_id"] == doc["images"][2]["id"]]
     assert any(f"(annotation {third[0]}): image" in ln and "'..' component" in ln for ln in lines)
     assert "imported 1 exemplar (" in out and "refused 3" in out
+
+
+def test_images_without_annotations_become_empty_photos(capsys, tmp_path, coco_file):
+    """With --empty-images an image no annotation refers to is stored as an empty photo
+    (again: counted as stored already, not refused); without it, it is left out."""
+    from test_detect import empty_photo
+
+    from gbdb.imageio import encode_png
+
+    doc = json.loads(coco_file.read_text())
+    (coco_file.parent / "street.png").write_bytes(encode_png(empty_photo()))
+    doc["images"].append({"id": 99, "file_name": "street.png", "width": 480, "height": 320})
+    doc["images"].append({"id": 98, "file_name": "../outside.png", "width": 4, "height": 4})
+    path = tmp_path / "with-empty.json"
+    # The images' root is the original file's folder.
+    path.write_text(json.dumps(doc))
+    db = tmp_path / "db"
+    run(capsys, "init", "--db", db)
+    images = ["--images", coco_file.parent]
+    code, out, err = run(capsys, "import", "coco", path, "--db", db, *images)
+    assert code == 0, err
+    assert run(capsys, "list-empty", "--db", db)[1].strip() == "no empty photos"
+    code, out, err = run(
+        capsys, "import", "coco", path, "--db", db, *images, "--empty-images", "--skip-existing"
+    )
+    assert code == 1  # the name leaving the folder is refused
+    assert "1 empty photo," in out and "refused 1" in out
+    assert "image 98: image 98 file_name" in err and "names must stay inside" in err
+    code, out, _ = run(capsys, "list-empty", "--db", db, "--json")
+    assert [p["original_name"] for p in json.loads(out)] == ["street.png"]
+    code, out, _ = run(
+        capsys, "import", "coco", path, "--db", db, *images, "--empty-images", "--skip-existing"
+    )
+    assert "0 empty photos (1 more stored already)" in out
