@@ -424,6 +424,12 @@ def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain
         typer.echo(json.dumps(doc, indent=2))
         return
     typer.echo(format_people(doc))
+    if job.matcher.library.count_empty_photos() == 0:
+        typer.echo(
+            "note: the library holds no empty photos; `gbdb add-empty` of photos of these "
+            "places with nobody in them makes a wrong box far rarer",
+            err=True,
+        )
     if out is not None:
         typer.echo(f"wrote {out}")
     if explain is not None:

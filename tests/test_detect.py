@@ -120,6 +120,48 @@ def test_walkers_are_found_and_empty_photos_have_nobody(walker_detector):
         assert walker_detector.detect(empty_photo(seed)) == []
 
 
+def posts_photo(seed: int) -> np.ndarray:
+    """The cluttered background with dark posts, each with a round top: upright shapes with a
+    head that the walkers' detector takes for people in some of them."""
+    rng = np.random.default_rng(seed)
+    img = empty_photo(seed + 100).astype(float)
+    yy, xx = np.ogrid[:320, :480]
+    for _ in range(6):
+        x, w = rng.uniform(20, 440), rng.uniform(10, 30)
+        y0, y1, grey = rng.uniform(0, 120), rng.uniform(200, 320), rng.uniform(0, 80)
+        img[int(y0) : int(y1), int(x) : int(x + w)] = grey
+        img[(yy - int(y0 - 0.7 * w)) ** 2 + (xx - int(x + w / 2)) ** 2 < (0.7 * w) ** 2] = grey
+    return img.clip(0, 255).astype(np.uint8)
+
+
+def _reporting(detector, photos, threshold: float | None = None) -> int:
+    """How many of the photos have a detection above the threshold (the detector's own)."""
+    return sum(bool(detector.detect(p, threshold)) for p in photos)
+
+
+@pytest.mark.slow
+def test_empty_photos_teach_the_detector_what_is_not_a_person(walker_detector):
+    """Posts that the walkers alone take for people in three or more of ten new photos are
+    taken so in at most one once such photos are among its empty photos, and the walkers are
+    still found; with enough empty
+    photos, half of them set the threshold so that at most one in twenty of those passes it."""
+    walkers = synth.make_walkers(N_TRAIN, rng=3)
+    images, boxes = [f.image for f in walkers], [f.bbox for f in walkers]
+    held_out = [posts_photo(s) for s in range(20, 30)]
+    assert _reporting(walker_detector, held_out) >= 3
+    taught = train_detector(images, boxes, empties=[posts_photo(s) for s in range(8)])
+    assert _reporting(taught, held_out) <= 1
+    for seed in (11, 12):
+        photo, truth = two_walkers(seed)
+        found = taught.detect(photo)
+        assert all(any(box_iou(d.box, t) >= 0.5 for d in found) for t in truth)
+    # 20 empty photos: the even ones teach, the odd ones calibrate.
+    many = [posts_photo(s) for s in range(40, 60)]
+    calibrated = train_detector(images, boxes, empties=many)
+    assert _reporting(calibrated, many[1::2]) <= 1
+    assert _reporting(calibrated, held_out) <= 1
+
+
 @pytest.fixture(scope="module")
 def walker_library(tmp_path_factory):
     from gbdb.demo import build_demo_database
@@ -334,6 +376,40 @@ def test_stored_detector_is_read_back_by_a_new_process_and_renewed_by_an_edit(
     third = people.person_detector(lib, ids)
     assert third.detect(photo) == first.detect(photo)
     assert detector_from_bytes(stored[0].read_bytes()) is not None
+
+
+def test_the_librarys_empty_photos_teach_its_detector(walker_library, monkeypatch, tmp_path):
+    """An empty photo added to the library is handed to the detector's learning and names
+    another stored detector; removing it brings back the one learnt without it."""
+    from conftest import write_png
+
+    from gbdb import pipeline
+    from gbdb.pipeline import people
+
+    lib = walker_library
+    ids = [i.id for i in lib.list() if i.labelled]
+    people._DETECTORS.clear()
+    without = people.person_detector(lib, ids)
+    seen = []
+    real = people.train_detector
+
+    def spy(images, boxes, params, empties=()):
+        seen.append([e.shape for e in empties])
+        return real(images, boxes, params, empties=empties)
+
+    monkeypatch.setattr(people, "train_detector", spy)
+    info = pipeline.add_empty_photo(lib, write_png(tmp_path / "posts.png", posts_photo(3)))
+    try:
+        people.person_detector(lib, ids)
+        assert seen == [[(320, 480, 3)]]
+        people.person_detector(lib, ids, empty_ids=[])  # stored already: not learnt again
+        assert len(seen) == 1
+    finally:
+        lib.remove_empty_photo(info.id)
+    people._DETECTORS.clear()
+    photo, _ = two_walkers()
+    assert people.person_detector(lib, ids).detect(photo) == without.detect(photo)
+    assert len(seen) == 1
 
 
 def test_box_regression_brings_the_boxes_onto_the_walkers(walker_detector):

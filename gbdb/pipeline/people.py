@@ -12,7 +12,7 @@ import dataclasses
 import hashlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +38,9 @@ MAX_PEOPLE = 10
 #: At most so many exemplars (evenly spaced by id) teach the detector: learning time grows with
 #: them and the positives' variety stops growing long before.
 MAX_TRAINING_EXEMPLARS = 200
+#: At most so many of the library's empty photos (evenly spaced by id) teach and calibrate it:
+#: half of them teach, and the detector scans at most ``DetectParams.hard_images`` of each half.
+MAX_TRAINING_EMPTIES = 200
 
 #: Detectors learnt in this process: (database, exemplar ids, settings) -> PersonDetector.
 _DETECTORS: dict = {}
@@ -93,15 +96,28 @@ def training_exemplars(exemplar_ids: list[int]) -> list[int]:
 
 
 def person_detector(
-    library, exemplar_ids: list[int], params: DetectParams = DetectParams()
+    library,
+    exemplar_ids: list[int],
+    params: DetectParams = DetectParams(),
+    empty_ids: Iterable[int] | None = None,
 ) -> PersonDetector:
-    """The person detector learnt from these exemplars: kept for the next call in this process
-    and with the database (``derived/detector``) for the next process, since learning it takes
-    tens of seconds.
+    """The person detector learnt from these exemplars and the library's empty photos: kept
+    for the next call in this process and with the database (``derived/detector``) for the
+    next process, since learning it takes tens of seconds.
 
     The stored detector is named by a hash of what it is learnt from (the training exemplars'
-    ids and current descriptor files, which change with their silhouettes, the settings and the
-    file format), so editing an exemplar, adding one or excluding a sequence learns a new one.
+    ids and current descriptor files, which change with their silhouettes, the empty photos'
+    contents, the settings and the file format), so editing an exemplar, adding one, adding an
+    empty photo or excluding a sequence learns a new one.
+
+    Parameters
+    ----------
+    library : Library
+    exemplar_ids : the exemplars it learns people from (at most
+        ``MAX_TRAINING_EXEMPLARS`` of them, evenly spaced)
+    params : DetectParams
+    empty_ids : the empty photos it learns from (at most ``MAX_TRAINING_EMPTIES`` of them,
+        evenly spaced); None for all the library holds
 
     Raises
     ------
@@ -113,9 +129,17 @@ def person_detector(
     # and reading them is one query for the chosen few, not the whole library's rows.
     files = library.descriptor_files_of(chosen)
     names = [files[e].name if e in files else None for e in chosen]
-    what = json.dumps(
-        [DETECTOR_FORMAT, chosen, names, dataclasses.asdict(params)], separators=(",", ":")
-    )
+    empties = library.empty_photos()
+    if empty_ids is not None:
+        wanted = {int(e) for e in empty_ids}
+        empties = [e for e in empties if e.id in wanted]
+    empties = empties[:: max(1, -(-len(empties) // MAX_TRAINING_EMPTIES))]
+    learnt_from = [DETECTOR_FORMAT, chosen, names, dataclasses.asdict(params)]
+    if empties:  # a library without empty photos keeps the name its detector always had
+        learnt_from.append(
+            [e.image_sha256 for e in empties]
+        )  # in order: half teach, half calibrate
+    what = json.dumps(learnt_from, separators=(",", ":"))
     key = hashlib.sha256(what.encode()).hexdigest()[:32]
     memo = (str(library.db.root), library.db.url, key)
     det = _DETECTORS.get(memo)
@@ -124,7 +148,8 @@ def person_detector(
         det = None if data is None else detector_from_bytes(data)
         if det is None:
             images, boxes = exemplar_boxes(library, library.list(ids=chosen))
-            det = train_detector(images, boxes, params)
+            empty_images = [library.load_empty_photo(e) for e in empties]
+            det = train_detector(images, boxes, params, empties=empty_images)
             library.derived.write("detector", key, detector_bytes(det))
         _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up
         _DETECTORS[memo] = det

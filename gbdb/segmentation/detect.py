@@ -38,7 +38,7 @@ import dataclasses
 import io
 import json
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -59,6 +59,9 @@ WINDOW_CELLS = 128
 SMALLER_COVERED = 0.6
 #: Windows above the threshold kept for the non-maximum suppression, best first.
 MAX_CANDIDATES = 400
+#: Empty photos calibrate the detector's scores only when at least so many of them are left
+#: for it (as many again teach it): the 95th percentile of fewer says little.
+MIN_CALIBRATION_EMPTIES = 10
 #: The box regression moves a box's centre by at most this fraction of its height, and scales
 #: it by at most e to this power.
 MAX_BOX_OFFSET = 0.5
@@ -538,8 +541,10 @@ def train_detector(
     boxes: list[tuple[float, float, float, float]],
     params: DetectParams = DetectParams(),
     rng: int = 0,
+    empties: Sequence[np.ndarray] = (),
 ) -> PersonDetector:
-    """Window models learnt from photos of people and their boxes.
+    """Window models learnt from photos of people and their boxes, and from photos with nobody
+    in them.
 
     Parameters
     ----------
@@ -547,6 +552,8 @@ def train_detector(
     boxes : each photo's person box (x, y, w, h), not enlarged
     params : DetectParams
     rng : seed of the negative windows' draw
+    empties : (H, W, 3) uint8 RGB photos with no person in them (the library's empty photos):
+        every window of them is a negative, and the scores are calibrated on them too
 
     Returns
     -------
@@ -564,7 +571,18 @@ def train_detector(
     gen = np.random.default_rng(rng)
     aspects = np.array([b[2] / max(b[3], 1e-6) for b in boxes])
     groups = aspect_groups(aspects, params.components)
-    negatives = _random_negatives(images, boxes, params.negatives_per_image, gen)
+    # Empty photos teach (every other one) and calibrate (the rest), so the threshold is set
+    # on photos the models have not learnt from: hard negatives mined on a photo make that
+    # photo score lower than a new one would.
+    empties = list(empties)
+    if len(empties) >= 2 * MIN_CALIBRATION_EMPTIES:
+        teaching, calibrating = empties[0::2], empties[1::2]
+    else:
+        teaching, calibrating = empties, []
+    # Every photo the negatives come from; an empty photo has no person to keep clear of.
+    photos = [*images, *teaching]
+    clear_of = [*boxes, *([None] * len(teaching))]
+    negatives = _random_negatives(photos, clear_of, params.negatives_per_image, gen)
     models = []
     for members in groups:
         aspect = float(np.median(aspects[members]))
@@ -575,7 +593,7 @@ def train_detector(
             for box in [boxes[i], *_jittered(boxes[i], params.jitter, gen)]:
                 f = window_features(images[i], person_window(box, aspect), cells)
                 pos += [f, _mirrored(f)]
-        neg = [window_features(images[i], _shaped(win, aspect), cells) for i, win in negatives]
+        neg = [window_features(photos[i], _shaped(win, aspect), cells) for i, win in negatives]
         # Near misses: windows on a part of the person or around them at the wrong scale, which
         # teach the model where a person's box begins and ends.
         for i, box in enumerate(boxes):
@@ -584,8 +602,9 @@ def train_detector(
         model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
         # One round of hard negatives: the model's own best mistakes on the exemplars' photos.
         hard = _hard_negatives(images, boxes, model, params)
+        hard += [(len(images) + i, w) for i, w in _hard_negatives(teaching, None, model, params)]
         if hard:
-            neg += [window_features(images[i], win, cells) for i, win in hard]
+            neg += [window_features(photos[i], win, cells) for i, win in hard]
             model = _fit(np.stack(pos), np.stack(neg), cells, aspect, params.regularisation)
         model = _calibrated(model, images, boxes, params)
         if params.box_ridge > 0:
@@ -596,6 +615,8 @@ def train_detector(
                 model, box_weights=_box_regression(images, boxes, model, params, moves)
             )
         models.append(model)
+    if calibrating:
+        models = _calibrated_on_empties(models, calibrating, params)
     return PersonDetector(tuple(models), params)
 
 
@@ -634,24 +655,64 @@ def _calibrated(model: WindowModel, images, boxes, params: DetectParams) -> Wind
     model learnt from 164 TUD exemplars scored the people of tud-arms far lower than one learnt
     from 106), so the threshold is set on each model's own mistakes instead.
     """
-    worst = []
-    step = max(1, -(-len(images) // params.hard_images))
-    for i in range(0, len(images), step):
-        found = scan(images[i], [model], params, threshold=-np.inf)
-        # Windows clear of the person: what an empty photo offers (a window half on the
-        # person is the suppression's business, not another person).
-        box = boxes[i]
-        wrong = [
-            d.score
-            for d in found
-            if box_iou(d.box, box) < 0.2 and max(_inside(d.box, box), _inside(box, d.box)) < 0.3
-        ]
-        worst.append(max(wrong, default=-np.inf))
-    worst = np.array(worst)
+    worst = np.array(
+        [_worst_wrong(model, images[i], boxes[i], params) for i in _spaced(len(images), params)]
+    )
     if not np.isfinite(worst).any():
         return model
     level = float(np.quantile(worst[np.isfinite(worst)], params.calibration))
-    return WindowModel(model.cells, model.aspect, model.weights, model.bias - level)
+    return dataclasses.replace(model, bias=model.bias - level)
+
+
+def _calibrated_on_empties(
+    models: list[WindowModel], empties, params: DetectParams
+) -> list[WindowModel]:
+    """The models with their biases moved together so that the threshold
+    (``params.threshold``) is passed anywhere in only ``1 - params.calibration`` of these
+    empty photos (none of which taught them).
+
+    Each model's own calibration (:func:`_calibrated`) sets the models against each other from
+    the exemplars' photos, which are the background the library's people stand in; a photo
+    from elsewhere offers other clutter, and a photo reports a person when any window of any
+    model passes, so the shift is set on the best window of all the models at once.
+    """
+    tops = np.array(
+        [
+            max((d.score for d in scan(empties[i], models, params, -np.inf)), default=-np.inf)
+            for i in _spaced(len(empties), params)
+        ]
+    )
+    if not np.isfinite(tops).any():
+        return models
+    level = float(np.quantile(tops[np.isfinite(tops)], params.calibration))
+    return [dataclasses.replace(m, bias=m.bias - level + params.threshold) for m in models]
+
+
+def _spaced(n: int, params: DetectParams) -> range:
+    """Indices of at most ``params.hard_images`` of ``n`` photos, evenly spaced: those a
+    model is scanned over while it learns, which costs a detection each."""
+    return range(0, n, max(1, -(-n // params.hard_images)))
+
+
+def _clear_of(found: Detection, box, iou: float, inside: float) -> bool:
+    """Whether a window keeps clear of the person's box (any window does where the photo has
+    no person): at most ``iou`` overlap and at most ``inside`` of it inside the box."""
+    if box is None:
+        return True
+    return box_iou(found.box, box) < iou and _inside(found.box, box) < inside
+
+
+def _worst_wrong(model: WindowModel, image, box, params: DetectParams) -> float:
+    """The best score of a window of the photo clear of its person (-inf: none): what an
+    empty photo offers (a window half on the person is the suppression's business, not
+    another person)."""
+    found = scan(image, [model], params, threshold=-np.inf)
+    wrong = [
+        d.score
+        for d in found
+        if _clear_of(d, box, 0.2, 0.3) and (box is None or _inside(box, d.box) < 0.3)
+    ]
+    return max(wrong, default=-np.inf)
 
 
 def aspect_groups(aspects: np.ndarray, n: int) -> list[np.ndarray]:
@@ -709,7 +770,8 @@ def _shaped(window, aspect: float):
 
 
 def _random_negatives(images, boxes, per_image: int, gen: np.random.Generator):
-    """(image index, (x, y, height)) of random windows that keep clear of the person."""
+    """(image index, (x, y, height)) of random windows that keep clear of the person (a box
+    of None: a photo with nobody in it)."""
     out = []
     for i, (img, box) in enumerate(zip(images, boxes, strict=True)):
         ih, iw = img.shape[:2]
@@ -721,7 +783,9 @@ def _random_negatives(images, boxes, per_image: int, gen: np.random.Generator):
             if wid > iw:
                 continue  # a narrow photo: only its shorter windows fit
             x, y = gen.uniform(-0.1 * wid, iw - 0.9 * wid), gen.uniform(-0.1 * hgt, ih - 0.9 * hgt)
-            if box_iou((x, y, wid, hgt), box) > 0.2 or _inside(box, (x, y, wid, hgt)) > 0.3:
+            if box is not None and (
+                box_iou((x, y, wid, hgt), box) > 0.2 or _inside(box, (x, y, wid, hgt)) > 0.3
+            ):
                 continue
             out.append((i, (x, y, hgt)))
             got += 1
@@ -729,13 +793,13 @@ def _random_negatives(images, boxes, per_image: int, gen: np.random.Generator):
 
 
 def _hard_negatives(images, boxes, model: WindowModel, params: DetectParams, per_image: int = 3):
-    """(image index, window) of the model's best-scoring windows that are not the person."""
+    """(image index, window) of the model's best-scoring windows that are not the person
+    (``boxes`` None: photos with nobody in them)."""
     out = []
-    step = max(1, -(-len(images) // params.hard_images))
-    for i in range(0, len(images), step):
-        img, box = images[i], boxes[i]
-        found = scan(img, [model], params, threshold=-1.0)
-        wrong = [d for d in found if box_iou(d.box, box) < 0.4 and _inside(d.box, box) < 0.5]
+    for i in _spaced(len(images), params):
+        box = None if boxes is None else boxes[i]
+        found = scan(images[i], [model], params, threshold=-1.0)
+        wrong = [d for d in found if _clear_of(d, box, 0.4, 0.5)]
         for d in sorted(wrong, key=lambda d: -d.score)[:per_image]:
             out.append((i, person_window(d.box, model.aspect)))
     return out

@@ -929,6 +929,10 @@ class Library:
             ).scalars()
             return [self._empty_info(r) for r in rows]
 
+    def count_empty_photos(self) -> int:
+        with self.db.session() as s:
+            return s.execute(select(func.count(EmptyPhoto.id))).scalar_one()
+
     def load_empty_photo(self, info: EmptyPhotoInfo) -> np.ndarray:
         """(H, W, 3) uint8 RGB of a stored empty photo."""
         return imageio.load_image(info.image_file)
