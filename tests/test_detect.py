@@ -143,8 +143,8 @@ def _reporting(detector, photos, threshold: float | None = None) -> int:
 def test_empty_photos_teach_the_detector_what_is_not_a_person(walker_detector):
     """Posts that the walkers alone take for people in three or more of ten new photos are
     taken so in at most one once such photos are among its empty photos, and the walkers are
-    still found; with enough empty
-    photos, half of them set the threshold so that at most one in twenty of those passes it."""
+    still found; with enough empty photos, half of them set the threshold so that at most one
+    in twenty of those passes it."""
     walkers = synth.make_walkers(N_TRAIN, rng=3)
     images, boxes = [f.image for f in walkers], [f.bbox for f in walkers]
     held_out = [posts_photo(s) for s in range(20, 30)]
