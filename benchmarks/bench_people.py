@@ -8,7 +8,8 @@ Run from the repository root, on a database of labelled exemplars::
     python benchmarks/bench_people.py --db TUD-DB --empty-folds 2
 
 With ``--empty-folds K`` the library also holds empty photos (``gbdb add-empty``), as a user's
-would: the 161 are added to the database where it lacks them, dealt into K folds, and each
+would: the 161 are added to the database where it lacks them (and stay: they are the
+library's from then on, for every later match), dealt into K folds, and each
 fold's photos are searched by the detector learnt from the other folds' (and from any other
 empty photo the library holds), so no photo is counted by a detector that learnt from it. The
 figures without empty photos (the detector learnt from the exemplars alone) come first.
@@ -70,6 +71,8 @@ def main(argv: list[str] | None = None) -> None:
         help="also: the library holds the empty photos, counted in K folds",
     )
     args = ap.parse_args(argv)
+    if args.empty_folds == 1:
+        sys.exit("bench_people: --empty-folds needs at least 2 (a fold searched by the others)")
 
     from gbdb.pipeline import Matcher, settings_for
     from gbdb.pipeline.people import person_detector
@@ -118,12 +121,12 @@ def add_empties(library, files: list[Path]) -> list[int]:
     from gbdb.errors import DuplicateError
     from gbdb.pipeline import add_empty_photo
 
-    by_sha = {e.image_sha256: e.id for e in library.empty_photos()}
     out = []
     for path in files:
         try:
             out.append(add_empty_photo(library, path).id)
         except DuplicateError:
+            by_sha = {sha: i for i, sha in library.empty_photo_hashes()}
             out.append(by_sha[hashlib.sha256(path.read_bytes()).hexdigest()])
     return out
 

@@ -102,6 +102,7 @@ def rm_empty(
     Example: gbdb rm-empty 3 4
     """
     lib = open_library(db)
+    empty_ids = list(dict.fromkeys(empty_ids))  # an id given twice is removed once
     for i in empty_ids:
         lib.empty_photo(i)  # every id checked before any is removed
     for i in empty_ids:

@@ -426,8 +426,8 @@ def _photo_alone(job: _Job, image, image_path, runners_up, as_json, out, explain
     typer.echo(format_people(doc))
     if job.matcher.library.count_empty_photos() == 0:
         typer.echo(
-            "note: the library holds no empty photos; `gbdb add-empty` of photos of these "
-            "places with nobody in them makes a wrong box far rarer",
+            "note: the library holds no empty photos; if it finds people in the background, "
+            "`gbdb add-empty` photos of these places with nobody in them",
             err=True,
         )
     if out is not None:

@@ -412,6 +412,28 @@ def detector_exemplars(query, candidates, infos, folds: int | None):
     return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
 
 
+def detector_empty_photos(query, infos, folds: int | None, empties) -> list[int]:
+    """The library's empty photos a query's person detector learns from: all but those of the
+    sequences its exemplars leave out (a plate of the query's own scene is as much the query's
+    as its sequence's exemplars are).
+
+    Parameters
+    ----------
+    query, infos, folds : as for :func:`detector_exemplars`
+    empties : EmptyPhotoInfo of the library
+
+    Returns
+    -------
+    list of int, empty photo ids
+    """
+    key = seq_key(query)
+    if folds is None:
+        return [e.id for e in empties if e.sequence is None or e.sequence != key]
+    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
+    fold = order[key]
+    return [e.id for e in empties if e.sequence is None or order.get(e.sequence, -1) != fold]
+
+
 def detection_order(detector, image: np.ndarray, box, threshold: float | None) -> tuple[list, bool]:
     """The detections that may stand for the labelled person in ``box``, in the order they are
     posed and verified: those overlapping it at IoU >= ``FOUND_IOU``, best first, then the
@@ -543,7 +565,8 @@ def evaluate_query(
     plan : EvalPlan
     k : the query's place in ``plan.queries``
     caches : kept between the queries of one process: the exemplars' normalised silhouettes
-        (box queries' priors) and the person detectors (one per query sequence)
+        (box queries' priors), the person detectors (one per query sequence) and the
+        library's empty photos
     params : the matcher's settings
     """
     cfg, skel, infos, q = plan.cfg, plan.skeleton, plan.infos, plan.queries[k]
@@ -589,13 +612,18 @@ def evaluate_query(
             box = mask_bbox(mask) if not q.mask_estimated else q.bbox
             if cfg.foreground == "detect":
                 # Photo alone: the detector learnt from the query's candidate exemplars outside
-                # its sequence (the library as restricted, never beyond) proposes boxes, and
+                # its sequence (the library as restricted, never beyond), and the empty photos
+                # outside it, proposes boxes, and
                 # each posed box is a person when its person score passes (as gbdb match does:
                 # gbdb.pipeline.people). The first confirmed one, hits on the labelled person
                 # first, is scored; with none confirmed, the best-scoring proposal posed.
                 key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
                 if key not in detectors:
-                    detectors[key] = person_detector(library, others)
+                    if "empty_photos" not in caches:
+                        caches["empty_photos"] = library.empty_photos()
+                    empties = caches["empty_photos"]
+                    learnt = detector_empty_photos(q, infos, cfg.detector_folds, empties)
+                    detectors[key] = person_detector(library, others, empty_ids=learnt)
                 order, proposed = detection_order(
                     detectors[key], image, box, params.people.propose_threshold
                 )

@@ -321,7 +321,7 @@ def test_a_proposed_box_is_a_person_only_when_the_librarys_match_confirms_it(wal
 def test_detector_folds_never_learn_from_the_querys_own_fold():
     from types import SimpleNamespace
 
-    from gbdb.evaluate import EvalConfig, detector_exemplars
+    from gbdb.evaluate import EvalConfig, detector_empty_photos, detector_exemplars
 
     infos = [SimpleNamespace(id=i, sequence=f"s{i // 2}") for i in range(8)]  # s0..s3, two each
     key, ids = detector_exemplars(infos[0], infos, infos, None)
@@ -334,6 +334,10 @@ def test_detector_folds_never_learn_from_the_querys_own_fold():
     assert other != key and ids1 == [0, 1, 4, 5]
     # A restricted library narrows the exemplars, not the folds.
     assert detector_exemplars(infos[0], infos[:4], infos, 2)[1] == [2, 3]
+    # Nor does a detector learn from the empty photos of the sequences it leaves out.
+    empties = [SimpleNamespace(id=10 + k, sequence=s) for k, s in enumerate(["s0", "s1", None])]
+    assert detector_empty_photos(infos[0], infos, None, empties) == [11, 12]
+    assert detector_empty_photos(infos[2], infos, 2, empties) == [10, 12]
     with pytest.raises(InputError, match="folds"):
         EvalConfig(foreground="detect", detector_folds=1)
 

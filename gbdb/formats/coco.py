@@ -523,7 +523,9 @@ def import_coco(
             if progress:
                 progress(k + 1, n)
     if empty_images:
-        annotated = {a.get("image_id") for a in anns}
+        # An id of a wrong type refused its annotation above; it names no image here.
+        ids = (a.get("image_id") for a in anns)
+        annotated = {i for i in ids if isinstance(i, int | str)}
         for image_id, im in images.items():
             if image_id not in annotated and image_id not in problems:
                 _add_empty(library, report, base, image_id, im)

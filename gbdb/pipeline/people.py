@@ -122,23 +122,25 @@ def person_detector(
     Raises
     ------
     InputError
-        Fewer than two exemplars.
+        Fewer than two exemplars, or an image (an exemplar's or an empty photo's) that no
+        longer decodes (``gbdb check`` finds it).
     """
     chosen = training_exemplars(exemplar_ids)
     # The descriptor files' names change with every new silhouette (a file is never rewritten),
     # and reading them is one query for the chosen few, not the whole library's rows.
     files = library.descriptor_files_of(chosen)
     names = [files[e].name if e in files else None for e in chosen]
-    empties = library.empty_photos()
+    # Ids and hashes only: the rows and images are read when the detector must be learnt.
+    empties = library.empty_photo_hashes()
     if empty_ids is not None:
         wanted = {int(e) for e in empty_ids}
-        empties = [e for e in empties if e.id in wanted]
+        empties = [e for e in empties if e[0] in wanted]
     empties = empties[:: max(1, -(-len(empties) // MAX_TRAINING_EMPTIES))]
     learnt_from = [DETECTOR_FORMAT, chosen, names, dataclasses.asdict(params)]
-    if empties:  # a library without empty photos keeps the name its detector always had
-        learnt_from.append(
-            [e.image_sha256 for e in empties]
-        )  # in order: half teach, half calibrate
+    # A library without empty photos keeps the name its detector always had; their order
+    # matters (every other one teaches, the rest calibrate).
+    if empties:
+        learnt_from.append([sha for _, sha in empties])
     what = json.dumps(learnt_from, separators=(",", ":"))
     key = hashlib.sha256(what.encode()).hexdigest()[:32]
     memo = (str(library.db.root), library.db.url, key)
@@ -148,7 +150,7 @@ def person_detector(
         det = None if data is None else detector_from_bytes(data)
         if det is None:
             images, boxes = exemplar_boxes(library, library.list(ids=chosen))
-            empty_images = [library.load_empty_photo(e) for e in empties]
+            empty_images = [library.load_empty_photo(library.empty_photo(i)) for i, _ in empties]
             det = train_detector(images, boxes, params, empties=empty_images)
             library.derived.write("detector", key, detector_bytes(det))
         _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up

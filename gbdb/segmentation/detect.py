@@ -75,7 +75,9 @@ class DetectParams:
     ----------
     threshold : a window scoring above it is a person; scores are calibrated (below)
     calibration : each model's scores are shifted so that 0 is passed by a window that is not
-        the person in only ``1 - calibration`` of its exemplars' photos
+        the person in only ``1 - calibration`` of its exemplars' photos; with enough empty
+        photos to calibrate on, all are then shifted together so that ``threshold`` is passed
+        in only ``1 - calibration`` of those
     min_height : the smallest person looked for, pixels of the photo (photos are enlarged so
         such a person fills a window), or ``min_fraction`` of the photo's height where that
         is less (a small photo is a crop around its person)
@@ -85,11 +87,12 @@ class DetectParams:
     overlap : non-maximum suppression: a detection overlapping a better one by more than this
         IoU is dropped
     components : window shapes (aspect groups) learnt, fewer when there are few exemplars
-    negatives_per_image : random negative windows taken from each exemplar's image
+    negatives_per_image : random negative windows taken from each exemplar's image and each
+        empty photo that teaches
     jitter : positives added per exemplar, its box shifted and scaled a little (a window of the
         pyramid never sits exactly on the person)
     hard_images : at most so many exemplars' images (evenly spaced) are searched for hard
-        negatives, which costs a detection each
+        negatives, which costs a detection each, and as many empty photos of each half
     regularisation : L2 weight of the linear models
     box_ridge : L2 weight of the box regression (over the window's block features, whose
         blocks have unit norm); 0 learns none and returns the windows' own boxes
@@ -674,7 +677,9 @@ def _calibrated_on_empties(
     Each model's own calibration (:func:`_calibrated`) sets the models against each other from
     the exemplars' photos, which are the background the library's people stand in; a photo
     from elsewhere offers other clutter, and a photo reports a person when any window of any
-    model passes, so the shift is set on the best window of all the models at once.
+    model passes, so the shift is set on the best window of all the models at once. It lowers
+    the bar where the empty photos are cleaner than the exemplars' backgrounds as it raises it
+    where they are not: they are the witness of where the library's queries come from.
     """
     tops = np.array(
         [

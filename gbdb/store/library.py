@@ -668,6 +668,10 @@ class Library:
                             img = s.execute(
                                 select(Image).where(Image.sha256 == image_sha)
                             ).scalar_one()
+                    if s.execute(
+                        select(EmptyPhoto.id).where(EmptyPhoto.image_id == img.id)
+                    ).first():  # stored as empty by another process since the check above
+                        raise InputError(f"{what}: this photo was just stored as an empty photo")
                     ex = ExemplarRow(
                         uid=uid,
                         image_id=img.id,
@@ -888,12 +892,19 @@ class Library:
                 with self.db.write() as s:
                     img = s.execute(select(Image).where(Image.sha256 == sha)).scalar_one_or_none()
                     if img is None:
-                        img = Image(
-                            sha256=sha, file=rel, width=w, height=h, original_name=original_name
-                        )
-                        s.add(img)
-                        s.flush()
-                    elif s.execute(
+                        try:
+                            with s.begin_nested():
+                                img = Image(
+                                    sha256=sha,
+                                    file=rel,
+                                    width=w,
+                                    height=h,
+                                    original_name=original_name,
+                                )
+                                s.add(img)
+                        except IntegrityError:  # the same image, added by another process now
+                            img = s.execute(select(Image).where(Image.sha256 == sha)).scalar_one()
+                    if s.execute(
                         select(ExemplarRow.id).where(ExemplarRow.image_id == img.id).limit(1)
                     ).first():
                         raise InputError(
@@ -928,6 +939,17 @@ class Library:
                 select(EmptyPhoto).options(selectinload(EmptyPhoto.image)).order_by(EmptyPhoto.id)
             ).scalars()
             return [self._empty_info(r) for r in rows]
+
+    def empty_photo_hashes(self) -> list[tuple[int, str]]:
+        """(id, image content hash) of every empty photo, by id: what names a detector, read
+        without the rest of the rows."""
+        with self.db.session() as s:
+            return [
+                (int(i), str(h))
+                for i, h in s.execute(
+                    select(EmptyPhoto.id, Image.sha256).join(Image).order_by(EmptyPhoto.id)
+                ).all()
+            ]
 
     def count_empty_photos(self) -> int:
         with self.db.session() as s:

@@ -32,4 +32,19 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
+    # Images only empty photos used would stay referenced by nothing the old schema knows;
+    # their rows go with the table, and `gbdb check --repair` quarantines their files.
+    conn = op.get_bind()
+    only_empty = [
+        row[0]
+        for row in conn.execute(
+            sa.text(
+                "SELECT image_id FROM empty_photos "
+                "WHERE image_id NOT IN (SELECT image_id FROM exemplars)"
+            )
+        )
+    ]
     op.drop_table("empty_photos")
+    images = sa.table("images", sa.column("id", sa.Integer))
+    for start in range(0, len(only_empty), 500):
+        op.execute(images.delete().where(images.c.id.in_(only_empty[start : start + 500])))

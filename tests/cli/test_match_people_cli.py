@@ -59,7 +59,7 @@ def test_text_out_picture_and_max_people(capsys, photos, tmp_path):
     assert code == 0, err
     assert "2 people confirmed of" in out and "person 1: box" in out and "person 2: box" in out
     assert "found by the person detector" in out
-    assert "the library holds no empty photos; `gbdb add-empty`" in err
+    assert "the library holds no empty photos; if it finds people" in err
     with Image.open(pic) as im:
         assert im.size[0] == 2 * 480 and im.size[1] > 2 * 320  # enlarged, with a legend below
         rgb = np.asarray(im.convert("RGB"))

@@ -87,3 +87,26 @@ def test_the_commands_add_list_and_remove_empty_photos(capsys, tmp_path, db_path
     assert code == 0 and "removed 1 empty photo" in out
     code, out, _ = run_cli(capsys, "list-empty", "--json", "--db", db_path)
     assert [p["original_name"] for p in json.loads(out)] == ["e1.png", "e2.png"]
+
+
+def test_downgrading_below_empty_photos_drops_their_images_rows(tmp_path):
+    """Images only empty photos used go with the table (check then finds their files as
+    orphans, for --repair); an exemplar's image stays."""
+    from alembic import command
+    from sqlalchemy import text
+
+    from gbdb.store.database import Database, _migrations_config, init_database
+    from gbdb.store.library import Library
+
+    db = init_database(tmp_path / "db")
+    lib = Library(db)
+    pipeline.add_empty_photo(lib, write_png(tmp_path / "a.png", _empty(5)))
+    with db.engine.begin() as conn:
+        command.downgrade(_migrations_config(conn), "0004")
+    with db.engine.connect() as conn:
+        assert conn.execute(text("SELECT COUNT(*) FROM images")).scalar_one() == 0
+    db.dispose()
+    db = Database(tmp_path / "db", check_schema=False)
+    db.upgrade()
+    assert Library(db).empty_photos() == []
+    db.dispose()
