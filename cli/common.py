@@ -243,6 +243,23 @@ def match_settings(
         raise typer.BadParameter(str(exc)) from None
 
 
+def report_refusals(refused: list[tuple], total: int, added: int, what: str) -> None:
+    """The end of an add over many files: each refused one with its reason on stderr, a
+    summary line for more than five files or any refusal, and exit code 1 if any was refused.
+
+    ``refused`` holds (path, the library's message); ``what`` names the things added
+    ("images", "empty photos").
+    """
+    for path, reason in refused:
+        # The library's messages already name the file.
+        reason = reason.removeprefix(f"{path}: ")
+        typer.echo(f"refused: {path}: {reason}", err=True)
+    if total > 5 or refused:
+        typer.echo(f"added {added} of {total} {what}, refused {len(refused)}")
+    if refused:
+        raise typer.Exit(1)
+
+
 def open_library(db: Path | None) -> Library:
     return Library(open_database(db))
 

@@ -6,7 +6,7 @@ import json
 from typing import Annotated
 
 import typer
-from gbdb.cli.common import DbOption, Progress, add_command, open_library
+from gbdb.cli.common import DbOption, Progress, add_command, open_library, report_refusals
 from gbdb.cli.exemplars import expand_images
 
 from gbdb.errors import GbdbError, InputError
@@ -58,14 +58,7 @@ def add_empty(
             bar(k + 1, len(paths))
     finally:
         bar.close()
-    for path, reason in refused:
-        # The library's messages already name the file.
-        reason = reason.removeprefix(f"{path}: ")
-        typer.echo(f"refused: {path}: {reason}", err=True)
-    if len(paths) > 5 or refused:
-        typer.echo(f"added {added} of {len(paths)} empty photos, refused {len(refused)}")
-    if refused:
-        raise typer.Exit(1)
+    report_refusals(refused, len(paths), added, "empty photos")
 
 
 def list_empty(

@@ -19,6 +19,7 @@ from gbdb.cli.common import (
     chosen_exemplars,
     open_library,
     parse_bbox,
+    report_refusals,
     split_names,
     templates_held,
 )
@@ -201,14 +202,7 @@ def add_exemplar(
             bar(k + 1, len(paths))
     finally:
         bar.close()
-    for path, reason in refused:
-        # The library's messages already name the file.
-        reason = reason.removeprefix(f"{path}: ")
-        typer.echo(f"refused: {path}: {reason}", err=True)
-    if len(paths) > 5 or refused:
-        typer.echo(f"added {added} of {len(paths)} images, refused {len(refused)}")
-    if refused:
-        raise typer.Exit(1)
+    report_refusals(refused, len(paths), added, "images")
 
 
 def _mixing_warning(held: dict[str, int], adding: str) -> str:

@@ -407,9 +407,16 @@ def detector_exemplars(query, candidates, infos, folds: int | None):
     key = seq_key(query)
     if folds is None:
         return key, [c.id for c in candidates if seq_key(c) != key]
-    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
-    fold = order[key]
+    order, fold = _folds(query, infos, folds)
     return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
+
+
+def _folds(query, infos, folds: int) -> tuple[dict, int]:
+    """Each sequence's fold (the sorted sequences of ``infos`` and the query's dealt in turn)
+    and the query's own."""
+    key = seq_key(query)
+    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
+    return order, order[key]
 
 
 def detector_empty_photos(query, infos, folds: int | None, empties) -> list[int]:
@@ -426,11 +433,10 @@ def detector_empty_photos(query, infos, folds: int | None, empties) -> list[int]
     -------
     list of int, empty photo ids
     """
-    key = seq_key(query)
     if folds is None:
+        key = seq_key(query)
         return [e.id for e in empties if e.sequence is None or e.sequence != key]
-    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
-    fold = order[key]
+    order, fold = _folds(query, infos, folds)
     return [e.id for e in empties if e.sequence is None or order.get(e.sequence, -1) != fold]
 
 
@@ -613,10 +619,10 @@ def evaluate_query(
             if cfg.foreground == "detect":
                 # Photo alone: the detector learnt from the query's candidate exemplars outside
                 # its sequence (the library as restricted, never beyond), and the empty photos
-                # outside it, proposes boxes, and
-                # each posed box is a person when its person score passes (as gbdb match does:
-                # gbdb.pipeline.people). The first confirmed one, hits on the labelled person
-                # first, is scored; with none confirmed, the best-scoring proposal posed.
+                # outside it, proposes boxes, and each posed box is a person when its person
+                # score passes (as gbdb match does: gbdb.pipeline.people). The first confirmed
+                # one, hits on the labelled person first, is scored; with none confirmed, the
+                # best-scoring proposal posed.
                 key, others = detector_exemplars(q, candidates, infos, cfg.detector_folds)
                 if key not in detectors:
                     if "empty_photos" not in caches:

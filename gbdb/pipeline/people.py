@@ -150,7 +150,8 @@ def person_detector(
         det = None if data is None else detector_from_bytes(data)
         if det is None:
             images, boxes = exemplar_boxes(library, library.list(ids=chosen))
-            empty_images = [library.load_empty_photo(library.empty_photo(i)) for i, _ in empties]
+            rows = {e.id: e for e in library.empty_photos()}
+            empty_images = [library.load_empty_photo(rows[i]) for i, _ in empties]
             det = train_detector(images, boxes, params, empties=empty_images)
             library.derived.write("detector", key, detector_bytes(det))
         _DETECTORS.clear()  # one at a time: each holds only weights, but ids pile up

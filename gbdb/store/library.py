@@ -240,6 +240,27 @@ def _image_ext(data: bytes) -> str:
     return ".img"
 
 
+def _image_row(session, sha: str, rel: str, size: tuple[int, int], original_name) -> Image:
+    """The catalog row of a stored image file, inserted where there is none yet.
+
+    Another process may insert the same image at the same moment (PostgreSQL runs both
+    transactions at once): the insert is tried in a savepoint and theirs is read if it loses.
+    """
+    find = select(Image).where(Image.sha256 == sha)
+    img = session.execute(find).scalar_one_or_none()
+    if img is not None:
+        return img
+    try:
+        with session.begin_nested():
+            img = Image(
+                sha256=sha, file=rel, width=size[1], height=size[0], original_name=original_name
+            )
+            session.add(img)
+    except IntegrityError:
+        img = session.execute(find).scalar_one()
+    return img
+
+
 def _joint_rows(joints: list[JointLabel]) -> list[Joint]:
     return [Joint(name=j.name, visibility=Visibility(j.visibility), x=j.x, y=j.y) for j in joints]
 
@@ -650,24 +671,7 @@ class Library:
             try:
                 with self.db.write() as s:
                     tpl = self._template_row(s, skel)
-                    img = s.execute(
-                        select(Image).where(Image.sha256 == image_sha)
-                    ).scalar_one_or_none()
-                    if img is None:
-                        try:
-                            with s.begin_nested():
-                                img = Image(
-                                    sha256=image_sha,
-                                    file=image_rel,
-                                    width=w,
-                                    height=h,
-                                    original_name=original_name,
-                                )
-                                s.add(img)
-                        except IntegrityError:  # the same image, added by another process just now
-                            img = s.execute(
-                                select(Image).where(Image.sha256 == image_sha)
-                            ).scalar_one()
+                    img = _image_row(s, image_sha, image_rel, (h, w), original_name)
                     if s.execute(
                         select(EmptyPhoto.id).where(EmptyPhoto.image_id == img.id)
                     ).first():  # stored as empty by another process since the check above
@@ -890,20 +894,7 @@ class Library:
             _crash_point("image_written")
             try:
                 with self.db.write() as s:
-                    img = s.execute(select(Image).where(Image.sha256 == sha)).scalar_one_or_none()
-                    if img is None:
-                        try:
-                            with s.begin_nested():
-                                img = Image(
-                                    sha256=sha,
-                                    file=rel,
-                                    width=w,
-                                    height=h,
-                                    original_name=original_name,
-                                )
-                                s.add(img)
-                        except IntegrityError:  # the same image, added by another process now
-                            img = s.execute(select(Image).where(Image.sha256 == sha)).scalar_one()
+                    img = _image_row(s, sha, rel, (h, w), original_name)
                     if s.execute(
                         select(ExemplarRow.id).where(ExemplarRow.image_id == img.id).limit(1)
                     ).first():
