@@ -94,6 +94,16 @@ def evaluate_command(
             "data sets whose every photo is its own sequence).",
         ),
     ] = None,
+    look_folds: Annotated[
+        int,
+        typer.Option(
+            "--look-folds",
+            metavar="N",
+            help="With --foreground box or detect: cut the sorted sequences into N "
+            "contiguous blocks; each query's joint models learn from the other blocks (for "
+            "LSP, 2 keeps the report half's models to the tuning half).",
+        ),
+    ] = 2,
     no_mirror: NoMirrorOption = False,
     refine: RefineOption = None,
     scheduler: SchedulerOption = None,
@@ -128,6 +138,8 @@ def evaluate_command(
         raise typer.BadParameter("must be at least 1", param_hint="--max-queries")
     if detector_folds is not None and detector_folds < 2:
         raise typer.BadParameter("must be at least 2", param_hint="--detector-folds")
+    if look_folds < 2:
+        raise typer.BadParameter("must be at least 2", param_hint="--look-folds")
     params = match_settings(
         "eval", top_k=top_k, all_exemplars=all_exemplars, no_mirror=no_mirror, refine=refine
     )
@@ -144,6 +156,7 @@ def evaluate_command(
         workers=workers,
         max_queries=max_queries,
         detector_folds=detector_folds,
+        look_folds=look_folds,
     )
     library = open_library(db)
     labelled = chosen_exemplars(library, template=template, labelled=True)

@@ -69,6 +69,9 @@ class EvalConfig:
         from every candidate outside the query's sequence). One detector a fold instead of one
         a sequence, for data sets whose every photo is its own sequence (LSP, PARSE), where a
         detector a query would cost minutes a query.
+    look_folds : box and photo-alone queries: the sorted sequences are cut into this many
+        contiguous blocks, and each query's joint models (``gbdb.pipeline.looks``) learn from
+        the candidates outside its block (:func:`look_exemplars`)
     """
 
     per_sequence: int = 8
@@ -84,6 +87,7 @@ class EvalConfig:
     query_ids: list[int] | None = None
     exemplar_sequences: list[str] | None = None
     detector_folds: int | None = None
+    look_folds: int = 2
 
     def __post_init__(self) -> None:
         if self.foreground not in FOREGROUNDS:
@@ -94,6 +98,8 @@ class EvalConfig:
             raise InputError(f"workers must be at least 1, got {self.workers}")
         if self.detector_folds is not None and self.detector_folds < 2:
             raise InputError(f"detector folds must be at least 2, got {self.detector_folds}")
+        if self.look_folds < 2:
+            raise InputError(f"look folds must be at least 2, got {self.look_folds}")
 
 
 @dataclass
@@ -419,6 +425,27 @@ def _folds(query, infos, folds: int) -> tuple[dict, int]:
     return order, order[key]
 
 
+def look_exemplars(query, candidates, infos, folds: int) -> tuple[int, list[int]]:
+    """Which candidates a box query's joint models learn from: those outside the query's
+    block, the sorted sequences of ``infos`` (and the query's) being cut into ``folds``
+    contiguous blocks.
+
+    Contiguous rather than dealt in turn: Leeds Sports Pose's sequences sorted and cut in two
+    are its tuning half (1-500) and its report half (501-1000), so that the models scoring the
+    report half learn from the tuning half alone, never from the queries they are scored on.
+
+    Returns
+    -------
+    block : int, the query's block (the same models for every query of a block)
+    ids : list of int
+    """
+    key = seq_key(query)
+    names = sorted({seq_key(i) for i in infos} | {key})
+    block = {k: i * folds // len(names) for i, k in enumerate(names)}
+    own = block[key]
+    return own, [c.id for c in candidates if block.get(seq_key(c), -1) != own]
+
+
 def detector_empty_photos(query, infos, folds: int | None, empties) -> list[int]:
     """The library's empty photos a query's person detector learns from: all but those of the
     sequences its exemplars leave out (a plate of the query's own scene is as much the query's
@@ -599,6 +626,7 @@ def evaluate_query(
             query = prepare_query(image, mask=mask, params=params)
             ranking = matcher.rank(query, ex_ids, skel, seed=cfg.seed)
         elif cfg.foreground in ("box", "detect"):
+            looks_from = look_exemplars(q, candidates, infos, cfg.look_folds)[1]
             # The shape prior comes from this query's exemplars only, never itself.
             for e in ex_ids:
                 if e not in normalised:
@@ -613,7 +641,7 @@ def evaluate_query(
                     prior=prior,
                     box_detected=detected,
                 )
-                return matcher.rank(query, ex_ids, skel, seed=cfg.seed)
+                return matcher.rank(query, ex_ids, skel, seed=cfg.seed, looks_from=looks_from)
 
             box = mask_bbox(mask) if not q.mask_estimated else q.bbox
             if cfg.foreground == "detect":

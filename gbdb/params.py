@@ -365,6 +365,10 @@ class ConsensusParams(_Checked):
     #: their limbs lie along the photo's edges (gbdb.matching.limb_edges): a member whose
     #: support is this much below the best one's votes e times less (0: not at all).
     edge_scale: float = 0.2
+    #: ... and at each joint by how much it looks like that joint in the photo, by models
+    #: learnt from the library's labels (gbdb.matching.joint_looks): a member whose score at a
+    #: joint is this much below the best one's votes e times less there (0: not at all).
+    look_scale: float = 2.0
 
     _RANGES = {
         "k": (1, None, True),
@@ -373,6 +377,7 @@ class ConsensusParams(_Checked):
         "appearance_k": (1, None, True),
         "appearance_weight": (0.0, None, True),
         "edge_scale": (0.0, None, True),
+        "look_scale": (0.0, None, True),
     }
 
 

@@ -82,6 +82,11 @@ def best_dict(run: MatchRun) -> dict:
             estimate.members, estimate.weights, estimate.sources, estimate.edge_votes, strict=True
         )
     ]
+    if estimate.look_votes is not None:
+        for member, votes in zip(out["consensus_of"], estimate.look_votes, strict=True):
+            member["look_votes"] = {
+                n: _num(v) for n, v in zip(run.skeleton.joints, votes, strict=True)
+            }
     out["moved_inside"] = [
         n for n, f in zip(run.skeleton.joints, estimate.moved_inside, strict=True) if f
     ]

@@ -59,6 +59,9 @@ class PoseEstimate:
         (``gbdb.matching.limb_edges``; all 1 where the query takes none)
     sources : (len(members),) "match" for a full match, "appearance" for an extra member
     moved_inside : (J,) bool, joints moved into the query's silhouette (``keep_inside``)
+    look_votes : (len(members), J) float, the factors the joints' looks in the photo put on
+        each member's vote at each joint, in the member's own side assignment
+        (``gbdb.matching.joint_looks``); None where the query takes none
     """
 
     joints: np.ndarray
@@ -69,6 +72,7 @@ class PoseEstimate:
     moved_inside: np.ndarray
     sources: list[str]
     edge_votes: np.ndarray
+    look_votes: np.ndarray | None = None
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -82,10 +86,15 @@ def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -
     -------
     (J, 2) float
     """
+    return joints[skeleton.mirror_permutation()] if _swaps(reference, joints, skeleton) else joints
+
+
+def _swaps(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> bool:
+    """Whether :func:`align_sides` would swap ``joints``' sides."""
     swapped = joints[skeleton.mirror_permutation()]
     d_same = np.nansum(np.linalg.norm(joints - reference, axis=1))
     d_swap = np.nansum(np.linalg.norm(swapped - reference, axis=1))
-    return swapped if d_swap < d_same else joints
+    return bool(d_swap < d_same)
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
@@ -161,6 +170,7 @@ def combine(
     spread_scale: float = ConsensusParams.spread_scale,
     extra: tuple[list[tuple[int, bool]], np.ndarray, float] | None = None,
     votes: Callable[[np.ndarray], np.ndarray] | None = None,
+    joint_votes: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> PoseEstimate | None:
     """The per-joint weighted geometric median of the first ``k`` successful results (best first).
 
@@ -178,6 +188,8 @@ def combine(
     votes : given the (M, J, 2) joints of all members (best first, then the extra ones), a
         (M,) factor on each member's vote (``gbdb.matching.limb_edges``: how well its limbs
         lie along the photo's edges)
+    joint_votes : likewise, a (M, J) factor on each member's vote at each joint
+        (``gbdb.matching.joint_looks``: how much each joint looks like one in the photo)
 
     Returns
     -------
@@ -201,15 +213,22 @@ def combine(
     raw = np.stack([best.joints] + others)
     factors = np.ones(len(raw)) if votes is None else np.asarray(votes(raw), np.float64)
     weights = weights * factors
+    looks = None if joint_votes is None else np.asarray(joint_votes(raw), np.float64)
+    # (M, J) votes: a member's vote at each joint.
+    per_joint = weights[:, None] * (np.ones(raw.shape[:2]) if looks is None else looks)
     if skeleton.true_sides:
         # Sides the exemplars' labels mean: the members' own vote, joint by joint, says which
         # side is which better than the best match alone (on the LSP tuning half the strict
         # error was 18.6 px against 19.1), and each member is then turned to agree with it.
-        reference = _medians(raw, weights)[0]
-        stack = np.stack([align_sides(reference, j, skeleton) for j in raw])
+        reference = _medians(raw, per_joint.mean(axis=1))[0]
     else:
-        stack = np.stack([best.joints] + [align_sides(best.joints, j, skeleton) for j in others])
-    joints, spread = _medians(stack, weights)
+        reference = best.joints
+    swapped = [_swaps(reference, j, skeleton) for j in raw]
+    perm = skeleton.mirror_permutation()
+    stack = np.stack([j[perm] if s else j for j, s in zip(raw, swapped, strict=True)])
+    # A member's joint votes follow its joints when its sides are swapped.
+    per_joint = np.stack([v[perm] if s else v for v, s in zip(per_joint, swapped, strict=True)])
+    joints, spread = _medians(stack, per_joint)
     n_joints = stack.shape[1]
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)
     scale = spread_scale * max(float(height), 1.0)
@@ -225,6 +244,7 @@ def combine(
         moved_inside=np.zeros(n_joints, bool),
         sources=sources,
         edge_votes=factors,
+        look_votes=looks,
     )
 
 
@@ -235,7 +255,7 @@ def _medians(stack: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.nda
     Parameters
     ----------
     stack : (M, J, 2) float, NaN where a member did not place a joint
-    weights : (M,) float
+    weights : (M,) float, or (M, J) for a weight per member and joint
 
     Returns
     -------
@@ -244,10 +264,13 @@ def _medians(stack: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.nda
     """
     placed = np.isfinite(stack).all(axis=2)
     n_joints = stack.shape[1]
+    weights = np.asarray(weights, np.float64)
+    if weights.ndim == 1:
+        weights = np.repeat(weights[:, None], n_joints, axis=1)
     joints = np.full((n_joints, 2), np.nan)
     spread = np.full(n_joints, np.nan)
     for j in range(n_joints):
-        pts, w = stack[placed[:, j], j], weights[placed[:, j]]
+        pts, w = stack[placed[:, j], j], weights[placed[:, j], j]
         if len(pts) == 0:
             continue
         joints[j] = weighted_geometric_median(pts, w)

@@ -19,6 +19,7 @@ import numpy as np
 from gbdb.features.distance import unit_costs, unit_rows
 from gbdb.features.mirror import mirror_descriptors
 from gbdb.matching.consensus import PoseEstimate, combine, keep_inside
+from gbdb.matching.joint_looks import JointLooks, look_votes
 from gbdb.matching.limb_edges import (
     MIN_LIMBS,
     edge_map,
@@ -331,6 +332,19 @@ def edge_votes_for(query: Query, skeleton, scale: float):
     return votes
 
 
+def look_votes_for(query: Query, looks: JointLooks | None, scale: float):
+    """The consensus' per-joint vote factors from the joints' looks in the photo
+    (``gbdb.matching.joint_looks``), for a box query; None for any other (a given silhouette
+    says more than a window's gradients) or without models."""
+    if query.foreground != "box" or looks is None or scale <= 0:
+        return None
+
+    def votes(joints: np.ndarray) -> np.ndarray:
+        return look_votes(looks.scores(query.image, joints, query.height), scale)
+
+    return votes
+
+
 def rank_results(
     query: Query,
     results: list[MatchResult],
@@ -340,6 +354,7 @@ def rank_results(
     considered: int,
     prefiltered: list[tuple[int, bool, float]],
     extra: tuple[list[tuple[int, bool]], np.ndarray] | None = None,
+    looks: JointLooks | None = None,
 ) -> Ranking:
     """Sort full matches by score and combine the head of the ranking into the estimate.
 
@@ -353,6 +368,8 @@ def rank_results(
     prefiltered : the prefilter's list the results belong to
     extra : (members, (K, J, 2) joints) that vote beside the matches with
         ``ConsensusParams.appearance_weight`` (a box query's appearance neighbours)
+    looks : the joint models that weigh a box query's members joint by joint
+        (``gbdb.matching.joint_looks``, with ``ConsensusParams.look_scale``)
     """
     results = sorted(results, key=lambda r: (not r.ok, r.score, r.exemplar_id, r.mirrored))
     estimate = None
@@ -367,6 +384,7 @@ def rank_results(
             spread_scale=cp.spread_scale,
             extra=None if extra is None else (extra[0], extra[1], cp.appearance_weight),
             votes=edge_votes_for(query, skeleton, cp.edge_scale),
+            joint_votes=look_votes_for(query, looks, cp.look_scale),
         )
         if estimate is not None and query.foreground == "mask":
             # Only a given silhouette bounds the joints: an estimated one (GrabCut, background

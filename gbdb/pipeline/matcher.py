@@ -36,6 +36,7 @@ from gbdb.params import Params
 from gbdb.pipeline.appearance import appearance_members
 from gbdb.pipeline.exemplars import ExemplarSource
 from gbdb.pipeline.library import shape_prior
+from gbdb.pipeline.looks import joint_looks
 from gbdb.pipeline.query import prepare_query
 from gbdb.skeleton import Skeleton
 
@@ -182,6 +183,7 @@ class Matcher:
         seed: int = 0,
         progress: Callable[[int, int], None] | None = None,
         index_rows: np.ndarray | None = None,
+        looks_from: list[int] | None = None,
     ) -> Ranking:
         """Prefilter, fully match the best sides, rank them and combine the head.
 
@@ -198,6 +200,9 @@ class Matcher:
         index_rows : (M,) int, each candidate's current descriptor set row (-1 for none) as
             read with the candidates (``ExemplarSummary.descriptor_row``), so the index needs
             no catalog query of its own (0.1-0.2 s at 100,000); read here when None
+        looks_from : the exemplars a box query's joint models learn from
+            (``gbdb.pipeline.looks``): by default the candidates; an evaluation gives those
+            outside the query's fold
         """
         if index_rows is None and self._wants_appearance(query, exemplar_ids):
             # Read once for both the index's shortlist and the appearance neighbours.
@@ -219,6 +224,15 @@ class Matcher:
         step = None if progress is None else (lambda k: progress(n_pre + k, total))
         results = self._match(query, items, seed, step)
         extra = self._appearance(query, exemplar_ids, skeleton, index_rows)
+        looks = None
+        if query.foreground == "box" and self.params.match.consensus.look_scale > 0:
+            given = looks_from is None and index_rows is not None
+            looks = joint_looks(
+                self.library,
+                exemplar_ids if looks_from is None else looks_from,
+                skeleton,
+                descriptor_rows=index_rows if given else None,
+            )
         return rank_results(
             query,
             results,
@@ -227,6 +241,7 @@ class Matcher:
             considered=len(exemplar_ids),
             prefiltered=pre,
             extra=None if extra is None else (extra.members, extra.joints),
+            looks=looks,
         )
 
     def _wants_appearance(self, query: Query, exemplar_ids) -> bool:

@@ -496,6 +496,18 @@ class Library:
         )
         return {int(e): self._abs(f) for e, f in pairs}
 
+    def label_versions_of(self, exemplar_ids: Iterable[int]) -> dict[int, int]:
+        """Exemplar id -> its labels' version (bumped by every save of labels), for those of
+        ``exemplar_ids`` that exist: a single plain query, for naming what was learnt from
+        their labels."""
+        ids = sorted({int(e) for e in exemplar_ids})
+        if not ids:
+            return {}
+        pairs = self._raw_rows(
+            select(ExemplarRow.id, ExemplarRow.version).where(ExemplarRow.id.in_(ids))
+        )
+        return {int(e): int(v) for e, v in pairs}
+
     def templates(self) -> list[str]:
         """Names of the templates the database's exemplars use, sorted."""
         with self.db.session() as s:

@@ -1,0 +1,312 @@
+"""How each joint of a pose looks in the photo: a vote, joint by joint, in a box query's
+consensus, learnt from the library's own labels.
+
+The members of a cluttered photo's consensus (its matches and appearance neighbours) nearly
+always hold a good position for every joint: on the Leeds Sports Pose tuning half the best
+member per joint is 3.7 px off the truth, while the consensus is 14.0 px off. What is missing
+is a judge of which member is right where. The library's labelled exemplars say what a joint
+looks like: each joint gets a linear model of the oriented-gradient histograms (HOG; Dalal and
+Triggs, CVPR 2005) of a square window around it, the window's side a fixed share of the
+person's height and not turned (the part filters of Yang and Ramanan's flexible mixtures of
+parts, CVPR 2011). A member's vote for a joint is then multiplied by
+``exp((score - best score) / scale)``, the best being that of the members at that joint.
+
+Each model is a linear discriminant with a covariance shared by both classes, which has a
+closed form and needs no iterations (Hariharan, Malik and Ramanan, ECCV 2012, show such models
+do about as well as linear SVMs on HOG). Its positives are the exemplars' labelled joints, and
+those of their mirror images with the sides swapped. Its negatives are wrong the way a
+consensus member is wrong: the same joint of other exemplars' poses placed in the exemplar's
+box (what an appearance neighbour is) and of its own pose jittered, wherever it lies more than
+``NEGATIVE_DISTANCE`` of the height from the labelled joint.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from gbdb.errors import InputError
+from gbdb.skeleton import Skeleton
+
+#: Version of the stored model's layout and of how it is learnt: a new value learns a new one.
+LOOKS_FORMAT = 1
+#: The window's side as a share of the person's height, and its side in pixels once resampled.
+WINDOW = 0.3
+PATCH = 24
+#: Pixels per side of a histogram cell; orientation bins over 0-180 degrees.
+CELL = 4
+BINS = 9
+#: Added to the shared covariance's diagonal, as a share of its mean variance: HOG bins are
+#: strongly correlated and some are nearly constant.
+RIDGE = 0.1
+#: Negatives per exemplar and side: this many other exemplars' poses placed in its box, and
+#: as many copies of its own pose with each joint moved by a normal draw of ``JITTER`` of the
+#: height.
+WRONG_POSES = 6
+JITTER = 0.08
+#: A negative lies at least this share of the height from the labelled joint.
+NEGATIVE_DISTANCE = 0.06
+#: At most this many exemplars (evenly spaced by id) teach the models: enough windows for a
+#: (D, D) covariance many times over, and learning stays a matter of seconds.
+MAX_TRAINING_EXEMPLARS = 1000
+
+
+def feature_size() -> int:
+    """D: the length of a window's features (2 x 2 cell blocks of ``BINS`` bins)."""
+    cells = PATCH // CELL
+    return (cells - 1) ** 2 * 4 * BINS
+
+
+@dataclass(frozen=True)
+class JointLooks:
+    """One linear model per joint of a template.
+
+    Attributes
+    ----------
+    weights : (J, D) float32, zero for a joint no exemplar labels
+    biases : (J,) float32, so that a score is a log-likelihood ratio under the shared Gaussians
+    """
+
+    weights: np.ndarray
+    biases: np.ndarray
+
+    def scores(self, image: np.ndarray, poses: np.ndarray, height: float) -> np.ndarray:
+        """Each pose's score at each of its joints (higher: looks more like that joint).
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 RGB
+        poses : (M, J, 2) float, pixels, NaN where not placed
+        height : the person's height in pixels
+
+        Returns
+        -------
+        (M, J) float, NaN where a joint is not placed
+        """
+        poses = np.asarray(poses, np.float64)
+        m, j = poses.shape[:2]
+        if j != len(self.biases):
+            raise InputError(f"the joint models know {len(self.biases)} joints, the poses {j}")
+        feats = window_features(grey_image(image), poses.reshape(-1, 2), height)
+        feats = feats.reshape(m, j, -1)
+        out = np.einsum("mjd,jd->mj", feats, self.weights) + self.biases
+        return np.where(np.isfinite(poses).all(-1), out, np.nan)
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, format=np.int64(LOOKS_FORMAT), weights=self.weights, biases=self.biases)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> JointLooks | None:
+        """The stored models, or None for another format or damaged bytes."""
+        try:
+            with np.load(io.BytesIO(data)) as z:
+                if int(z["format"]) != LOOKS_FORMAT:
+                    return None
+                weights, biases = z["weights"].astype(np.float32), z["biases"].astype(np.float32)
+        except (OSError, ValueError, KeyError):
+            return None
+        if weights.ndim != 2 or weights.shape != (len(biases), feature_size()):
+            return None
+        return cls(weights, biases)
+
+
+def grey_image(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 grey of an RGB or grey image."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    return img.astype(np.float32)
+
+
+def window_features(grey: np.ndarray, points: np.ndarray, height: float) -> np.ndarray:
+    """HOG of the window around each point.
+
+    Parameters
+    ----------
+    grey : (H, W) float32
+    points : (N, 2) float, pixels (x, y); NaN gives zero features
+    height : the person's height in pixels (the window's side is ``WINDOW`` of it)
+
+    Returns
+    -------
+    (N, D) float32
+    """
+    points = np.asarray(points, np.float64).reshape(-1, 2)
+    scale = PATCH / max(WINDOW * float(height), 1.0)
+    # Resampled once, with area averaging where it shrinks (LSP's people are 150 px tall, a
+    # window 45 px), so that every window is a plain crop.
+    if scale < 1.0:
+        small = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    else:
+        small = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+    sy, sx = small.shape[0] / grey.shape[0], small.shape[1] / grey.shape[1]
+    patches = np.zeros((len(points), PATCH, PATCH), np.float32)
+    for i, (x, y) in enumerate(points):
+        if np.isfinite(x) and np.isfinite(y):
+            # getRectSubPix's centre is in pixel-centre coordinates; ours have the origin at
+            # the top-left pixel's corner.
+            centre = (float(x * sx - 0.5), float(y * sy - 0.5))
+            patches[i] = cv2.getRectSubPix(small, (PATCH, PATCH), centre)
+    return patch_hog(patches)
+
+
+def patch_hog(patches: np.ndarray) -> np.ndarray:
+    """Block-normalised orientation histograms of square patches.
+
+    Each pixel votes its gradient's magnitude into the two nearest of ``BINS`` unsigned
+    orientation bins of its ``CELL`` x ``CELL`` cell; 2 x 2 cell blocks are normalised by
+    L2-Hys (clipped at 0.2 and normalised again), as in Dalal and Triggs.
+
+    Parameters
+    ----------
+    patches : (N, P, P) float32
+
+    Returns
+    -------
+    (N, D) float32
+    """
+    p = np.asarray(patches, np.float32)
+    n, h, w = p.shape
+    gx = np.zeros_like(p)
+    gy = np.zeros_like(p)
+    # Central differences inside each patch only: a crop's border says nothing.
+    gx[:, :, 1:-1] = p[:, :, 2:] - p[:, :, :-2]
+    gy[:, 1:-1] = p[:, 2:] - p[:, :-2]
+    mag = np.hypot(gx, gy)
+    pos = np.mod(np.degrees(np.arctan2(gy, gx)), 180.0) * (BINS / 180.0) - 0.5
+    lo = np.floor(pos)
+    upper = mag * (pos - lo)
+    lo = lo.astype(np.int64) % BINS
+    hc, wc = h // CELL, w // CELL
+    cell = (np.arange(h)[:, None] // CELL) * wc + (np.arange(w)[None, :] // CELL)
+    base = (np.arange(n)[:, None, None] * (hc * wc) + cell[None]) * BINS
+    total = n * hc * wc * BINS
+    hist = np.bincount((base + lo).ravel(), (mag - upper).ravel(), total)
+    hist += np.bincount((base + (lo + 1) % BINS).ravel(), upper.ravel(), total)
+    c = hist.reshape(n, hc, wc, BINS)
+    blocks = np.concatenate([c[:, :-1, :-1], c[:, :-1, 1:], c[:, 1:, :-1], c[:, 1:, 1:]], axis=3)
+    for _ in range(2):
+        blocks = blocks / np.sqrt((blocks * blocks).sum(3, keepdims=True) + 1e-3)
+        blocks = np.minimum(blocks, 0.2)
+    return blocks.reshape(n, -1).astype(np.float32)
+
+
+def learn_joint_looks(
+    images: Sequence[np.ndarray],
+    poses: Sequence[np.ndarray],
+    boxes: Sequence[tuple[float, float, float, float]],
+    skeleton: Skeleton,
+    seed: int = 0,
+) -> JointLooks:
+    """Each joint's model from labelled exemplars (see the module's docstring).
+
+    Parameters
+    ----------
+    images : K (H, W, 3) uint8 RGB
+    poses : K (J, 2) float, the labelled joints, NaN where not labelled
+    boxes : K (x, y, w, h), the people's boxes (their heights scale the windows)
+    skeleton : their template (its mirror permutation swaps the sides of a mirror image)
+    seed : of the negatives' draws
+
+    Raises
+    ------
+    InputError
+        Fewer than two exemplars.
+    """
+    if len(images) < 2:
+        raise InputError("the joint models need at least two labelled exemplars")
+    rng = np.random.default_rng(seed)
+    n_joints = len(skeleton.joints)
+    perm = skeleton.mirror_permutation()
+    all_poses = np.stack([np.asarray(p, np.float64) for p in poses])  # (K, J, 2)
+    all_boxes = np.asarray(boxes, np.float64)  # (K, 4)
+    pos_feats: list[np.ndarray] = []
+    pos_joint: list[np.ndarray] = []
+    neg_feats: list[np.ndarray] = []
+    neg_joint: list[np.ndarray] = []
+    for k, image in enumerate(images):
+        grey = grey_image(image)
+        height = all_boxes[k, 3]
+        if not height > 0:
+            continue
+        for mirrored in (False, True):
+            pose, box = all_poses[k].copy(), all_boxes[k].copy()
+            g = grey
+            if mirrored:
+                g = np.ascontiguousarray(grey[:, ::-1])
+                pose[:, 0] = grey.shape[1] - pose[:, 0]
+                pose = pose[perm]
+                box[0] = grey.shape[1] - box[0] - box[2]
+            wrong = _wrong_poses(all_poses, all_boxes, k, pose, box, rng)  # (C, J, 2)
+            dist = np.linalg.norm(wrong - pose[None], axis=2)
+            bad = np.isfinite(dist) & (dist > NEGATIVE_DISTANCE * height)
+            ci, ji = np.nonzero(bad)
+            placed = np.flatnonzero(np.isfinite(pose).all(1))
+            points = np.concatenate([pose[placed], wrong[ci, ji]])
+            feats = window_features(g, points, height)
+            pos_feats.append(feats[: len(placed)])
+            pos_joint.append(placed)
+            neg_feats.append(feats[len(placed) :])
+            neg_joint.append(ji)
+    pf, pj = np.concatenate(pos_feats), np.concatenate(pos_joint)
+    nf, nj = np.concatenate(neg_feats), np.concatenate(neg_joint)
+    d = feature_size()
+    weights = np.zeros((n_joints, d), np.float32)
+    biases = np.zeros(n_joints, np.float32)
+    for j in range(n_joints):
+        p, q = pf[pj == j].astype(np.float64), nf[nj == j].astype(np.float64)
+        if len(p) < 2 or len(q) < 2:
+            continue  # a joint nobody labels votes the same for every member
+        mp, mq = p.mean(0), q.mean(0)
+        centred = np.concatenate([p - mp, q - mq])
+        cov = centred.T @ centred / len(centred)
+        cov[np.diag_indices(d)] += RIDGE * np.trace(cov) / d
+        w = np.linalg.solve(cov, mp - mq)
+        weights[j] = w
+        biases[j] = -0.5 * w @ (mp + mq)
+    return JointLooks(weights, biases)
+
+
+def _wrong_poses(all_poses, all_boxes, k, pose, box, rng) -> np.ndarray:
+    """(C, J, 2): other exemplars' poses placed in ``box`` (each mirrored or not at random)
+    and ``pose`` jittered."""
+    others = np.delete(np.arange(len(all_poses)), k)
+    chosen = rng.choice(others, min(WRONG_POSES, len(others)), replace=False)
+    out = []
+    for o in chosen:
+        p, b = all_poses[o].copy(), all_boxes[o]
+        if not (b[2] > 0 and b[3] > 0):
+            continue
+        if rng.random() < 0.5:
+            p[:, 0] = 2 * b[0] + b[2] - p[:, 0]
+        out.append((p - b[:2]) / b[2:] * box[2:] + box[:2])
+    height = box[3]
+    for _ in range(WRONG_POSES):
+        out.append(pose + rng.normal(0.0, JITTER * height, pose.shape))
+    return np.stack(out)
+
+
+def look_votes(scores: np.ndarray, scale: float) -> np.ndarray:
+    """Vote multipliers from the members' scores: 1 for the best-looking member at each joint.
+
+    Parameters
+    ----------
+    scores : (M, J) float, :meth:`JointLooks.scores`, NaN where a member did not place a joint
+    scale : score difference at which a vote falls by a factor of e
+
+    Returns
+    -------
+    (M, J) float in (0, 1]; 1 where a joint is not placed (it has no vote there anyway)
+    """
+    s = np.asarray(scores, np.float64)
+    if s.size == 0:
+        return np.ones_like(s)
+    best = np.nanmax(np.where(np.isfinite(s), s, -np.inf), axis=0, keepdims=True)
+    out = np.exp((s - best) / scale)
+    return np.where(np.isfinite(out), out, 1.0)

@@ -1,0 +1,72 @@
+"""The library's joint models: learnt once, kept with the database, learnt again when what
+they were learnt from changes; and the evaluation's blocks they learn from."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from gbdb.demo import build_demo_database
+from gbdb.evaluate import look_exemplars
+from gbdb.joints import JointLabel
+from gbdb.pipeline import looks as looks_module
+from gbdb.pipeline.looks import joint_looks
+
+
+@pytest.fixture
+def demo(tmp_path, monkeypatch):
+    monkeypatch.setattr(looks_module, "_LOOKS", {})
+    lib, _, _ = build_demo_database(tmp_path / "db", n=6)
+    return lib
+
+
+def counting_learner(monkeypatch):
+    learnt = []
+    real = looks_module.learn_joint_looks
+
+    def learn(images, poses, boxes, skeleton, seed=0):
+        learnt.append(len(images))
+        return real(images, poses, boxes, skeleton, seed)
+
+    monkeypatch.setattr(looks_module, "learn_joint_looks", learn)
+    return learnt
+
+
+def test_models_are_learnt_once_kept_with_the_database_and_renewed_by_new_labels(demo, monkeypatch):
+    lib = demo
+    learnt = counting_learner(monkeypatch)
+    infos = lib.list()
+    ids = [i.id for i in infos]
+    skel = lib.skeleton(infos[0].template)
+    first = joint_looks(lib, ids, skel)
+    assert learnt == [6] and first.weights.shape[0] == len(skel.joints)
+    assert len(list((lib.db.root / "derived" / "looks").glob("*.bin"))) == 1
+    # This process keeps them; a new one reads them from the database.
+    assert joint_looks(lib, ids, skel) is first
+    monkeypatch.setattr(looks_module, "_LOOKS", {})
+    again = joint_looks(lib, ids, skel)
+    assert learnt == [6] and (again.weights == first.weights).all()
+    # Fewer exemplars, or a relabelled one, are other models.
+    joint_looks(lib, ids[:4], skel)
+    assert learnt == [6, 4]
+    moved = [JointLabel(j.name, j.visibility, j.x + 3.0, j.y) for j in infos[0].joints]
+    lib.set_labels(infos[0].id, joints=moved)
+    joint_looks(lib, ids, skel)
+    assert learnt == [6, 4, 6]
+
+
+def test_one_exemplar_teaches_no_models(demo):
+    lib = demo
+    info = lib.list()[0]
+    assert joint_looks(lib, [info.id], lib.skeleton(info.template)) is None
+
+
+def test_evaluation_blocks_are_contiguous_halves_of_the_sorted_sequences():
+    infos = [SimpleNamespace(id=k, sequence=f"lsp-{k:04d}") for k in range(1, 11)]
+    block, ids = look_exemplars(infos[6], infos, infos, 2)
+    assert ids == [1, 2, 3, 4, 5]
+    block_low, ids_low = look_exemplars(infos[0], infos, infos, 2)
+    assert ids_low == [6, 7, 8, 9, 10] and block_low != block
+    # Only candidates teach, never beyond them.
+    assert look_exemplars(infos[6], infos[:3], infos, 2)[1] == [1, 2, 3]
