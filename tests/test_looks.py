@@ -10,6 +10,7 @@ import pytest
 from gbdb.demo import build_demo_database
 from gbdb.evaluate import look_exemplars
 from gbdb.joints import JointLabel
+from gbdb.matching import joint_looks as models
 from gbdb.pipeline import looks as looks_module
 from gbdb.pipeline.looks import joint_looks
 
@@ -17,6 +18,8 @@ from gbdb.pipeline.looks import joint_looks
 @pytest.fixture
 def demo(tmp_path, monkeypatch):
     monkeypatch.setattr(looks_module, "_LOOKS", {})
+    # Six synthetic walkers stand in for a library large enough to teach.
+    monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 4)
     lib, _, _ = build_demo_database(tmp_path / "db", n=6)
     return lib
 
@@ -56,10 +59,14 @@ def test_models_are_learnt_once_kept_with_the_database_and_renewed_by_new_labels
     assert learnt == [6, 4, 6]
 
 
-def test_one_exemplar_teaches_no_models(demo):
+def test_too_few_exemplars_teach_no_models(demo, monkeypatch):
     lib = demo
     info = lib.list()[0]
     assert joint_looks(lib, [info.id], lib.skeleton(info.template)) is None
+    ids = [i.id for i in lib.list()]
+    monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 7)
+    assert joint_looks(lib, ids, lib.skeleton(info.template)) is None
+    assert not (lib.db.root / "derived" / "looks").exists()
 
 
 def test_evaluation_blocks_are_contiguous_halves_of_the_sorted_sequences():

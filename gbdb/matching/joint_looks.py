@@ -53,6 +53,11 @@ NEGATIVE_DISTANCE = 0.06
 #: At most this many exemplars (evenly spaced by id) teach the models: enough windows for a
 #: (D, D) covariance many times over, and learning stays a matter of seconds.
 MAX_TRAINING_EXEMPLARS = 1000
+#: Fewer exemplars than this teach models too loose to judge by: on the Leeds Sports Pose
+#: tuning queries (consensus 13.98 px without) models learnt from 50 / 100 / 200 / 300 / 500
+#: exemplars gave 14.92 / 13.90 / 13.23 / 13.30 / 13.15 px, and tud-arms' box queries, whose
+#: models learnt from 50, went from 6.73 to 7.67 px.
+MIN_TRAINING_EXEMPLARS = 200
 
 
 def feature_size() -> int:

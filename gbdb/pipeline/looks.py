@@ -17,12 +17,8 @@ import json
 import numpy as np
 
 from gbdb.joints import joints_array
-from gbdb.matching.joint_looks import (
-    LOOKS_FORMAT,
-    MAX_TRAINING_EXEMPLARS,
-    JointLooks,
-    learn_joint_looks,
-)
+from gbdb.matching import joint_looks as models
+from gbdb.matching.joint_looks import LOOKS_FORMAT, JointLooks, learn_joint_looks
 from gbdb.pipeline.appearance import exemplar_boxes
 from gbdb.skeleton import Skeleton
 
@@ -35,7 +31,7 @@ def training_exemplars(exemplar_ids) -> list[int]:
     """The exemplars the models learn from: at most ``MAX_TRAINING_EXEMPLARS`` of these,
     evenly spaced by id."""
     ids = sorted({int(e) for e in exemplar_ids})
-    step = max(1, -(-len(ids) // MAX_TRAINING_EXEMPLARS))
+    step = max(1, -(-len(ids) // models.MAX_TRAINING_EXEMPLARS))
     return ids[::step]
 
 
@@ -43,20 +39,21 @@ def joint_looks(
     library, exemplar_ids, skeleton: Skeleton, descriptor_rows: np.ndarray | None = None
 ) -> JointLooks | None:
     """The joint models learnt from these labelled exemplars of ``skeleton``'s template, or
-    None when fewer than two of them can teach.
+    None when fewer than ``MIN_TRAINING_EXEMPLARS`` of them can teach (the consensus then
+    goes without).
 
     Parameters
     ----------
     library : Library
     exemplar_ids : the exemplars to learn from (at most ``MAX_TRAINING_EXEMPLARS`` of them,
-        evenly spaced by id)
+        evenly spaced by id; ``gbdb.matching.joint_looks``)
     skeleton : their template
     descriptor_rows : (len(exemplar_ids),) int, their current descriptor set rows as already
         read (``ExemplarSummary.descriptor_row``, -1 for none); read here when None
     """
     given = [int(e) for e in exemplar_ids]
     chosen = training_exemplars(given)
-    if len(chosen) < 2:
+    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
         return None
     versions = library.label_versions_of(chosen)
     if descriptor_rows is None:
@@ -82,7 +79,7 @@ def joint_looks(
     looks = None if data is None else JointLooks.from_bytes(data)
     if looks is None:
         infos = [i for i in library.list(ids=chosen) if i.labelled]
-        if len(infos) < 2:
+        if len(infos) < max(2, models.MIN_TRAINING_EXEMPLARS):
             return None
         images, boxes = exemplar_boxes(library, infos)
         poses = []
