@@ -81,11 +81,20 @@ def reindex(
             "vocabulary, every exemplar's vector, the snapshot).",
         ),
     ] = False,
+    ranking: Annotated[
+        bool,
+        typer.Option(
+            "--ranking",
+            help="Also learn the joint models that weigh a box query's consensus, from each "
+            "template's labelled exemplars, where they are not stored yet (else the first "
+            "box match after a change of labels learns them: about 40 s for 1000).",
+        ),
+    ] = False,
 ) -> None:
     """Recompute descriptors of exemplars whose descriptors use other parameters (resumable).
 
     \b
-    Example: gbdb reindex --index
+    Example: gbdb reindex --index --ranking
     """
     from gbdb import pipeline
 
@@ -100,6 +109,23 @@ def reindex(
     if index:
         n = lib.index.rebuild()
         typer.echo(f"rebuilt the retrieval index: {n} exemplars")
+    if ranking:
+        from gbdb.matching.joint_looks import MIN_TRAINING_EXEMPLARS
+        from gbdb.pipeline.looks import prepare_joint_looks
+
+        for r in prepare_joint_looks(lib):
+            if r.state == "too few":
+                typer.echo(
+                    f"joint models ({r.template}): {r.teachers} labelled exemplars, fewer than "
+                    f"{MIN_TRAINING_EXEMPLARS}: its box queries go without"
+                )
+            elif r.state == "learnt":
+                typer.echo(
+                    f"joint models ({r.template}): learnt from {r.teachers} labelled "
+                    f"exemplars in {r.seconds:.1f} s"
+                )
+            else:
+                typer.echo(f"joint models ({r.template}): up to date ({r.teachers} exemplars)")
 
 
 def upgrade(db: DbOption = None) -> None:

@@ -77,3 +77,28 @@ def test_evaluation_blocks_are_contiguous_halves_of_the_sorted_sequences():
     assert ids_low == [6, 7, 8, 9, 10] and block_low != block
     # Only candidates teach, never beyond them.
     assert look_exemplars(infos[6], infos[:3], infos, 2)[1] == [1, 2, 3]
+
+
+def test_reindex_ranking_learns_the_models_once(demo, capsys, monkeypatch):
+    from conftest import run_cli
+
+    lib = demo
+    root = lib.db.root
+    code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", root)
+    assert code == 0 and "learnt from 6 labelled exemplars" in out
+    code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", root)
+    assert code == 0 and "up to date (6 exemplars)" in out
+    # What it stored is what a match over every labelled exemplar uses.
+    looks_module._LOOKS.clear()
+    ids = [i.id for i in lib.list() if i.labelled]
+    learnt = counting_learner(monkeypatch)
+    joint_looks(lib, ids, lib.skeleton(lib.list()[0].template))
+    assert learnt == []
+
+
+def test_reindex_ranking_says_when_a_template_has_too_few(demo, capsys, monkeypatch):
+    from conftest import run_cli
+
+    monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 50)
+    code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", demo.db.root)
+    assert code == 0 and "fewer than 50" in out and "go without" in out

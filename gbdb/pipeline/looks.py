@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,10 +53,17 @@ def joint_looks(
     descriptor_rows : (len(exemplar_ids),) int, their current descriptor set rows as already
         read (``ExemplarSummary.descriptor_row``, -1 for none); read here when None
     """
+    return _joint_looks(library, exemplar_ids, skeleton, descriptor_rows)[0]
+
+
+def _joint_looks(
+    library, exemplar_ids, skeleton, descriptor_rows
+) -> tuple[JointLooks | None, bool]:
+    """:func:`joint_looks`, and whether it learnt them now."""
     given = [int(e) for e in exemplar_ids]
     chosen = training_exemplars(given)
     if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
-        return None
+        return None, False
     versions = library.label_versions_of(chosen)
     if descriptor_rows is None:
         rows = library.descriptor_rows_of(np.asarray(chosen, np.int64))
@@ -74,13 +83,14 @@ def joint_looks(
     memo = (str(library.db.root), library.db.url, key)
     looks = _LOOKS.get(memo)
     if looks is not None:
-        return looks
+        return looks, False
     data = library.derived.read("looks", key)
     looks = None if data is None else JointLooks.from_bytes(data)
-    if looks is None:
+    learnt = looks is None
+    if learnt:
         infos = [i for i in library.list(ids=chosen) if i.labelled]
         if len(infos) < max(2, models.MIN_TRAINING_EXEMPLARS):
-            return None
+            return None, False
         images, boxes = exemplar_boxes(library, infos)
         poses = []
         for info in infos:
@@ -91,4 +101,45 @@ def joint_looks(
     if len(_LOOKS) >= _KEEP:
         _LOOKS.pop(next(iter(_LOOKS)))
     _LOOKS[memo] = looks
-    return looks
+    return looks, learnt
+
+
+@dataclass(frozen=True)
+class LooksReport:
+    """What :func:`prepare_joint_looks` did for one template.
+
+    Attributes
+    ----------
+    template : its name
+    teachers : the labelled exemplars the models learn from (at most
+        ``MAX_TRAINING_EXEMPLARS``)
+    state : "learnt" (now), "current" (already stored) or "too few" (fewer than
+        ``MIN_TRAINING_EXEMPLARS``: its box queries go without)
+    seconds : the time it took
+    """
+
+    template: str
+    teachers: int
+    state: str
+    seconds: float
+
+
+def prepare_joint_looks(library) -> list[LooksReport]:
+    """Learn, where they are not stored yet, the joint models every template's box queries
+    use when matched against all its labelled exemplars (what ``gbdb match`` does without
+    ``--exclude``), so that no match waits for them (``gbdb reindex --ranking``)."""
+    by_template: dict[str, list[int]] = {}
+    for s in library.summaries():
+        if s.labelled:
+            by_template.setdefault(s.template, []).append(s.id)
+    out = []
+    for template, ids in sorted(by_template.items()):
+        t0 = time.perf_counter()
+        teachers = len(training_exemplars(ids))
+        if teachers < max(2, models.MIN_TRAINING_EXEMPLARS):
+            out.append(LooksReport(template, teachers, "too few", 0.0))
+            continue
+        learnt = _joint_looks(library, ids, library.skeleton(template), None)[1]
+        state = "learnt" if learnt else "current"
+        out.append(LooksReport(template, teachers, state, time.perf_counter() - t0))
+    return out
