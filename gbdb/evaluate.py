@@ -434,6 +434,14 @@ def look_exemplars(query, candidates, infos, folds: int) -> tuple[int, list[int]
     are its tuning half (1-500) and its report half (501-1000), so that the models scoring the
     report half learn from the tuning half alone, never from the queries they are scored on.
 
+    Parameters
+    ----------
+    query : ExemplarInfo of the query
+    candidates : ExemplarInfo the query may be matched against (only these may teach)
+    infos : every labelled exemplar of the template, whose sorted sequences are cut into the
+        blocks (so a block does not depend on the candidates)
+    folds : how many blocks
+
     Returns
     -------
     block : int, the query's block (the same models for every query of a block)

@@ -79,8 +79,13 @@ def test_evaluation_blocks_are_contiguous_halves_of_the_sorted_sequences():
     assert look_exemplars(infos[6], infos[:3], infos, 2)[1] == [1, 2, 3]
 
 
-def test_reindex_ranking_learns_the_models_once(demo, capsys, monkeypatch):
-    from conftest import run_cli
+def test_reindex_ranking_learns_what_a_box_match_then_uses(demo, capsys, monkeypatch, tmp_path):
+    import json
+
+    from conftest import run_cli, write_png
+
+    from gbdb.demo import demo_figures
+    from gbdb.silhouette import mask_bbox
 
     lib = demo
     root = lib.db.root
@@ -88,12 +93,22 @@ def test_reindex_ranking_learns_the_models_once(demo, capsys, monkeypatch):
     assert code == 0 and "learnt from 6 labelled exemplars" in out
     code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", root)
     assert code == 0 and "up to date (6 exemplars)" in out
-    # What it stored is what a match over every labelled exemplar uses.
+    # A box match in a new process finds them stored: it learns nothing, and its members
+    # carry the votes they gave.
     looks_module._LOOKS.clear()
-    ids = [i.id for i in lib.list() if i.labelled]
     learnt = counting_learner(monkeypatch)
-    joint_looks(lib, ids, lib.skeleton(lib.list()[0].template))
+    _, held = demo_figures(6, 0)
+    photo = write_png(tmp_path / "held.png", held.image)
+    box = ",".join(f"{v:.0f}" for v in mask_bbox(held.mask))
+    code, out, err = run_cli(capsys, "match", photo, "--bbox", box, "--json", "--db", root)
+    assert code == 0, err
     assert learnt == []
+    members = json.loads(out)["best"]["consensus_of"]
+    assert all(set(m["look_votes"]) == set(lib.skeleton(held.skeleton).joints) for m in members)
+    assert all(0 <= v <= 1 for m in members for v in m["look_votes"].values())
+    # The best-looking member at each joint keeps its whole vote there.
+    for joint in members[0]["look_votes"]:
+        assert max(m["look_votes"][joint] for m in members) == 1.0
 
 
 def test_reindex_ranking_says_when_a_template_has_too_few(demo, capsys, monkeypatch):

@@ -85,7 +85,7 @@ def best_dict(run: MatchRun) -> dict:
     if estimate.look_votes is not None:
         for member, votes in zip(out["consensus_of"], estimate.look_votes, strict=True):
             member["look_votes"] = {
-                n: _num(v) for n, v in zip(run.skeleton.joints, votes, strict=True)
+                n: _num(v, 4) for n, v in zip(run.skeleton.joints, votes, strict=True)
             }
     out["moved_inside"] = [
         n for n, f in zip(run.skeleton.joints, estimate.moved_inside, strict=True) if f

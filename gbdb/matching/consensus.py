@@ -220,7 +220,7 @@ def combine(
         # Sides the exemplars' labels mean: the members' own vote, joint by joint, says which
         # side is which better than the best match alone (on the LSP tuning half the strict
         # error was 18.6 px against 19.1), and each member is then turned to agree with it.
-        reference = _medians(raw, per_joint.mean(axis=1))[0]
+        reference = _medians(raw, weights if looks is None else per_joint.mean(axis=1))[0]
     else:
         reference = best.joints
     swapped = [_swaps(reference, j, skeleton) for j in raw]

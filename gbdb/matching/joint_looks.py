@@ -23,6 +23,7 @@ box (what an appearance neighbour is) and of its own pose jittered, wherever it 
 from __future__ import annotations
 
 import io
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -58,6 +59,20 @@ MAX_TRAINING_EXEMPLARS = 1000
 #: exemplars gave 14.92 / 13.90 / 13.23 / 13.30 / 13.15 px, and tud-arms' box queries, whose
 #: models learnt from 50, went from 6.73 to 7.67 px.
 MIN_TRAINING_EXEMPLARS = 200
+
+
+def learning_settings() -> dict:
+    """Every setting the models depend on, for naming stored ones (a change learns anew)."""
+    return {
+        "window": WINDOW,
+        "patch": PATCH,
+        "cell": CELL,
+        "bins": BINS,
+        "ridge": RIDGE,
+        "wrong_poses": WRONG_POSES,
+        "jitter": JITTER,
+        "negative_distance": NEGATIVE_DISTANCE,
+    }
 
 
 def feature_size() -> int:
@@ -102,6 +117,7 @@ class JointLooks:
         return np.where(np.isfinite(poses).all(-1), out, np.nan)
 
     def to_bytes(self) -> bytes:
+        """The models as bytes for the derived store (npz, with ``LOOKS_FORMAT``)."""
         buf = io.BytesIO()
         np.savez(buf, format=np.int64(LOOKS_FORMAT), weights=self.weights, biases=self.biases)
         return buf.getvalue()
@@ -114,7 +130,7 @@ class JointLooks:
                 if int(z["format"]) != LOOKS_FORMAT:
                     return None
                 weights, biases = z["weights"].astype(np.float32), z["biases"].astype(np.float32)
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return None
         if weights.ndim != 2 or weights.shape != (len(biases), feature_size()):
             return None
@@ -144,6 +160,19 @@ def window_features(grey: np.ndarray, points: np.ndarray, height: float) -> np.n
     """
     points = np.asarray(points, np.float64).reshape(-1, 2)
     scale = PATCH / max(WINDOW * float(height), 1.0)
+    finite = np.isfinite(points).all(1)
+    if not finite.any():
+        return np.zeros((len(points), feature_size()), np.float32)
+    # Only the part of the photo the windows reach is resampled: a small person in a large
+    # photo would otherwise have the whole photo enlarged.
+    reach = WINDOW * float(height) / 2 + 2
+    lo = np.floor(points[finite].min(0) - reach).clip(0).astype(int)
+    hi = np.ceil(points[finite].max(0) + reach).astype(int)
+    hi = np.minimum(hi, [grey.shape[1], grey.shape[0]])
+    if (hi <= lo).any():
+        return np.zeros((len(points), feature_size()), np.float32)
+    grey = grey[lo[1] : hi[1], lo[0] : hi[0]]
+    points = points - lo
     # Resampled once, with area averaging where it shrinks (LSP's people are 150 px tall, a
     # window 45 px), so that every window is a plain crop.
     if scale < 1.0:
@@ -165,8 +194,9 @@ def patch_hog(patches: np.ndarray) -> np.ndarray:
     """Block-normalised orientation histograms of square patches.
 
     Each pixel votes its gradient's magnitude into the two nearest of ``BINS`` unsigned
-    orientation bins of its ``CELL`` x ``CELL`` cell; 2 x 2 cell blocks are normalised by
-    L2-Hys (clipped at 0.2 and normalised again), as in Dalal and Triggs.
+    orientation bins of its ``CELL`` x ``CELL`` cell; 2 x 2 cell blocks are normalised,
+    clipped at 0.2, normalised and clipped again (Dalal and Triggs' L2-Hys, whose second
+    clip only bounds the few values the renormalisation lifts past 0.2).
 
     Parameters
     ----------
@@ -219,6 +249,10 @@ def learn_joint_looks(
     skeleton : their template (its mirror permutation swaps the sides of a mirror image)
     seed : of the negatives' draws
 
+    Returns
+    -------
+    JointLooks
+
     Raises
     ------
     InputError
@@ -227,14 +261,10 @@ def learn_joint_looks(
     if len(images) < 2:
         raise InputError("the joint models need at least two labelled exemplars")
     rng = np.random.default_rng(seed)
-    n_joints = len(skeleton.joints)
     perm = skeleton.mirror_permutation()
     all_poses = np.stack([np.asarray(p, np.float64) for p in poses])  # (K, J, 2)
     all_boxes = np.asarray(boxes, np.float64)  # (K, 4)
-    pos_feats: list[np.ndarray] = []
-    pos_joint: list[np.ndarray] = []
-    neg_feats: list[np.ndarray] = []
-    neg_joint: list[np.ndarray] = []
+    moments = _Moments(len(skeleton.joints), feature_size())
     for k, image in enumerate(images):
         grey = grey_image(image)
         height = all_boxes[k, 3]
@@ -255,32 +285,90 @@ def learn_joint_looks(
             placed = np.flatnonzero(np.isfinite(pose).all(1))
             points = np.concatenate([pose[placed], wrong[ci, ji]])
             feats = window_features(g, points, height)
-            pos_feats.append(feats[: len(placed)])
-            pos_joint.append(placed)
-            neg_feats.append(feats[len(placed) :])
-            neg_joint.append(ji)
-    pf, pj = np.concatenate(pos_feats), np.concatenate(pos_joint)
-    nf, nj = np.concatenate(neg_feats), np.concatenate(neg_joint)
-    d = feature_size()
-    weights = np.zeros((n_joints, d), np.float32)
-    biases = np.zeros(n_joints, np.float32)
-    for j in range(n_joints):
-        p, q = pf[pj == j].astype(np.float64), nf[nj == j].astype(np.float64)
-        if len(p) < 2 or len(q) < 2:
-            continue  # a joint nobody labels votes the same for every member
-        mp, mq = p.mean(0), q.mean(0)
-        centred = np.concatenate([p - mp, q - mq])
-        cov = centred.T @ centred / len(centred)
-        cov[np.diag_indices(d)] += RIDGE * np.trace(cov) / d
-        w = np.linalg.solve(cov, mp - mq)
-        weights[j] = w
-        biases[j] = -0.5 * w @ (mp + mq)
-    return JointLooks(weights, biases)
+            moments.add(feats[: len(placed)], placed, feats[len(placed) :], ji)
+    return moments.models()
+
+
+class _Moments:
+    """Counts, sums and one scatter matrix per joint over both classes' windows: what the
+    shared-covariance discriminant needs, gathered a few thousand windows at a time rather
+    than holding them all (a library of 1000 gives 320,000 windows of 900 floats, 1.2 GB).
+
+    Parameters
+    ----------
+    n_joints, dim : J and D
+    """
+
+    #: Windows held before they are added in: large enough for fast products.
+    BATCH = 8000
+
+    def __init__(self, n_joints: int, dim: int):
+        self.count = np.zeros((n_joints, 2))  # positives, negatives
+        self.sums = np.zeros((n_joints, 2, dim))
+        self.scatter = np.zeros((n_joints, dim, dim))
+        self._held: list[tuple[np.ndarray, np.ndarray, int]] = []
+        self._n_held = 0
+
+    def add(self, pos: np.ndarray, pos_joint: np.ndarray, neg: np.ndarray, neg_joint: np.ndarray):
+        """Windows (N, D) of each class and the joint (N,) each is of."""
+        self._held += [(pos, pos_joint, 0), (neg, neg_joint, 1)]
+        self._n_held += len(pos) + len(neg)
+        if self._n_held >= self.BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        for cls in (0, 1):
+            parts = [(f, j) for f, j, c in self._held if c == cls and len(f)]
+            if not parts:
+                continue
+            feats = np.concatenate([f for f, _ in parts]).astype(np.float64)
+            joint = np.concatenate([j for _, j in parts])
+            for j in np.unique(joint):
+                f = feats[joint == j]
+                self.count[j, cls] += len(f)
+                self.sums[j, cls] += f.sum(0)
+                self.scatter[j] += f.T @ f
+        self._held, self._n_held = [], 0
+
+    def models(self) -> JointLooks:
+        """One discriminant per joint; zero for a joint with fewer than two windows of a
+        class (nobody labels it: it votes the same for every member)."""
+        self._flush()
+        n_joints, dim = self.sums.shape[0], self.sums.shape[2]
+        weights = np.zeros((n_joints, dim), np.float32)
+        biases = np.zeros(n_joints, np.float32)
+        for j in range(n_joints):
+            n_pos, n_neg = self.count[j]
+            if n_pos < 2 or n_neg < 2:
+                continue
+            mp, mq = self.sums[j, 0] / n_pos, self.sums[j, 1] / n_neg
+            cov = (self.scatter[j] - n_pos * np.outer(mp, mp) - n_neg * np.outer(mq, mq)) / (
+                n_pos + n_neg
+            )
+            cov[np.diag_indices(dim)] += RIDGE * np.trace(cov) / dim
+            w = np.linalg.solve(cov, mp - mq)
+            weights[j] = w
+            biases[j] = -0.5 * w @ (mp + mq)
+        return JointLooks(weights, biases)
 
 
 def _wrong_poses(all_poses, all_boxes, k, pose, box, rng) -> np.ndarray:
-    """(C, J, 2): other exemplars' poses placed in ``box`` (each mirrored or not at random)
-    and ``pose`` jittered."""
+    """Poses wrong the way a consensus member is: other exemplars' poses placed in ``box``
+    (each mirrored or not at random) and ``pose`` jittered.
+
+    Parameters
+    ----------
+    all_poses : (K, J, 2) float, every exemplar's labelled joints (NaN where not labelled)
+    all_boxes : (K, 4) float, their boxes (x, y, w, h)
+    k : the exemplar being taught from (never its own pose among the others)
+    pose : (J, 2) float, its joints as seen (mirrored or not)
+    box : (4,) float, its box as seen
+    rng : numpy Generator
+
+    Returns
+    -------
+    (C, J, 2) float, C at most ``2 * WRONG_POSES``
+    """
     others = np.delete(np.arange(len(all_poses)), k)
     chosen = rng.choice(others, min(WRONG_POSES, len(others)), replace=False)
     out = []

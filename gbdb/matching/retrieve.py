@@ -335,7 +335,18 @@ def edge_votes_for(query: Query, skeleton, scale: float):
 def look_votes_for(query: Query, looks: JointLooks | None, scale: float):
     """The consensus' per-joint vote factors from the joints' looks in the photo
     (``gbdb.matching.joint_looks``), for a box query; None for any other (a given silhouette
-    says more than a window's gradients) or without models."""
+    says more than a window's gradients) or without models.
+
+    Parameters
+    ----------
+    query : Query, its image and person's height
+    looks : the joint models, or None
+    scale : ``ConsensusParams.look_scale``
+
+    Returns
+    -------
+    None, or a function from the members' (M, J, 2) joints to their (M, J) vote factors
+    """
     if query.foreground != "box" or looks is None or scale <= 0:
         return None
 

@@ -1,12 +1,13 @@
 """The joint models a box query's consensus is judged by (``gbdb.matching.joint_looks``),
 learnt from the library's labelled exemplars once and kept: in this process, and with the
 database (``derived/looks``) for the next process, since learning them reads every training
-exemplar's image (about 20 s for 1000).
+exemplar's image (about 35 s for 1000).
 
 The stored models are named by a hash of what they are learnt from (the training exemplars'
-ids, their labels' versions and their current descriptor sets, which change with their
-silhouettes and so with their boxes), so relabelling, adding or excluding an exemplar learns
-new ones and nothing stale is ever used.
+ids, their labels' versions and their current descriptor files, whose names change with their
+silhouettes and so with their boxes and never repeat for another exemplar, the template's
+joints and sides, the learning settings and the format), so relabelling, adding or excluding
+an exemplar learns new ones and nothing stale is ever used.
 """
 
 from __future__ import annotations
@@ -33,13 +34,13 @@ def training_exemplars(exemplar_ids) -> list[int]:
     """The exemplars the models learn from: at most ``MAX_TRAINING_EXEMPLARS`` of these,
     evenly spaced by id."""
     ids = sorted({int(e) for e in exemplar_ids})
-    step = max(1, -(-len(ids) // models.MAX_TRAINING_EXEMPLARS))
-    return ids[::step]
+    if len(ids) <= models.MAX_TRAINING_EXEMPLARS:
+        return ids
+    picks = np.linspace(0, len(ids) - 1, models.MAX_TRAINING_EXEMPLARS).round().astype(int)
+    return [ids[i] for i in picks]
 
 
-def joint_looks(
-    library, exemplar_ids, skeleton: Skeleton, descriptor_rows: np.ndarray | None = None
-) -> JointLooks | None:
+def joint_looks(library, exemplar_ids, skeleton: Skeleton) -> JointLooks | None:
     """The joint models learnt from these labelled exemplars of ``skeleton``'s template, or
     None when fewer than ``MIN_TRAINING_EXEMPLARS`` of them can teach (the consensus then
     goes without).
@@ -50,33 +51,33 @@ def joint_looks(
     exemplar_ids : the exemplars to learn from (at most ``MAX_TRAINING_EXEMPLARS`` of them,
         evenly spaced by id; ``gbdb.matching.joint_looks``)
     skeleton : their template
-    descriptor_rows : (len(exemplar_ids),) int, their current descriptor set rows as already
-        read (``ExemplarSummary.descriptor_row``, -1 for none); read here when None
+
+    Raises
+    ------
+    InputError
+        An exemplar's image no longer decodes (``gbdb check`` finds it).
     """
-    return _joint_looks(library, exemplar_ids, skeleton, descriptor_rows)[0]
+    return _joint_looks(library, exemplar_ids, skeleton)[0]
 
 
-def _joint_looks(
-    library, exemplar_ids, skeleton, descriptor_rows
-) -> tuple[JointLooks | None, bool]:
+def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks | None, bool]:
     """:func:`joint_looks`, and whether it learnt them now."""
-    given = [int(e) for e in exemplar_ids]
-    chosen = training_exemplars(given)
+    chosen = training_exemplars(exemplar_ids)
     if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
         return None, False
     versions = library.label_versions_of(chosen)
-    if descriptor_rows is None:
-        rows = library.descriptor_rows_of(np.asarray(chosen, np.int64))
-    else:
-        row_of = dict(zip(given, np.asarray(descriptor_rows).tolist(), strict=True))
-        rows = np.asarray([row_of[e] for e in chosen], np.int64)
+    # The descriptor files' names change with every new silhouette and never repeat for
+    # another exemplar (an id may, once the newest exemplar is removed and another added).
+    files = library.descriptor_files_of(chosen)
     learnt_from = [
         LOOKS_FORMAT,
+        models.learning_settings(),
         skeleton.name,
         list(skeleton.joints),
+        skeleton.mirror_permutation().tolist(),
         chosen,
         [versions.get(e, -1) for e in chosen],
-        rows.tolist(),
+        [files[e].name if e in files else None for e in chosen],
     ]
     what = json.dumps(learnt_from, separators=(",", ":"))
     key = hashlib.sha256(what.encode()).hexdigest()[:32]
@@ -139,7 +140,7 @@ def prepare_joint_looks(library) -> list[LooksReport]:
         if teachers < max(2, models.MIN_TRAINING_EXEMPLARS):
             out.append(LooksReport(template, teachers, "too few", 0.0))
             continue
-        learnt = _joint_looks(library, ids, library.skeleton(template), None)[1]
+        learnt = _joint_looks(library, ids, library.skeleton(template))[1]
         state = "learnt" if learnt else "current"
         out.append(LooksReport(template, teachers, state, time.perf_counter() - t0))
     return out

@@ -226,13 +226,8 @@ class Matcher:
         extra = self._appearance(query, exemplar_ids, skeleton, index_rows)
         looks = None
         if query.foreground == "box" and self.params.match.consensus.look_scale > 0:
-            given = looks_from is None and index_rows is not None
-            looks = joint_looks(
-                self.library,
-                exemplar_ids if looks_from is None else looks_from,
-                skeleton,
-                descriptor_rows=index_rows if given else None,
-            )
+            teachers = exemplar_ids if looks_from is None else looks_from
+            looks = joint_looks(self.library, teachers, skeleton)
         return rank_results(
             query,
             results,

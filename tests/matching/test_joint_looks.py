@@ -23,7 +23,7 @@ def test_window_features_have_the_documented_size_and_see_orientation():
     feats = jl.window_features(grey, np.array([[60.0, 60.0], [20.0, 60.0], [np.nan, 1.0]]), 100)
     assert feats.shape == (3, jl.feature_size()) and feats.dtype == np.float32
     assert feats[0].sum() > 0
-    # Far from the edge and off the image: nothing.
+    # Far from the edge, and a point not placed: nothing.
     assert feats[1].sum() == 0 and feats[2].sum() == 0
     # Turned a quarter, the edge fills other bins.
     turned = jl.window_features(np.ascontiguousarray(grey.T), np.array([[60.0, 60.0]]), 100)
@@ -78,6 +78,10 @@ def test_the_models_survive_a_round_trip_and_refuse_another_format():
     np.testing.assert_array_equal(back.weights, looks.weights)
     np.testing.assert_array_equal(back.biases, looks.biases)
     assert jl.JointLooks.from_bytes(b"not a model") is None
+    data = looks.to_bytes()
+    # A file cut short or emptied (a full disk, a killed copy) is no models, not a crash.
+    assert jl.JointLooks.from_bytes(data[: len(data) // 2]) is None
+    assert jl.JointLooks.from_bytes(b"") is None
     other = jl.JointLooks(looks.weights[:, :10], looks.biases)
     assert jl.JointLooks.from_bytes(other.to_bytes()) is None
 
@@ -147,3 +151,22 @@ def test_a_members_joint_votes_follow_its_sides_when_they_are_swapped():
 
     got = combine(results, SKELETON, k=3, height=100, joint_votes=votes)
     np.testing.assert_allclose(got.joints[WRIST], near[WRIST], atol=1e-6)
+
+
+def test_the_mirror_images_teach_the_other_sides_joint():
+    # Rings only ever at the right wrist; the mirror images put them at the left one.
+    rng = np.random.default_rng(3)
+    left = SKELETON.joints.index("left_wrist")
+    box = (10.0, 10.0, 60.0, 80.0)
+    images, poses = [], []
+    for _ in range(30):
+        pose = random_pose(rng, box)
+        images.append(marked_photo(rng, pose[WRIST]))
+        poses.append(pose)
+    looks = jl.learn_joint_looks(images, poses, [box] * 30, SKELETON)
+    ring = np.array([35.0, 50.0])
+    photo = marked_photo(rng, ring)
+    members = np.stack([random_pose(rng, box) for _ in range(6)])
+    members[:, left] = ring + rng.uniform(15, 25, (6, 2)) * rng.choice([-1, 1], (6, 2))
+    members[0, left] = ring
+    assert np.argmax(looks.scores(photo, members, box[3])[:, left]) == 0
