@@ -127,3 +127,7 @@ def test_a_damaged_table_is_made_again(demo):
     got = appearance_members(lib, query, ids, lib.descriptor_rows_of(ids), skel, 1, MARGIN)
     assert got is not None and len(got.members) == 1
     assert len(AppearanceTable.from_bytes(lib.derived.read(KIND, TABLE_KEY)).keys) == 6
+    # A table cut short (a killed copy, a full disk) is made again too, never a crash.
+    whole = lib.derived.read(KIND, TABLE_KEY)
+    for damaged in (whole[: len(whole) // 2], b""):
+        assert AppearanceTable.from_bytes(damaged) is None

@@ -11,6 +11,7 @@ candidates. A process keeps the table it read for its next queries.
 from __future__ import annotations
 
 import io
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +57,7 @@ class AppearanceTable:
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as z:
                 keys, boxes, vectors = z["keys"], z["boxes"], z["vectors"]
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return None
         n = len(keys)
         if boxes.shape != (n, 4) or vectors.shape != (n, DIM) or vectors.dtype != np.uint8:
