@@ -87,7 +87,7 @@ def reindex(
             "--ranking",
             help="Also learn the joint models that weigh a box query's consensus, from each "
             "template's labelled exemplars, where they are not stored yet (else the first "
-            "box match after exemplars or their labels change learns them: about 35 s for "
+            "box match after exemplars or their labels change learns them: about 20 s for "
             "1000).",
         ),
     ] = False,

@@ -224,9 +224,13 @@ def match(
                 else image_queries(images, bbox=box)
             )
             note_self_matches(infos, [q.image_file for q in queries])
+            if coco is None and background is None:
+                note_joint_models(library, ids, skeleton, params)
             _batch(job, queries, results, background, as_json, scheduler, resume)
         else:
             note_self_matches(infos, images)
+            if mask is None and background is None:
+                note_joint_models(library, ids, skeleton, params)
             _single(job, images[0], mask, background, box, runners_up, as_json, out, explain)
 
 
@@ -304,6 +308,22 @@ def note_self_matches(infos, files) -> None:
         what = f"{n_queries} of the queries {are} of {exemplars}, which {they} will match"
     them = "it" if len(ids) == 1 else "them"
     typer.echo(f"note: {what}; add {hint} to leave {them} out", err=True)
+
+
+def note_joint_models(library, ids: list[int], skeleton, params) -> None:
+    """One line on stderr when box queries will first learn the joint models
+    (``gbdb.pipeline.looks``): the one slow match after the library changed."""
+    if params.match.consensus.look_scale <= 0:
+        return
+    from gbdb.pipeline.looks import looks_pending
+
+    n = looks_pending(library, ids, skeleton)
+    if n:
+        typer.echo(
+            f"note: learning the joint models from {n} labelled exemplars first (about 20 s "
+            "per 1000, once; gbdb reindex --ranking learns them ahead)",
+            err=True,
+        )
 
 
 def _id_list(ids: list[int], most: int = 8) -> str:

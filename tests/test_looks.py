@@ -102,7 +102,7 @@ def test_reindex_ranking_learns_what_a_box_match_then_uses(demo, capsys, monkeyp
     box = ",".join(f"{v:.0f}" for v in mask_bbox(held.mask))
     code, out, err = run_cli(capsys, "match", photo, "--bbox", box, "--json", "--db", root)
     assert code == 0, err
-    assert learnt == []
+    assert learnt == [] and "learning the joint models" not in err
     members = json.loads(out)["best"]["consensus_of"]
     assert all(set(m["look_votes"]) == set(lib.skeleton(held.skeleton).joints) for m in members)
     assert all(0 <= v <= 1 for m in members for v in m["look_votes"].values())
@@ -117,3 +117,26 @@ def test_reindex_ranking_says_when_a_template_has_too_few(demo, capsys, monkeypa
     monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 50)
     code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", demo.db.root)
     assert code == 0 and "fewer than 50" in out and "go without" in out
+
+
+def test_a_box_match_says_first_when_it_will_learn_the_models(demo, capsys, tmp_path):
+    from conftest import run_cli, write_png
+
+    from gbdb.demo import demo_figures
+    from gbdb.silhouette import mask_bbox
+
+    _, held = demo_figures(6, 0)
+    photo = write_png(tmp_path / "held.png", held.image)
+    box = ",".join(f"{v:.0f}" for v in mask_bbox(held.mask))
+    args = ("match", photo, "--bbox", box, "--db", demo.db.root)
+    code, _, err = run_cli(capsys, *args)
+    assert code == 0 and "note: learning the joint models from 6 labelled exemplars" in err
+    code, _, err = run_cli(capsys, *args)
+    assert code == 0 and "learning the joint models" not in err
+    # A given silhouette takes no models, so nothing is said.
+    mask = write_png(tmp_path / "held-mask.png", held.mask.astype("uint8") * 255)
+    looks_module._LOOKS.clear()
+    for p in (demo.db.root / "derived" / "looks").glob("*.bin"):
+        p.unlink()
+    code, _, err = run_cli(capsys, "match", photo, "--mask", mask, "--db", demo.db.root)
+    assert code == 0 and "learning the joint models" not in err

@@ -1,7 +1,7 @@
 """The joint models a box query's consensus is judged by (``gbdb.matching.joint_looks``),
 learnt from the library's labelled exemplars once and kept: in this process, and with the
 database (``derived/looks``) for the next process, since learning them reads every training
-exemplar's image (about 35 s for 1000).
+exemplar's image (about 20 s for 1000).
 
 The stored models are named by a hash of what they are learnt from (the training exemplars'
 ids, their labels' versions and their current descriptor files, whose names change with their
@@ -60,11 +60,8 @@ def joint_looks(library, exemplar_ids, skeleton: Skeleton) -> JointLooks | None:
     return _joint_looks(library, exemplar_ids, skeleton)[0]
 
 
-def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks | None, bool]:
-    """:func:`joint_looks`, and whether it learnt them now."""
-    chosen = training_exemplars(exemplar_ids)
-    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
-        return None, False
+def _key(library, chosen: list[int], skeleton: Skeleton) -> str:
+    """The name of the models learnt from ``chosen``: a hash of all they depend on."""
     versions = library.label_versions_of(chosen)
     # The descriptor files' names change with every new silhouette and never repeat for
     # another exemplar (an id may, once the newest exemplar is removed and another added).
@@ -80,7 +77,29 @@ def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks 
         [files[e].name if e in files else None for e in chosen],
     ]
     what = json.dumps(learnt_from, separators=(",", ":"))
-    key = hashlib.sha256(what.encode()).hexdigest()[:32]
+    return hashlib.sha256(what.encode()).hexdigest()[:32]
+
+
+def looks_pending(library, exemplar_ids, skeleton: Skeleton) -> int:
+    """How many exemplars :func:`joint_looks` would learn from now: 0 when the models are
+    held already (in this process or stored) or too few exemplars teach. Lets a command say
+    before a match that it will take longer."""
+    chosen = training_exemplars(exemplar_ids)
+    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
+        return 0
+    key = _key(library, chosen, skeleton)
+    if (str(library.db.root), library.db.url, key) in _LOOKS:
+        return 0
+    data = library.derived.read("looks", key)
+    return 0 if data is not None and JointLooks.from_bytes(data) is not None else len(chosen)
+
+
+def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks | None, bool]:
+    """:func:`joint_looks`, and whether it learnt them now."""
+    chosen = training_exemplars(exemplar_ids)
+    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
+        return None, False
+    key = _key(library, chosen, skeleton)
     memo = (str(library.db.root), library.db.url, key)
     looks = _LOOKS.get(memo)
     if looks is not None:
