@@ -417,12 +417,16 @@ def detector_exemplars(query, candidates, infos, folds: int | None):
     return ("fold", fold), [c.id for c in candidates if order.get(seq_key(c), -1) != fold]
 
 
+def _sequence_names(query, infos) -> list[str]:
+    """The sorted sequences of ``infos`` and the query's: what folds and blocks are cut from."""
+    return sorted({seq_key(i) for i in infos} | {seq_key(query)})
+
+
 def _folds(query, infos, folds: int) -> tuple[dict, int]:
     """Each sequence's fold (the sorted sequences of ``infos`` and the query's dealt in turn)
     and the query's own."""
-    key = seq_key(query)
-    order = {k: i % folds for i, k in enumerate(sorted({seq_key(i) for i in infos} | {key}))}
-    return order, order[key]
+    order = {k: i % folds for i, k in enumerate(_sequence_names(query, infos))}
+    return order, order[seq_key(query)]
 
 
 def look_exemplars(query, candidates, infos, folds: int) -> tuple[int, list[int]]:
@@ -447,10 +451,9 @@ def look_exemplars(query, candidates, infos, folds: int) -> tuple[int, list[int]
     block : int, the query's block (the same models for every query of a block)
     ids : list of int
     """
-    key = seq_key(query)
-    names = sorted({seq_key(i) for i in infos} | {key})
+    names = _sequence_names(query, infos)
     block = {k: i * folds // len(names) for i, k in enumerate(names)}
-    own = block[key]
+    own = block[seq_key(query)]
     return own, [c.id for c in candidates if block.get(seq_key(c), -1) != own]
 
 
@@ -468,11 +471,11 @@ def detector_empty_photos(query, infos, folds: int | None, empties) -> list[int]
     -------
     list of int, empty photo ids
     """
+    # An empty photo of no sequence is nobody's: it never equals a key nor has a fold.
     if folds is None:
-        key = seq_key(query)
-        return [e.id for e in empties if e.sequence is None or e.sequence != key]
+        return [e.id for e in empties if e.sequence != seq_key(query)]
     order, fold = _folds(query, infos, folds)
-    return [e.id for e in empties if e.sequence is None or order.get(e.sequence, -1) != fold]
+    return [e.id for e in empties if order.get(e.sequence, -1) != fold]
 
 
 def detection_order(detector, image: np.ndarray, box, threshold: float | None) -> tuple[list, bool]:

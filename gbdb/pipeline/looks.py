@@ -30,6 +30,17 @@ _LOOKS: dict[tuple, JointLooks] = {}
 _KEEP = 4
 
 
+def _too_few(n: int) -> bool:
+    return n < max(2, models.MIN_TRAINING_EXEMPLARS)
+
+
+def _remember(memo: tuple, looks: JointLooks) -> None:
+    """Keep models for the next call in this process (the last ``_KEEP``)."""
+    if memo not in _LOOKS and len(_LOOKS) >= _KEEP:
+        _LOOKS.pop(next(iter(_LOOKS)))
+    _LOOKS[memo] = looks
+
+
 def training_exemplars(exemplar_ids) -> list[int]:
     """The exemplars the models learn from: at most ``MAX_TRAINING_EXEMPLARS`` of these,
     evenly spaced by id."""
@@ -82,22 +93,28 @@ def _key(library, chosen: list[int], skeleton: Skeleton) -> str:
 
 def looks_pending(library, exemplar_ids, skeleton: Skeleton) -> int:
     """How many exemplars :func:`joint_looks` would learn from now: 0 when the models are
-    held already (in this process or stored) or too few exemplars teach. Lets a command say
+    held already (in this process or stored; stored ones are then kept in this process, so
+    the match that follows reads them once) or too few exemplars teach. Lets a command say
     before a match that it will take longer."""
     chosen = training_exemplars(exemplar_ids)
-    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
+    if _too_few(len(chosen)):
         return 0
     key = _key(library, chosen, skeleton)
-    if (str(library.db.root), library.db.url, key) in _LOOKS:
+    memo = (str(library.db.root), library.db.url, key)
+    if memo in _LOOKS:
         return 0
     data = library.derived.read("looks", key)
-    return 0 if data is not None and JointLooks.from_bytes(data) is not None else len(chosen)
+    looks = None if data is None else JointLooks.from_bytes(data)
+    if looks is None:
+        return len(chosen)
+    _remember(memo, looks)
+    return 0
 
 
 def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks | None, bool]:
     """:func:`joint_looks`, and whether it learnt them now."""
     chosen = training_exemplars(exemplar_ids)
-    if len(chosen) < max(2, models.MIN_TRAINING_EXEMPLARS):
+    if _too_few(len(chosen)):
         return None, False
     key = _key(library, chosen, skeleton)
     memo = (str(library.db.root), library.db.url, key)
@@ -109,7 +126,7 @@ def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks 
     learnt = looks is None
     if learnt:
         infos = [i for i in library.list(ids=chosen) if i.labelled]
-        if len(infos) < max(2, models.MIN_TRAINING_EXEMPLARS):
+        if _too_few(len(infos)):
             return None, False
         images, boxes = exemplar_boxes(library, infos)
         poses = []
@@ -118,9 +135,7 @@ def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks 
             poses.append(np.where((vis > 0)[:, None], xy, np.nan))
         looks = learn_joint_looks(images, poses, boxes, skeleton)
         library.derived.write("looks", key, looks.to_bytes())
-    if len(_LOOKS) >= _KEEP:
-        _LOOKS.pop(next(iter(_LOOKS)))
-    _LOOKS[memo] = looks
+    _remember(memo, looks)
     return looks, learnt
 
 
@@ -156,10 +171,7 @@ def prepare_joint_looks(library) -> list[LooksReport]:
     for template, ids in sorted(by_template.items()):
         t0 = time.perf_counter()
         teachers = len(training_exemplars(ids))
-        if teachers < max(2, models.MIN_TRAINING_EXEMPLARS):
-            out.append(LooksReport(template, teachers, "too few", 0.0))
-            continue
-        learnt = _joint_looks(library, ids, library.skeleton(template))[1]
-        state = "learnt" if learnt else "current"
+        looks, learnt = _joint_looks(library, ids, library.skeleton(template))
+        state = "too few" if looks is None else "learnt" if learnt else "current"
         out.append(LooksReport(template, teachers, state, time.perf_counter() - t0))
     return out

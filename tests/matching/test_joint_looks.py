@@ -46,15 +46,20 @@ def random_pose(rng, box):
     return np.stack([rng.uniform(x, x + bw, J), rng.uniform(y, y + bh, J)], axis=1)
 
 
-def test_a_learnt_model_scores_the_labelled_joint_above_wrong_places():
-    rng = np.random.default_rng(0)
-    box = (10.0, 10.0, 60.0, 80.0)
+def ring_models(rng, box, n=30):
+    """Models learnt from ``n`` cluttered photos, each with a ring at its right wrist."""
     images, poses = [], []
-    for _ in range(30):
+    for _ in range(n):
         pose = random_pose(rng, box)
         images.append(marked_photo(rng, pose[WRIST]))
         poses.append(pose)
-    looks = jl.learn_joint_looks(images, poses, [box] * 30, SKELETON)
+    return jl.learn_joint_looks(images, poses, [box] * n, SKELETON)
+
+
+def test_a_learnt_model_scores_the_labelled_joint_above_wrong_places():
+    rng = np.random.default_rng(0)
+    box = (10.0, 10.0, 60.0, 80.0)
+    looks = ring_models(rng, box)
     assert looks.weights.shape == (J, jl.feature_size())
     # A new photo: the member whose wrist is on the ring scores best there.
     truth = random_pose(rng, box)
@@ -158,12 +163,7 @@ def test_the_mirror_images_teach_the_other_sides_joint():
     rng = np.random.default_rng(3)
     left = SKELETON.joints.index("left_wrist")
     box = (10.0, 10.0, 60.0, 80.0)
-    images, poses = [], []
-    for _ in range(30):
-        pose = random_pose(rng, box)
-        images.append(marked_photo(rng, pose[WRIST]))
-        poses.append(pose)
-    looks = jl.learn_joint_looks(images, poses, [box] * 30, SKELETON)
+    looks = ring_models(rng, box)
     ring = np.array([35.0, 50.0])
     photo = marked_photo(rng, ring)
     members = np.stack([random_pose(rng, box) for _ in range(6)])
