@@ -175,6 +175,12 @@ LEGEND_HEIGHT = 22
 def _legend(canvas: np.ndarray, person: bool = False) -> np.ndarray:
     """The canvas with a strip below saying what each mark means (with ``person``, also the
     person's box and the silhouette used)."""
+    if not person:
+        return legend_strip(canvas, _legend_items(False), wrap=False)
+    return legend_strip(canvas, _legend_items(True))
+
+
+def _legend_items(person: bool) -> list:
     items = [
         ("line", GREEN, "inlier match"),
         (
@@ -187,9 +193,7 @@ def _legend(canvas: np.ndarray, person: bool = False) -> np.ndarray:
         ("line", SKELETON_COLOUR, "skeleton (query: the estimate)"),
         ("text", (200, 0, 200), "part rotation, degrees"),
     ]
-    if not person:
-        return legend_strip(canvas, items, wrap=False)
-    return legend_strip(canvas, items + PERSON_LEGEND)
+    return items + PERSON_LEGEND if person else items
 
 
 #: Colours of a person's box (with its detection and person scores) and of the silhouette
@@ -328,6 +332,7 @@ def explain_picture(
     query_box: tuple[float, float, float, float] | None = None,
     box_text: str | None = None,
     query_outline: np.ndarray | None = None,
+    consensus: dict | None = None,
 ) -> np.ndarray:
     """Exemplar and query side by side with the correspondences of a match (the paper's Fig. 3).
 
@@ -351,10 +356,13 @@ def explain_picture(
     max_lines : correspondences drawn as lines
     query_box, box_text : the person's box in the query (and its detection score), drawn
     query_outline : (H2, W2) bool, the query silhouette actually used, drawn as its outline
+    consensus : the arguments of :func:`draw_votes` but the image, skeleton and scale, or
+        None; when given, a third panel shows where the estimate's joints came from
 
     Returns
     -------
-    (scale * max(H1, H2) + 20 + LEGEND_HEIGHT, scale * (W1 + W2) + 10, 3) uint8
+    (scale * max(H1, H2) + 20 + legend strips, scale * (W1 + W2) + 10 [+ scale * W2 + 10], 3)
+    uint8
     """
 
     def big(img):
@@ -401,7 +409,72 @@ def explain_picture(
         placed.append((cx, cy))
         text = f"{part_name} {math.degrees(theta):+.0f} deg"
         _text(canvas, text, (int(cx + offset_x + 6), int(cy + 20)), (200, 0, 200))
-    return _legend(canvas, person)
+    if consensus is None:
+        return _legend(canvas, person)
+    panel = np.full((canvas.shape[0], 10 + scale * query_image.shape[1], 3), 255, np.uint8)
+    votes = draw_votes(big(query_image), skeleton=skeleton, scale=scale, **consensus)
+    panel[20 : 20 + votes.shape[0], 10:] = votes
+    n = len(consensus["member_joints"])
+    _text(panel, f"consensus of {n}: dot size = vote", (14, 14), (0, 0, 0))
+    canvas = np.concatenate([canvas, panel], axis=1)
+    return legend_strip(canvas, _legend_items(person) + VOTES_LEGEND)
+
+
+#: Colours of the consensus members' joints: full matches and appearance neighbours.
+MATCH_MEMBER_COLOUR = (255, 120, 0)
+APPEARANCE_MEMBER_COLOUR = (0, 170, 255)
+VOTES_LEGEND = [
+    ("dot", MATCH_MEMBER_COLOUR, "a full match's joint"),
+    ("dot", APPEARANCE_MEMBER_COLOUR, "an appearance neighbour's joint"),
+]
+
+
+def draw_votes(
+    canvas: np.ndarray,
+    *,
+    member_joints: np.ndarray,
+    joint_weights: np.ndarray,
+    sources: list[str],
+    estimate: np.ndarray,
+    skeleton: Skeleton,
+    scale: int = 1,
+) -> np.ndarray:
+    """Where a consensus' joints came from: every member's joints, each drawn as large as its
+    vote at that joint (relative to the strongest vote there), under the estimate's skeleton.
+
+    A joint whose dots cluster under the estimate was agreed on; one whose big dots scatter
+    was a choice between members, and the picture shows which ones won it.
+
+    Parameters
+    ----------
+    canvas : (H', W', 3) uint8, the query image enlarged ``scale`` times (drawn on a copy)
+    member_joints : (M, J, 2) float, image pixels, NaN where a member placed no joint
+    joint_weights : (M, J) float >= 0, each member's vote at each joint
+    sources : (M,) "match" or "appearance"
+    estimate : (J, 2) float, the consensus' joints
+    skeleton : Skeleton
+
+    Returns
+    -------
+    (H', W', 3) uint8
+    """
+    out = canvas.copy()
+    pts = np.asarray(member_joints, float) * scale
+    w = np.nan_to_num(np.asarray(joint_weights, float))
+    share = w / np.maximum(w.max(axis=0, keepdims=True), 1e-12)
+    colours = [MATCH_MEMBER_COLOUR if s == "match" else APPEARANCE_MEMBER_COLOUR for s in sources]
+    # Weakest first, so that the votes that count are drawn on top.
+    for m, j in sorted(np.ndindex(share.shape), key=lambda mj: share[mj]):
+        if not np.isfinite(pts[m, j]).all():
+            continue
+        radius = max(1, int(round(scale * 2.0 * math.sqrt(share[m, j]))))
+        cv2.circle(out, _pt(pts[m, j]), radius, colours[m], -1, cv2.LINE_AA)
+    est = np.asarray(estimate, float) * scale
+    for a, b in skeleton.edges:
+        pa, pb = est[skeleton.joint_index(a)], est[skeleton.joint_index(b)]
+        if np.isfinite(pa).all() and np.isfinite(pb).all():
+            cv2.line(out, _pt(pa), _pt(pb), SKELETON_COLOUR, 2, cv2.LINE_AA)
+    return out
 
 
 def save_png(path, image: np.ndarray) -> None:

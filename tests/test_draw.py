@@ -72,3 +72,66 @@ def test_rotation_labels_stay_inside_the_canvas():
     magenta = np.all(np.abs(labelled.astype(int) - (200, 0, 200)) < 60, axis=2)
     assert magenta.sum() > 40
     assert xs.min() < 2 * 29.5 + 2 * 40 + 10
+
+
+def _member_pixels(pic, colour):
+    return np.all(np.abs(pic.astype(int) - np.array(colour)) < 40, axis=2)
+
+
+def test_the_votes_panel_draws_each_members_joint_as_large_as_its_vote():
+    n = len(SKELETON.joints)
+    members = np.full((2, n, 2), np.nan)
+    members[0, 0] = [8, 10]  # a strong full match's head
+    members[1, 0] = [22, 40]  # a weak appearance neighbour's head
+    weights = np.zeros((2, n))
+    weights[:, 0] = [1.0, 0.05]
+    est = np.full((n, 2), np.nan)
+    est[0] = [8, 10]
+    canvas = np.full((100, 60, 3), 255, np.uint8)
+    pic = draw.draw_votes(
+        canvas,
+        member_joints=members,
+        joint_weights=weights,
+        sources=["match", "appearance"],
+        estimate=est,
+        skeleton=SKELETON,
+        scale=2,
+    )
+    strong = _member_pixels(pic, draw.MATCH_MEMBER_COLOUR)
+    weak = _member_pixels(pic, draw.APPEARANCE_MEMBER_COLOUR)
+    ys, xs = np.nonzero(strong)
+    assert abs(xs.mean() - 16) < 1.5 and abs(ys.mean() - 20) < 1.5
+    ys, xs = np.nonzero(weak)
+    assert abs(xs.mean() - 44) < 1.5 and abs(ys.mean() - 80) < 1.5
+    assert strong.sum() > 3 * weak.sum() > 0
+    assert (canvas == 255).all(), "drawn on a copy"
+
+
+def test_the_explain_picture_adds_the_votes_panel_and_its_legend():
+    rng = np.random.default_rng(0)
+    n = len(SKELETON.joints)
+    est = np.full((n, 2), np.nan)
+    est[:2] = [[5, 5], [5, 40]]
+    members = np.stack([est, est + 3])
+    kwargs = dict(
+        src=rng.uniform(5, 35, (8, 2)),
+        dst=rng.uniform(5, 25, (8, 2)),
+        inliers=np.ones(8, bool),
+        skeleton=SKELETON,
+        exemplar_joints=est,
+        query_joints=est,
+        scale=2,
+    )
+    ex, q = np.full((60, 40, 3), 255, np.uint8), np.full((50, 30, 3), 255, np.uint8)
+    plain = draw.explain_picture(ex, q, **kwargs)
+    votes = {
+        "member_joints": members,
+        "joint_weights": np.ones((2, n)),
+        "sources": ["match", "appearance"],
+        "estimate": est,
+    }
+    pic = draw.explain_picture(ex, q, consensus=votes, **kwargs)
+    assert pic.shape[1] == plain.shape[1] + 10 + 2 * 30
+    panel = pic[: 2 * 60 + 20, plain.shape[1] :]
+    assert _member_pixels(panel, draw.APPEARANCE_MEMBER_COLOUR).any()
+    assert pic.shape[0] >= plain.shape[0], "the legend names the members' marks too"

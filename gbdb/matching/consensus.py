@@ -62,6 +62,10 @@ class PoseEstimate:
     look_votes : (len(members), J) float, the factors the joints' looks in the photo put on
         each member's vote at each joint, in the member's own side assignment
         (``gbdb.matching.joint_looks``); None where the query takes none
+    member_joints : (len(members), J, 2) float, the members' joints as combined (each member's
+        sides turned to agree), NaN where a member did not place a joint
+    joint_weights : (len(members), J) float, each member's vote at each joint as combined (its
+        vote times its joint's look factor, following its sides)
     """
 
     joints: np.ndarray
@@ -73,6 +77,8 @@ class PoseEstimate:
     sources: list[str]
     edge_votes: np.ndarray
     look_votes: np.ndarray | None = None
+    member_joints: np.ndarray | None = None
+    joint_weights: np.ndarray | None = None
 
 
 def align_sides(reference: np.ndarray, joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
@@ -245,6 +251,8 @@ def combine(
         sources=sources,
         edge_votes=factors,
         look_votes=looks,
+        member_joints=stack,
+        joint_weights=per_joint,
     )
 
 

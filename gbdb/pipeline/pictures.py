@@ -63,7 +63,8 @@ def explain_picture(
 ) -> np.ndarray:
     """The best match's exemplar beside the query, with its correspondences and the estimate;
     the query side also shows the silhouette used and, for a person the detector found, the
-    box and its score.
+    box and its score. When the estimate is a consensus of several members, a third panel
+    shows each member's joints as large as its vote at that joint.
 
     Parameters
     ----------
@@ -106,4 +107,18 @@ def explain_picture(
         query_box=None if detection is None else detection.box,
         box_text=None if detection is None else box_text(detection, person_score),
         query_outline=run.query.mask,
+        consensus=_consensus(run),
     )
+
+
+def _consensus(run: MatchRun) -> dict | None:
+    """The votes panel's arguments (``draw.draw_votes``), or None for a single member."""
+    est = run.estimate
+    if est is None or est.member_joints is None or len(est.member_joints) < 2:
+        return None
+    return {
+        "member_joints": est.member_joints,
+        "joint_weights": est.joint_weights,
+        "sources": est.sources,
+        "estimate": estimate_joints(run),
+    }
