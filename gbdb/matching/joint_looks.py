@@ -18,6 +18,12 @@ those of their mirror images with the sides swapped. Its negatives are wrong the
 consensus member is wrong: the same joint of other exemplars' poses placed in the exemplar's
 box (what an appearance neighbour is) and of its own pose jittered, wherever it lies more than
 ``NEGATIVE_DISTANCE`` of the height from the labelled joint.
+
+A small library teaches more from each exemplar: below ``AUGMENT_BELOW`` exemplars each
+labelled joint is also a positive a little off its label (``SHIFT`` of the height each way)
+and every window is also taken at the heights ``SCALES`` times the person's, so that a model
+tolerates the offsets and scales a member's joint is placed at rather than learning the few
+exemplars' exact windows.
 """
 
 from __future__ import annotations
@@ -54,11 +60,17 @@ NEGATIVE_DISTANCE = 0.06
 #: At most this many exemplars (evenly spaced by id) teach the models: enough windows for a
 #: (D, D) covariance many times over, and learning stays a matter of seconds.
 MAX_TRAINING_EXEMPLARS = 1000
-#: Fewer exemplars than this teach models too loose to judge by: on the Leeds Sports Pose
-#: tuning queries (consensus 13.98 px without) models learnt from 50 / 100 / 200 / 300 / 500
-#: exemplars gave 14.92 / 13.90 / 13.23 / 13.30 / 13.15 px, and tud-arms' box queries, whose
-#: models learnt from 50, went from 6.73 to 7.67 px.
-MIN_TRAINING_EXEMPLARS = 200
+#: Fewer exemplars than this teach models too loose to judge by, even with a small library's
+#: shifted and rescaled windows: such models weigh members worse than no models
+#: (``docs/decisions.md``).
+MIN_TRAINING_EXEMPLARS = 50
+#: Fewer exemplars than this teach with shifted and rescaled windows as well (see the module's
+#: docstring): the positives at the label and ``SHIFT`` of the height left, right, up and
+#: down, every window at the heights ``SCALES`` times the person's. A larger library's own
+#: variety does as much, and the extra windows would only cost learning time.
+AUGMENT_BELOW = 400
+SHIFT = 0.02
+SCALES = (0.9, 1.0, 1.1)
 
 
 def learning_settings() -> dict:
@@ -72,6 +84,9 @@ def learning_settings() -> dict:
         "wrong_poses": WRONG_POSES,
         "jitter": JITTER,
         "negative_distance": NEGATIVE_DISTANCE,
+        "augment_below": AUGMENT_BELOW,
+        "shift": SHIFT,
+        "scales": list(SCALES),
     }
 
 
@@ -265,6 +280,13 @@ def learn_joint_looks(
     all_poses = np.stack([np.asarray(p, np.float64) for p in poses])  # (K, J, 2)
     all_boxes = np.asarray(boxes, np.float64)  # (K, 4)
     moments = _Moments(len(skeleton.joints), feature_size())
+    augment = len(images) < AUGMENT_BELOW
+    shifts = (
+        np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]]) * SHIFT
+        if augment
+        else np.zeros((1, 2))
+    )
+    scales = SCALES if augment else (1.0,)
     for k, image in enumerate(images):
         grey = grey_image(image)
         height = all_boxes[k, 3]
@@ -283,9 +305,12 @@ def learn_joint_looks(
             bad = np.isfinite(dist) & (dist > NEGATIVE_DISTANCE * height)
             ci, ji = np.nonzero(bad)
             placed = np.flatnonzero(np.isfinite(pose).all(1))
-            points = np.concatenate([pose[placed], wrong[ci, ji]])
-            feats = window_features(g, points, height)
-            moments.add(feats[: len(placed)], placed, feats[len(placed) :], ji)
+            positives = np.concatenate([pose[placed] + d * height for d in shifts])
+            positive_joint = np.tile(placed, len(shifts))
+            points = np.concatenate([positives, wrong[ci, ji]])
+            for scale in scales:
+                feats = window_features(g, points, height * scale)
+                moments.add(feats[: len(positives)], positive_joint, feats[len(positives) :], ji)
     return moments.models()
 
 

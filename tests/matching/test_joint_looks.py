@@ -73,6 +73,31 @@ def test_a_learnt_model_scores_the_labelled_joint_above_wrong_places():
     assert votes[0, WRIST] == 1.0 and (votes[1:, WRIST] < 0.5).all()
 
 
+def test_a_small_librarys_models_tolerate_a_joint_placed_a_little_off(monkeypatch):
+    box = (10.0, 10.0, 60.0, 80.0)
+    rng = np.random.default_rng(3)
+    truth = random_pose(rng, box)
+    photo = marked_photo(rng, truth[WRIST])
+    near = truth.copy()
+    near[WRIST] += 2 * jl.SHIFT * box[3]  # 3 px off the ring's centre
+    far = truth.copy()
+    far[WRIST] += 20.0
+    members = np.stack([truth, near, far])
+
+    def drops(augment_below):
+        monkeypatch.setattr(jl, "AUGMENT_BELOW", augment_below)
+        scores = ring_models(np.random.default_rng(0), box).scores(photo, members, box[3])
+        s = scores[:, WRIST]
+        return s[0] - s[1], s[0] - s[2]
+
+    near_plain, far_plain = drops(0)
+    near_augmented, far_augmented = drops(1000)
+    # Taught with shifted windows, a member a few pixels off loses less of its vote...
+    assert near_augmented < 0.7 * near_plain
+    # ... while one on the wrong place still loses most of it.
+    assert far_augmented > 2.0 and far_plain > 2.0
+
+
 def test_the_models_survive_a_round_trip_and_refuse_another_format():
     rng = np.random.default_rng(1)
     looks = jl.JointLooks(
