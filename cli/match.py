@@ -85,7 +85,9 @@ def match(
     explain: Annotated[
         Path | None,
         typer.Option(
-            metavar="FILE", help="Picture of exemplar and query with the correspondences (PNG)."
+            metavar="FILE",
+            help="Picture of exemplar and query with the correspondences, and of the "
+            "consensus' members with their votes (PNG).",
         ),
     ] = None,
     workers: WorkersOption = DEFAULT_WORKERS,
@@ -315,17 +317,13 @@ def note_joint_models(library, ids: list[int], skeleton, params) -> None:
     (``gbdb.pipeline.looks``): the one slow match after the library changed."""
     if params.match.consensus.look_scale <= 0:
         return
-    from gbdb.matching.joint_looks import AUGMENT_BELOW
-    from gbdb.pipeline.looks import looks_pending
+    from gbdb.pipeline.looks import learning_seconds, looks_pending
 
     n = looks_pending(library, ids, skeleton)
     if n:
-        # Measured: about 20 ms an exemplar, 110 ms where a small library's windows are also
-        # shifted and rescaled (benchmarks/README.md).
-        seconds = max(1, round(n * (0.11 if n < AUGMENT_BELOW else 0.02)))
         typer.echo(
             f"note: learning the joint models from {n} labelled exemplars first (about "
-            f"{seconds} s, once; gbdb reindex --ranking learns them ahead)",
+            f"{learning_seconds(n)} s, once; gbdb reindex --ranking learns them ahead)",
             err=True,
         )
 

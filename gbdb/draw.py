@@ -422,7 +422,7 @@ def explain_picture(
 
 #: Colours of the consensus members' joints: full matches and appearance neighbours.
 MATCH_MEMBER_COLOUR = (255, 120, 0)
-APPEARANCE_MEMBER_COLOUR = (0, 170, 255)
+APPEARANCE_MEMBER_COLOUR = (150, 60, 255)
 VOTES_LEGEND = [
     ("dot", MATCH_MEMBER_COLOUR, "a full match's joint"),
     ("dot", APPEARANCE_MEMBER_COLOUR, "an appearance neighbour's joint"),
@@ -453,6 +453,7 @@ def draw_votes(
     sources : (M,) "match" or "appearance"
     estimate : (J, 2) float, the consensus' joints
     skeleton : Skeleton
+    scale : the canvas's enlargement of the image (joints are in the image's pixels)
 
     Returns
     -------

@@ -134,4 +134,30 @@ def test_the_explain_picture_adds_the_votes_panel_and_its_legend():
     assert pic.shape[1] == plain.shape[1] + 10 + 2 * 30
     panel = pic[: 2 * 60 + 20, plain.shape[1] :]
     assert _member_pixels(panel, draw.APPEARANCE_MEMBER_COLOUR).any()
-    assert pic.shape[0] >= plain.shape[0], "the legend names the members' marks too"
+    legend = pic[2 * 60 + 20 :]
+    for colour in (draw.MATCH_MEMBER_COLOUR, draw.APPEARANCE_MEMBER_COLOUR):
+        assert _member_pixels(legend, colour).any(), "the legend names the members' marks"
+
+
+def test_each_joints_votes_are_scaled_to_its_own_strongest():
+    n = len(SKELETON.joints)
+    members = np.full((2, n, 2), np.nan)
+    members[0, 0] = [10, 10]
+    members[0, 1] = [40, 10]
+    members[1, 0] = [10, 40]  # the second member placed only joint 0
+    weights = np.zeros((2, n))
+    weights[0] = 1e-3  # every vote at joint 1 is small, yet it is that joint's strongest
+    weights[0, 0] = 1.0
+    weights[1, 0] = 1.0
+    pic = draw.draw_votes(
+        np.full((60, 60, 3), 255, np.uint8),
+        member_joints=members,
+        joint_weights=weights,
+        sources=["match", "match"],
+        estimate=np.full((n, 2), np.nan),
+        skeleton=SKELETON,
+        scale=1,
+    )
+    dots = _member_pixels(pic, draw.MATCH_MEMBER_COLOUR)
+    first, second = dots[5:16, 5:16].sum(), dots[5:16, 35:46].sum()
+    assert first > 0 and abs(int(first) - int(second)) <= 2

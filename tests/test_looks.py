@@ -114,9 +114,9 @@ def test_reindex_ranking_learns_what_a_box_match_then_uses(demo, capsys, monkeyp
 def test_reindex_ranking_says_when_a_template_has_too_few(demo, capsys, monkeypatch):
     from conftest import run_cli
 
-    monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 50)
+    monkeypatch.setattr(models, "MIN_TRAINING_EXEMPLARS", 60)
     code, out, _ = run_cli(capsys, "reindex", "--ranking", "--db", demo.db.root)
-    assert code == 0 and "fewer than 50" in out and "go without" in out
+    assert code == 0 and "fewer than 60" in out and "go without" in out
 
 
 def test_a_box_match_says_first_when_it_will_learn_the_models(demo, capsys, tmp_path):
@@ -130,7 +130,10 @@ def test_a_box_match_says_first_when_it_will_learn_the_models(demo, capsys, tmp_
     box = ",".join(f"{v:.0f}" for v in mask_bbox(held.mask))
     args = ("match", photo, "--bbox", box, "--db", demo.db.root)
     code, _, err = run_cli(capsys, *args)
-    assert code == 0 and "note: learning the joint models from 6 labelled exemplars" in err
+    assert (
+        code == 0
+        and "note: learning the joint models from 6 labelled exemplars first (about 1 s" in err
+    )
     code, _, err = run_cli(capsys, *args)
     assert code == 0 and "learning the joint models" not in err
     # A given silhouette takes no models, so nothing is said.

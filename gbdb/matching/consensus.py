@@ -65,7 +65,7 @@ class PoseEstimate:
     member_joints : (len(members), J, 2) float, the members' joints as combined (each member's
         sides turned to agree), NaN where a member did not place a joint
     joint_weights : (len(members), J) float, each member's vote at each joint as combined (its
-        vote times its joint's look factor, following its sides)
+        vote times its joint's look factor, following its sides), 0 where it placed none
     """
 
     joints: np.ndarray
@@ -234,6 +234,9 @@ def combine(
     stack = np.stack([j[perm] if s else j for j, s in zip(raw, swapped, strict=True)])
     # A member's joint votes follow its joints when its sides are swapped.
     per_joint = np.stack([v[perm] if s else v for v, s in zip(per_joint, swapped, strict=True)])
+    # A member that placed no joint has no vote there (the medians skip it anyway; a picture
+    # of the votes must not scale the others by it).
+    per_joint = np.where(np.isfinite(stack).all(axis=2), per_joint, 0.0)
     joints, spread = _medians(stack, per_joint)
     n_joints = stack.shape[1]
     own = np.asarray(best.confidence, float) if best.confidence is not None else np.ones(n_joints)

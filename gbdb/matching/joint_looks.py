@@ -66,10 +66,11 @@ MAX_TRAINING_EXEMPLARS = 1000
 MIN_TRAINING_EXEMPLARS = 50
 #: Fewer exemplars than this teach with shifted and rescaled windows as well (see the module's
 #: docstring): the positives at the label and ``SHIFT`` of the height left, right, up and
-#: down, every window at the heights ``SCALES`` times the person's. A larger library's own
+#: down (``SHIFTS``), every window at the heights ``SCALES`` times the person's. A larger library's own
 #: variety does as much, and the extra windows would only cost learning time.
 AUGMENT_BELOW = 400
 SHIFT = 0.02
+SHIFTS = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))
 SCALES = (0.9, 1.0, 1.1)
 
 
@@ -86,7 +87,9 @@ def learning_settings() -> dict:
         "negative_distance": NEGATIVE_DISTANCE,
         "augment_below": AUGMENT_BELOW,
         "shift": SHIFT,
+        "shifts": [list(d) for d in SHIFTS],
         "scales": list(SCALES),
+        "scaled_negatives": True,
     }
 
 
@@ -281,11 +284,8 @@ def learn_joint_looks(
     all_boxes = np.asarray(boxes, np.float64)  # (K, 4)
     moments = _Moments(len(skeleton.joints), feature_size())
     augment = len(images) < AUGMENT_BELOW
-    shifts = (
-        np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]]) * SHIFT
-        if augment
-        else np.zeros((1, 2))
-    )
+    # In units of SHIFT of the height; every window, negatives too, at each of the scales.
+    shifts = np.array(SHIFTS if augment else ((0, 0),), np.float64) * SHIFT
     scales = SCALES if augment else (1.0,)
     for k, image in enumerate(images):
         grey = grey_image(image)

@@ -1,7 +1,7 @@
 """The joint models a box query's consensus is judged by (``gbdb.matching.joint_looks``),
 learnt from the library's labelled exemplars once and kept: in this process, and with the
 database (``derived/looks``) for the next process, since learning them reads every training
-exemplar's image (about 20 s for 1000).
+exemplar's image (about 20 s for 1000, 11 s for 100).
 
 The stored models are named by a hash of what they are learnt from (the training exemplars'
 ids, their labels' versions and their current descriptor files, whose names change with their
@@ -28,6 +28,19 @@ from gbdb.skeleton import Skeleton
 #: (database root, url, key) -> models, the last few this process used.
 _LOOKS: dict[tuple, JointLooks] = {}
 _KEEP = 4
+
+
+#: Seconds of learning per teaching exemplar on one core, without and with a small library's
+#: shifted and rescaled windows (``benchmarks/README.md``), for telling the user what to wait.
+SECONDS_PER_EXEMPLAR = 0.02
+AUGMENTED_SECONDS_PER_EXEMPLAR = 0.11
+
+
+def learning_seconds(n: int) -> int:
+    """About how long learning the models from ``n`` exemplars takes, whole seconds."""
+    n = min(int(n), models.MAX_TRAINING_EXEMPLARS)
+    each = AUGMENTED_SECONDS_PER_EXEMPLAR if n < models.AUGMENT_BELOW else SECONDS_PER_EXEMPLAR
+    return max(1, round(n * each))
 
 
 def _too_few(n: int) -> bool:

@@ -98,6 +98,13 @@ def test_out_and_explain_pictures(capsys, demo_db, tmp_path):
     assert red.sum() > 50 and green.sum() > 50
     with Image.open(explain_png) as pic:
         assert pic.size[0] > 2 * 2 * w and pic.size[1] > 2 * h
+    # The consensus' members and their votes, in a third panel as wide as the query.
+    from gbdb import draw
+
+    explained = load_image(explain_png)
+    panel = explained[20 : 20 + 2 * h, -2 * w :]
+    votes = np.all(np.abs(panel.astype(int) - draw.MATCH_MEMBER_COLOUR) < 40, axis=2)
+    assert votes.sum() > 20
     assert f"wrote {out_png}" in out and f"wrote {explain_png}" in out
 
 

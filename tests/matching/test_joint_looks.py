@@ -79,23 +79,23 @@ def test_a_small_librarys_models_tolerate_a_joint_placed_a_little_off(monkeypatc
     truth = random_pose(rng, box)
     photo = marked_photo(rng, truth[WRIST])
     near = truth.copy()
-    near[WRIST] += 2 * jl.SHIFT * box[3]  # 3 px off the ring's centre
+    near[WRIST, 0] += jl.SHIFT * box[3]  # 1.6 px right of the ring's centre
     far = truth.copy()
     far[WRIST] += 20.0
     members = np.stack([truth, near, far])
 
-    def drops(augment_below):
+    def losses(augment_below):
         monkeypatch.setattr(jl, "AUGMENT_BELOW", augment_below)
         scores = ring_models(np.random.default_rng(0), box).scores(photo, members, box[3])
         s = scores[:, WRIST]
         return s[0] - s[1], s[0] - s[2]
 
-    near_plain, far_plain = drops(0)
-    near_augmented, far_augmented = drops(1000)
-    # Taught with shifted windows, a member a few pixels off loses less of its vote...
-    assert near_augmented < 0.7 * near_plain
-    # ... while one on the wrong place still loses most of it.
-    assert far_augmented > 2.0 and far_plain > 2.0
+    near_plain, _ = losses(0)
+    near_augmented, far_augmented = losses(1000)
+    # Taught with shifted windows, a member a pixel or two off loses far less of its score...
+    assert near_augmented < 0.5 * near_plain
+    # ... and still much less than one on the wrong place, which loses most of its vote.
+    assert near_augmented < 0.5 * far_augmented and far_augmented > 2.0
 
 
 def test_the_models_survive_a_round_trip_and_refuse_another_format():
