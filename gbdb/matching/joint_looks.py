@@ -39,8 +39,10 @@ import numpy as np
 from gbdb.errors import InputError
 from gbdb.skeleton import Skeleton
 
-#: Version of the stored model's layout and of how it is learnt: a new value learns a new one.
-LOOKS_FORMAT = 1
+#: Version of the stored model's layout and of how it is learnt, beyond the settings of
+#: :func:`learning_settings` (2: a small library's windows are shifted and rescaled, its
+#: negatives rescaled too): a new value learns a new one.
+LOOKS_FORMAT = 2
 #: The window's side as a share of the person's height, and its side in pixels once resampled.
 WINDOW = 0.3
 PATCH = 24
@@ -89,7 +91,6 @@ def learning_settings() -> dict:
         "shift": SHIFT,
         "shifts": [list(d) for d in SHIFTS],
         "scales": list(SCALES),
-        "scaled_negatives": True,
     }
 
 

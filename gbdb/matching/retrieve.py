@@ -334,8 +334,8 @@ def edge_votes_for(query: Query, skeleton, scale: float):
 
 def look_votes_for(query: Query, looks: JointLooks | None, scale: float):
     """The consensus' per-joint vote factors from the joints' looks in the photo
-    (``gbdb.matching.joint_looks``), for a box query; None for any other (a given silhouette
-    says more than a window's gradients) or without models.
+    (``gbdb.matching.joint_looks``); None without models (the matcher learns them for box
+    queries only: a given silhouette says more than a window's gradients) or without a vote.
 
     Parameters
     ----------
@@ -347,7 +347,7 @@ def look_votes_for(query: Query, looks: JointLooks | None, scale: float):
     -------
     None, or a function from the members' (M, J, 2) joints to their (M, J) vote factors
     """
-    if query.foreground != "box" or looks is None or scale <= 0:
+    if looks is None or scale <= 0:
         return None
 
     def votes(joints: np.ndarray) -> np.ndarray:

@@ -104,24 +104,29 @@ def _key(library, chosen: list[int], skeleton: Skeleton) -> str:
     return hashlib.sha256(what.encode()).hexdigest()[:32]
 
 
+def _held(library, chosen: list[int], skeleton: Skeleton) -> tuple[tuple, JointLooks | None]:
+    """The memo key of the models learnt from ``chosen``, and the models if this process
+    holds them or the database stores them (stored ones are then held in this process)."""
+    key = _key(library, chosen, skeleton)
+    memo = (str(library.db.root), library.db.url, key)
+    looks = _LOOKS.get(memo)
+    if looks is None:
+        data = library.derived.read("looks", key)
+        looks = None if data is None else JointLooks.from_bytes(data)
+        if looks is not None:
+            _remember(memo, looks)
+    return memo, looks
+
+
 def looks_pending(library, exemplar_ids, skeleton: Skeleton) -> int:
     """How many exemplars :func:`joint_looks` would learn from now: 0 when the models are
     held already (in this process or stored; stored ones are then kept in this process, so
     the match that follows reads them once) or too few exemplars teach. Lets a command say
     before a match that it will take longer."""
     chosen = training_exemplars(exemplar_ids)
-    if _too_few(len(chosen)):
+    if _too_few(len(chosen)) or _held(library, chosen, skeleton)[1] is not None:
         return 0
-    key = _key(library, chosen, skeleton)
-    memo = (str(library.db.root), library.db.url, key)
-    if memo in _LOOKS:
-        return 0
-    data = library.derived.read("looks", key)
-    looks = None if data is None else JointLooks.from_bytes(data)
-    if looks is None:
-        return len(chosen)
-    _remember(memo, looks)
-    return 0
+    return len(chosen)
 
 
 def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks | None, bool]:
@@ -129,27 +134,21 @@ def _joint_looks(library, exemplar_ids, skeleton: Skeleton) -> tuple[JointLooks 
     chosen = training_exemplars(exemplar_ids)
     if _too_few(len(chosen)):
         return None, False
-    key = _key(library, chosen, skeleton)
-    memo = (str(library.db.root), library.db.url, key)
-    looks = _LOOKS.get(memo)
+    memo, looks = _held(library, chosen, skeleton)
     if looks is not None:
         return looks, False
-    data = library.derived.read("looks", key)
-    looks = None if data is None else JointLooks.from_bytes(data)
-    learnt = looks is None
-    if learnt:
-        infos = [i for i in library.list(ids=chosen) if i.labelled]
-        if _too_few(len(infos)):
-            return None, False
-        images, boxes = exemplar_boxes(library, infos)
-        poses = []
-        for info in infos:
-            xy, vis = joints_array(info.joints, skeleton)
-            poses.append(np.where((vis > 0)[:, None], xy, np.nan))
-        looks = learn_joint_looks(images, poses, boxes, skeleton)
-        library.derived.write("looks", key, looks.to_bytes())
+    infos = [i for i in library.list(ids=chosen) if i.labelled]
+    if _too_few(len(infos)):
+        return None, False
+    images, boxes = exemplar_boxes(library, infos)
+    poses = []
+    for info in infos:
+        xy, vis = joints_array(info.joints, skeleton)
+        poses.append(np.where((vis > 0)[:, None], xy, np.nan))
+    looks = learn_joint_looks(images, poses, boxes, skeleton)
+    library.derived.write("looks", memo[2], looks.to_bytes())
     _remember(memo, looks)
-    return looks, learnt
+    return looks, True
 
 
 @dataclass(frozen=True)
